@@ -1,0 +1,61 @@
+"""The ``hcbf`` command line.
+
+Each sub-command lives in its own module which exposes ``register(subparsers)``; that function
+adds an argparse sub-parser and sets ``func`` to a callable taking the parsed namespace and
+returning an exit code. Modules are imported lazily so that ``hcbf sim`` never pays for Zenoh
+and ``hcbf router`` never pays for Pinocchio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# sub-command name -> module providing register(subparsers)
+COMMANDS: dict[str, str] = {
+    "sim": "hcbf.commands.sim",
+    "bench": "hcbf.commands.bench",
+    "router": "hcbf.commands.router",
+    "up": "hcbf.commands.up",
+    "perception": "hcbf.commands.services",
+    "controller": "hcbf.commands.services",
+    "safety": "hcbf.commands.services",
+    "robot_bridge": "hcbf.commands.services",
+    "eval": "hcbf.commands.eval",
+}
+
+
+def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hcbf", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    # Only import the module of the command being run (plus all of them for --help).
+    wanted = [a for a in argv if not a.startswith("-")][:1]
+    names = wanted if wanted and wanted[0] in COMMANDS else list(COMMANDS)
+    registered: set[str] = set()
+    for name in names:
+        module_name = COMMANDS[name]
+        if module_name in registered:
+            continue
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue  # command not built yet
+        module.register(sub)
+        registered.add(module_name)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

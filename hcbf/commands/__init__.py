@@ -1,0 +1,1 @@
+"""Sub-commands of the hcbf command line, one module each."""
