@@ -1,0 +1,1 @@
+"""Safety: the hierarchical CBF filter (pure) and the service that wraps it."""

@@ -1,0 +1,381 @@
+"""Hierarchical control-barrier-function safety filter (Eq. 14-15), solved with ProxSuite.
+
+Decision variable ``x = [qdot; delta]``: the joint velocities and one relaxation variable per
+relaxed *group* of CBF rows. The QP of one cycle is::
+
+    min   w_perf ||qdot - qdot_perf||^2 + sum_g beta_g delta_g^2
+    s.t.  (A_ij J_j) qdot + delta_g(i) >= -gamma_i h_ij + A_ij pdot_i     for every pair (i, j)
+          qdot_lo(q) <= qdot <= qdot_hi(q)                               (joint box)
+          0 <= delta_g <= delta_max_g
+
+* ``hcbf`` (the paper's Eq. 15, generalised to any number of levels): rows of priority level 0
+  (e.g. the head) are strict (no delta); each lower level ``k`` shares one ``delta_k`` with weight
+  ``beta_k`` and optional cap ``delta_max_k`` (Fig. 11).
+* ``cbf`` (the paper's baseline, Eq. 14): every row strict, no relaxation.
+
+Because ``H`` is diagonal on ``qdot``, the box-only minimiser is ``clip(qdot_perf, lo, hi)``; when
+that point already satisfies every row with ``delta = 0`` it *is* the optimum and the QP is
+skipped (the common case with nobody near the robot).
+
+Fallback chain, taken whenever a QP is not ``PROXQP_SOLVED`` (ProxSuite reports infeasible
+problems as ``MAX_ITER_REACHED``, so every solve is iteration-capped) or its answer breaks a
+strict row or the box:
+
+1. ``primary``  - the problem above. Status ``ok`` (no relaxation used) or ``relaxed``.
+2. ``secondary`` - the paper's secondary mechanism: the *most imminent* level-0 obstacle (smallest
+   time to contact, then smallest h) keeps strict rows; the other level-0 obstacles are relaxed
+   with a weight far above every lower level; lower levels keep their weights but lose their caps.
+   Status ``degraded``. (Skipped when it would equal the primary problem.)
+3. ``last_resort`` - every level relaxed, weights strictly decreasing with priority (level 0
+   heaviest), no caps: always feasible. Status ``infeasible``. In ``cbf`` mode this step is
+   priority-blind (one shared delta for all rows), which is what a plain CBF can do.
+4. ``stop`` - if even that fails numerically: the box point closest to zero velocity.
+   Status ``infeasible``.
+
+The returned velocity is always finite and inside the box.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import proxsuite
+
+from services.safety.barrier import BarrierRows, FilterInputError, SphereObstacles, barrier_rows, _finite_array
+
+Mode = Literal["hcbf", "cbf"]
+STATUSES = ("ok", "relaxed", "degraded", "infeasible")
+
+_SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+
+
+@dataclass
+class FilterConfig:
+    """Parameters of the hierarchical CBF filter (defaults: the paper's Section 4.1)."""
+
+    mode: Mode = "hcbf"
+    #: CBF gain per priority level (alpha(h) = gamma h); levels not listed use ``gamma_default``.
+    gamma: dict[int, float] = field(default_factory=dict)
+    gamma_default: float = 1.0
+    #: Relaxation weight per level >= 1; levels not listed use ``beta_default``.
+    beta: dict[int, float] = field(default_factory=lambda: {1: 500.0, 2: 250.0})
+    beta_default: float = 250.0
+    #: Optional cap on each level's relaxation variable (Fig. 11).
+    delta_max: dict[int, float] = field(default_factory=dict)
+    #: Weight of the performance term ||qdot - qdot_perf||^2.
+    performance_weight: float = 200.0
+    #: Safety margin eps of Eq. 11 (m).
+    epsilon: float = 0.0
+    #: Weight of relaxed level-0 rows in the fallbacks, and the factor between levels there.
+    fallback_top_weight: float = 1.0e6
+    fallback_level_ratio: float = 10.0
+    #: ProxSuite settings. ``max_iter`` caps the outer (ALM) iterations and ``max_iter_in`` the
+    #: inner ones; feasible problems of this size converge in about 10 outer iterations, while
+    #: an infeasible one runs until the cap, so these bound the time of every call (~1 ms).
+    max_iter: int = 40
+    max_iter_in: int = 20
+    eps_abs: float = 1.0e-7
+    #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
+    warm_start: bool = False
+    #: Accepted violation of a strict row or of the box by a "solved" answer.
+    check_tolerance: float = 1.0e-5
+    #: Relaxation below this counts as none (status ok rather than relaxed).
+    relaxed_tolerance: float = 1.0e-6
+
+    def validate(self) -> None:
+        if self.mode not in ("hcbf", "cbf"):
+            raise ValueError(f"safety.mode must be 'hcbf' or 'cbf', got {self.mode!r}")
+        for name in ("gamma", "beta", "delta_max"):
+            for level, value in getattr(self, name).items():
+                if not isinstance(level, (int, np.integer)) or level < 0:
+                    raise ValueError(f"safety.{name}: level {level!r} must be an integer >= 0")
+                if not np.isfinite(value) or value <= 0:
+                    raise ValueError(f"safety.{name}[{level}] must be finite and > 0, got {value}")
+        if 0 in self.beta or 0 in self.delta_max:
+            raise ValueError("safety.beta / safety.delta_max: level 0 is strict and takes no relaxation")
+        for name in ("gamma_default", "beta_default", "performance_weight", "fallback_top_weight"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"safety.{name} must be finite and > 0, got {value}")
+        if not np.isfinite(self.epsilon) or self.epsilon < 0:
+            raise ValueError(f"safety.epsilon must be >= 0, got {self.epsilon}")
+        if self.fallback_level_ratio <= 1:
+            raise ValueError("safety.fallback_level_ratio must be > 1")
+        if self.max_iter < 1 or self.max_iter_in < 1:
+            raise ValueError("safety.max_iter and safety.max_iter_in must be >= 1")
+
+    def gamma_of(self, level: int) -> float:
+        return float(self.gamma.get(int(level), self.gamma_default))
+
+    def beta_of(self, level: int) -> float:
+        return float(self.beta.get(int(level), self.beta_default))
+
+
+@dataclass
+class FilterResult:
+    """One cycle of the filter: the safe command and why it is what it is."""
+
+    qdot: np.ndarray  # (n,) safe joint velocity, finite, inside the box
+    status: str  # ok | relaxed | degraded | infeasible
+    stage: str  # fast | primary | secondary | last_resort | stop
+    h: np.ndarray  # (k, m) barrier value per (obstacle, robot sphere) at this state
+    deltas: dict[int, float]  # relaxation actually used per priority level (>= 0)
+    iterations: int  # ProxSuite iterations over all solves of this cycle
+    solve_us: float  # wall time of the whole filter call
+    qp_us: float  # wall time inside ProxSuite
+    attempts: list[str] = field(default_factory=list)  # stages tried, with their outcome
+    imminent: int = -1  # obstacle index raised in the secondary stage, if any
+
+    def min_h_per_obstacle(self) -> np.ndarray:
+        return self.h.min(axis=1) if self.h.size else np.full(self.h.shape[0], np.inf)
+
+
+@dataclass
+class _Problem:
+    """A QP instance in the layout of one fallback stage."""
+
+    stage: str
+    group_of_row: np.ndarray  # (rows,) relaxation group per row, -1 = strict
+    group_weight: np.ndarray  # (g,)
+    group_cap: np.ndarray  # (g,) upper bound (inf = none)
+    imminent: int = -1  # obstacle kept strict by the secondary stage
+
+
+class HierarchicalCBFFilter:
+    """The safety QP, transport-free. ``solve`` is one control cycle."""
+
+    def __init__(self, n_joints: int, config: FilterConfig | None = None) -> None:
+        self.n = int(n_joints)
+        self.config = config or FilterConfig()
+        self.config.validate()
+        # One ProxSuite object per problem shape, created on first use and updated afterwards.
+        self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
+
+    # -- public ----------------------------------------------------------------------------
+    def solve(
+        self,
+        qdot_perf: np.ndarray,
+        sphere_positions: np.ndarray,
+        sphere_jacobians: np.ndarray,
+        sphere_radii: np.ndarray,
+        obstacles: SphereObstacles,
+        qdot_lo: np.ndarray,
+        qdot_hi: np.ndarray,
+    ) -> FilterResult:
+        """Filter ``qdot_perf`` into a safe joint velocity for the current state."""
+        t0 = time.perf_counter_ns()
+        n = self.n
+        qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
+        P = _finite_array("sphere_positions", sphere_positions, (None, 3))
+        m = P.shape[0]
+        Js = _finite_array("sphere_jacobians", sphere_jacobians, (m, 3, n))
+        R = _finite_array("sphere_radii", sphere_radii, (m,))
+        if np.any(R < 0):
+            raise FilterInputError("sphere_radii", "must be >= 0")
+        lo = _finite_array("qdot_lo", qdot_lo, (n,))
+        hi = _finite_array("qdot_hi", qdot_hi, (n,))
+        if np.any(lo > hi):
+            raise FilterInputError("qdot_lo", "must be <= qdot_hi")
+        if not isinstance(obstacles, SphereObstacles):
+            raise FilterInputError("obstacles", "must be a SphereObstacles")
+
+        cfg = self.config
+        levels = obstacles.priorities
+        gamma = np.array([cfg.gamma_of(lv) for lv in levels]) if len(levels) else np.zeros(0)
+        rows = barrier_rows(P, Js, R, obstacles, gamma, cfg.epsilon)
+        level_of_row = levels[rows.obstacle_of_row] if rows.lower.size else np.zeros(0, dtype=int)
+
+        # Fast path: the clipped performance command already satisfies every row.
+        q_clip = np.clip(qdot_perf, lo, hi)
+        if rows.lower.size == 0 or np.all(rows.C @ q_clip >= rows.lower):
+            return self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"])
+
+        attempts: list[str] = []
+        iterations = 0
+        qp_ns = 0
+        imminent = -1
+        for problem in self._stages(rows, levels, level_of_row, obstacles):
+            x, solved, iters, ns = self._solve_qp(problem, rows, qdot_perf, lo, hi)
+            iterations += iters
+            qp_ns += ns
+            imminent = max(imminent, problem.imminent)
+            if solved:
+                qdot = np.clip(x[:n], lo, hi)
+                if self._strict_rows_hold(problem, rows, qdot):
+                    attempts.append(f"{problem.stage}:solved")
+                    status = self._status(problem.stage, rows, level_of_row, qdot)
+                    res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
+                    res.imminent = imminent
+                    return res
+                attempts.append(f"{problem.stage}:strict-row-violated")
+            else:
+                attempts.append(f"{problem.stage}:not-solved")
+        # Nothing solved: controlled stop (the admissible velocity closest to rest).
+        qdot = np.clip(np.zeros(n), lo, hi)
+        attempts.append("stop")
+        res = self._result(qdot, "infeasible", "stop", rows, level_of_row, iterations, qp_ns, t0, attempts)
+        res.imminent = imminent
+        return res
+
+    # -- stages ----------------------------------------------------------------------------
+    def _stages(self, rows: BarrierRows, levels: np.ndarray, level_of_row: np.ndarray, obstacles: SphereObstacles):
+        """Yield the problems of the fallback chain, built lazily (most cycles need one)."""
+        cfg = self.config
+        present = sorted(set(int(lv) for lv in levels))
+        inf = np.inf
+        if cfg.mode == "cbf":
+            yield _Problem("primary", np.full(level_of_row.shape, -1), np.zeros(0), np.zeros(0))
+            # Priority-blind best effort: one delta shared by every row.
+            yield _Problem(
+                "last_resort", np.zeros(level_of_row.shape, dtype=int), np.array([cfg.fallback_top_weight]), np.array([inf])
+            )
+            return
+
+        relaxed_levels = [lv for lv in present if lv > 0]
+        group_index = {lv: g for g, lv in enumerate(relaxed_levels)}
+        groups = np.array([group_index.get(int(lv), -1) for lv in level_of_row], dtype=int)
+        weights = np.array([cfg.beta_of(lv) for lv in relaxed_levels])
+        caps = np.array([cfg.delta_max.get(lv, inf) for lv in relaxed_levels])
+        yield _Problem("primary", groups, weights, caps)
+
+        # Secondary: the most imminent level-0 obstacle stays strict; other level-0 obstacles
+        # are relaxed (one shared delta, heavy weight); lower levels lose their caps.
+        top = np.flatnonzero(levels == 0)
+        has_caps = bool(np.any(np.isfinite(caps)))
+        if len(top) > 1 or (len(top) >= 1 and has_caps):
+            imminent = self._most_imminent(rows, obstacles, top)
+            sec_groups = groups.copy()
+            g_top = len(relaxed_levels)
+            others = (level_of_row == 0) & (rows.obstacle_of_row != imminent)
+            sec_groups[others] = g_top
+            yield _Problem(
+                "secondary",
+                sec_groups,
+                np.append(weights, cfg.fallback_top_weight),
+                np.full(len(relaxed_levels) + 1, inf),
+                imminent,
+            )
+
+        # Last resort: every level relaxed, weights strictly decreasing with priority.
+        lr_weights = []
+        w = cfg.fallback_top_weight
+        for lv in present:
+            w = w if not lr_weights else min(cfg.beta_of(lv), lr_weights[-1] / cfg.fallback_level_ratio)
+            lr_weights.append(w)
+        lr_index = {lv: g for g, lv in enumerate(present)}
+        yield _Problem(
+            "last_resort",
+            np.array([lr_index[int(lv)] for lv in level_of_row], dtype=int),
+            np.array(lr_weights),
+            np.full(len(present), inf),
+        )
+
+    @staticmethod
+    def _most_imminent(rows: BarrierRows, obstacles: SphereObstacles, candidates: np.ndarray) -> int:
+        """Index of the candidate obstacle with the smallest time to contact (robot at rest)."""
+        h = rows.h[candidates]  # (c, m)
+        closing = np.einsum("cma,ca->cm", rows.normal[candidates], obstacles.velocities[candidates])
+        with np.errstate(divide="ignore"):
+            ttc = np.where(h <= 0, 0.0, np.where(closing > 1e-9, h / np.maximum(closing, 1e-9), np.inf))
+        key = np.lexsort((h.min(axis=1), ttc.min(axis=1)))
+        return int(candidates[key[0]])
+
+    # -- QP ------------------------------------------------------------------------------
+    def _solve_qp(
+        self, problem: _Problem, rows: BarrierRows, qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> tuple[np.ndarray, bool, int, int]:
+        cfg = self.config
+        n = self.n
+        n_groups = problem.group_weight.size
+        nv = n + n_groups
+        n_rows = rows.lower.size
+        H = np.zeros((nv, nv))
+        H[np.arange(n), np.arange(n)] = 2.0 * cfg.performance_weight
+        if n_groups:
+            H[np.arange(n, nv), np.arange(n, nv)] = 2.0 * problem.group_weight
+        g = np.zeros(nv)
+        g[:n] = -2.0 * cfg.performance_weight * qdot_perf
+        C = np.zeros((n_rows, nv))
+        C[:, :n] = rows.C
+        relaxed = problem.group_of_row >= 0
+        if n_groups:
+            C[np.flatnonzero(relaxed), n + problem.group_of_row[relaxed]] = 1.0
+        upper = np.full(n_rows, np.inf)
+        l_box = np.concatenate([lo, np.zeros(n_groups)])
+        u_box = np.concatenate([hi, problem.group_cap])
+
+        key = (nv, n_rows)
+        t = time.perf_counter_ns()
+        qp = self._qps.get(key)
+        if qp is None:
+            dense = proxsuite.proxqp.dense
+            # H is diagonal; the primal-dual LDLT backend measured fastest for these sizes.
+            qp = dense.QP(nv, 0, n_rows, True, dense.HessianType.Diagonal, dense.DenseBackend.PrimalDualLDLT)
+            s = qp.settings
+            s.max_iter = cfg.max_iter
+            s.max_iter_in = cfg.max_iter_in
+            s.eps_abs = cfg.eps_abs
+            s.eps_rel = 0.0
+            s.initial_guess = (
+                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+                if cfg.warm_start
+                else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+            )
+            s.verbose = False
+            qp.init(H, g, None, None, C, rows.lower, upper, l_box, u_box)
+            self._qps[key] = qp
+        else:
+            qp.update(H, g, None, None, C, rows.lower, upper, l_box, u_box, update_preconditioner=True)
+        qp.solve()
+        ns = time.perf_counter_ns() - t
+        info = qp.results.info
+        x = np.array(qp.results.x, dtype=float)
+        solved = info.status == _SOLVED and x.shape == (nv,) and bool(np.all(np.isfinite(x)))
+        return x, solved, int(info.iter), ns
+
+    def _strict_rows_hold(self, problem: _Problem, rows: BarrierRows, qdot: np.ndarray) -> bool:
+        strict = problem.group_of_row < 0
+        if not np.any(strict):
+            return True
+        slack = rows.C[strict] @ qdot - rows.lower[strict]
+        return bool(slack.min() >= -self.config.check_tolerance)
+
+    def _status(self, stage: str, rows: BarrierRows, level_of_row: np.ndarray, qdot: np.ndarray) -> str:
+        if stage == "secondary":
+            return "degraded"
+        if stage == "last_resort":
+            return "infeasible"
+        viol = rows.lower - rows.C @ qdot
+        return "relaxed" if viol.size and viol.max() > self.config.relaxed_tolerance else "ok"
+
+    def _result(
+        self,
+        qdot: np.ndarray,
+        status: str,
+        stage: str,
+        rows: BarrierRows,
+        level_of_row: np.ndarray,
+        iterations: int,
+        qp_ns: int,
+        t0: int,
+        attempts: list[str],
+    ) -> FilterResult:
+        deltas: dict[int, float] = {}
+        if rows.lower.size:
+            viol = np.maximum(rows.lower - rows.C @ qdot, 0.0)
+            for lv in np.unique(level_of_row):
+                deltas[int(lv)] = float(viol[level_of_row == lv].max())
+        return FilterResult(
+            qdot=qdot,
+            status=status,
+            stage=stage,
+            h=rows.h,
+            deltas=deltas,
+            iterations=iterations,
+            solve_us=(time.perf_counter_ns() - t0) / 1e3,
+            qp_us=qp_ns / 1e3,
+            attempts=attempts,
+        )

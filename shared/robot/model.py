@@ -1,0 +1,223 @@
+"""Robot model for the CBFs: Pinocchio kinematics plus collision spheres on the links.
+
+The safety filter needs, per robot sphere ``j``, its centre ``p_j(q)`` and the positional
+Jacobian ``J_j(q)`` (Eq. 13); the performance controller needs the end-effector position and
+its positional Jacobian ``J_ee`` (Eq. 5-8). Both are points rigidly attached to a joint frame,
+so one formula serves all of them. With Pinocchio's world-frame joint Jacobian ``J = [J_v; J_w]``
+(the spatial velocity of the body, expressed at the world origin), a point ``p`` attached to the
+body moves with ``pdot = (J_v - [p]_x J_w) qdot`` for the columns that support that body.
+
+``compute(q)`` runs one forward-kinematics + Jacobian pass and returns every point and Jacobian
+at once, vectorised over the spheres (this sits on the 1 kHz safety path).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from collections.abc import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from shared.robot import dh, limits
+
+FR3_URDF = Path(__file__).with_name("fr3.urdf")
+
+#: Default sphere radii (m) for the last six FR3 links (link2..link7). The paper does not state
+#: its radii; these roughly enclose the FR3 link housings around each link's midpoint.
+DEFAULT_LINK_RADII: dict[str, float] = {
+    "fr3_link2": 0.09,
+    "fr3_link3": 0.08,
+    "fr3_link4": 0.09,
+    "fr3_link5": 0.08,
+    "fr3_link6": 0.07,
+    "fr3_link7": 0.06,
+}
+
+
+@dataclass(frozen=True)
+class SphereSpec:
+    """A collision sphere rigidly attached to ``link`` at ``offset`` (in that link's frame)."""
+
+    name: str
+    link: str
+    offset: tuple[float, float, float]
+    radius: float
+
+    def __post_init__(self) -> None:
+        if not np.all(np.isfinite(self.offset)) or len(self.offset) != 3:
+            raise ValueError(f"sphere {self.name!r}: offset must be 3 finite numbers")
+        if not np.isfinite(self.radius) or self.radius < 0:
+            raise ValueError(f"sphere {self.name!r}: radius must be finite and >= 0, got {self.radius}")
+
+
+def _segment_in_link_frame(link_index: int) -> np.ndarray:
+    """Origin of the next frame (joint link_index+1 or the flange) in frame ``link_index``."""
+    rows = (*dh.DH_JOINTS, dh.DH_FLANGE)
+    a, d, alpha = rows[link_index]  # row link_index is the transform from frame link_index
+    return np.array([a, -np.sin(alpha) * d, np.cos(alpha) * d])
+
+
+def fr3_link_spheres(
+    radii: dict[str, float] | None = None, per_link: int = 1
+) -> list[SphereSpec]:
+    """Spheres along the FR3 links, centred on each link segment (paper: one per link midpoint).
+
+    ``per_link`` spheres are spread evenly along the segment from a link's joint origin to the
+    next joint origin (at fractions (k + 0.5) / per_link), so ``per_link=1`` is the midpoint.
+    """
+    radii = dict(DEFAULT_LINK_RADII if radii is None else radii)
+    if per_link < 1:
+        raise ValueError("per_link must be >= 1")
+    out = []
+    for link, radius in radii.items():
+        index = dh.LINK_NAMES.index(link)
+        if index == 0:
+            raise ValueError("fr3_link0 is the fixed base; it needs no collision sphere")
+        segment = _segment_in_link_frame(index)
+        for k in range(per_link):
+            frac = (k + 0.5) / per_link
+            name = link if per_link == 1 else f"{link}_{k}"
+            out.append(SphereSpec(name, link, tuple(float(v) for v in frac * segment), float(radius)))
+    return out
+
+
+def spheres_from_config(entries: Sequence[dict]) -> list[SphereSpec]:
+    """Build sphere specs from config entries ``{name, link, offset, radius}``."""
+    out = []
+    for i, entry in enumerate(entries):
+        missing = {"link", "offset", "radius"} - set(entry)
+        if missing:
+            raise ValueError(f"robot.spheres[{i}]: missing {sorted(missing)}")
+        out.append(
+            SphereSpec(
+                str(entry.get("name", f"sphere{i}")),
+                str(entry["link"]),
+                tuple(float(v) for v in entry["offset"]),
+                float(entry["radius"]),
+            )
+        )
+    return out
+
+
+@dataclass
+class Kinematics:
+    """Everything the controller and the filter need at one configuration."""
+
+    q: np.ndarray
+    ee_position: np.ndarray  # (3,)
+    ee_jacobian: np.ndarray  # (3, n)
+    sphere_positions: np.ndarray  # (m, 3)
+    sphere_jacobians: np.ndarray  # (m, 3, n)
+    sphere_radii: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+
+
+class RobotModel:
+    """A fixed-base serial arm loaded from URDF, with points of interest on its links."""
+
+    def __init__(
+        self,
+        urdf_path: str | Path = FR3_URDF,
+        spheres: Sequence[SphereSpec] | None = None,
+        ee_frame: str = dh.FLANGE_FRAME,
+        a_max: np.ndarray | float = 10.0,
+        fr3_rate_limits: bool | None = None,
+    ) -> None:
+        self.urdf_path = Path(urdf_path)
+        self.model = pin.buildModelFromUrdf(str(self.urdf_path))
+        self.data = self.model.createData()
+        self.n = self.model.nv
+        if self.model.nq != self.n:
+            raise ValueError("only revolute/prismatic joints are supported (nq == nv)")
+        self.q_min = np.array(self.model.lowerPositionLimit, dtype=float)
+        self.q_max = np.array(self.model.upperPositionLimit, dtype=float)
+        self.v_max = np.array(self.model.velocityLimit, dtype=float)
+        self.a_max = np.broadcast_to(np.asarray(a_max, dtype=float), (self.n,)).copy()
+        is_fr3 = self.model.name == "fr3"
+        self.fr3_rate_limits = is_fr3 if fr3_rate_limits is None else fr3_rate_limits
+        if spheres is None:
+            spheres = fr3_link_spheres() if is_fr3 else []
+        self.spheres = list(spheres)
+        self.sphere_names = [s.name for s in self.spheres]
+        self.sphere_radii = np.array([s.radius for s in self.spheres], dtype=float)
+
+        # Points of interest: the spheres, then the end effector, each on a joint body.
+        if not self.model.existFrame(ee_frame):
+            raise ValueError(f"end-effector frame {ee_frame!r} not in {self.urdf_path.name}")
+        ee = self.model.frames[self.model.getFrameId(ee_frame)]
+        joints, offsets = [], []
+        for s in self.spheres:
+            if not self.model.existFrame(s.link):
+                raise ValueError(f"sphere {s.name!r}: link {s.link!r} not in the model")
+            frame = self.model.frames[self.model.getFrameId(s.link)]
+            joints.append(frame.parentJoint)
+            offsets.append(frame.placement.act(np.asarray(s.offset, dtype=float)))
+        joints.append(ee.parentJoint)
+        offsets.append(ee.placement.translation.copy())
+        self._point_joint = np.array(joints, dtype=int)
+        self._point_offset = np.array(offsets, dtype=float).reshape(-1, 3)
+        # Column mask: which joints move each point (the joint's support in the tree).
+        mask = np.zeros((len(joints), self.n))
+        for k, jid in enumerate(joints):
+            for sj in self.model.supports[jid]:
+                if sj > 0:
+                    mask[k, self.model.joints[sj].idx_v] = 1.0
+        self._point_mask = mask
+        self._joint_ids = sorted(set(int(j) for j in joints))
+        self._point_body = np.array([self._joint_ids.index(j) for j in joints], dtype=int)
+        self._skew = np.zeros((len(joints), 3, 3))
+
+    # -- limits --------------------------------------------------------------------------
+    def velocity_bounds(self, q: np.ndarray, gamma_q: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+        """Admissible joint-velocity box at ``q`` (see ``shared.robot.limits``)."""
+        return limits.velocity_bounds(
+            q, self.q_min, self.q_max, self.v_max, gamma_q=gamma_q, rate_limits=self.fr3_rate_limits
+        )
+
+    @property
+    def q_mid(self) -> np.ndarray:
+        return 0.5 * (self.q_min + self.q_max)
+
+    # -- kinematics ----------------------------------------------------------------------
+    def compute(self, q: np.ndarray) -> Kinematics:
+        """Forward kinematics and positional Jacobians of every sphere and the end effector."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.n,):
+            raise ValueError(f"q must have shape ({self.n},), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("q contains non-finite values")
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
+        J = data.J  # (6, n): spatial Jacobian in the world frame, [J_v; J_w]
+        oMi = data.oMi
+        H = np.array([oMi[j].homogeneous for j in self._joint_ids])[self._point_body]
+        p = (H[:, :3, :3] @ self._point_offset[:, :, None])[:, :, 0] + H[:, :3, 3]  # (m+1, 3)
+        # pdot = J_v qdot + w x p with w = J_w qdot, so J_p = J_v - [p]_x J_w, masked to the
+        # joints that support the point's body. [p]_x is built in a reused buffer (np.cross
+        # costs ~20 us here; this path runs at 1 kHz).
+        S = self._skew
+        S[:, 0, 1] = -p[:, 2]
+        S[:, 0, 2] = p[:, 1]
+        S[:, 1, 0] = p[:, 2]
+        S[:, 1, 2] = -p[:, 0]
+        S[:, 2, 0] = -p[:, 1]
+        S[:, 2, 1] = p[:, 0]
+        Jp = (J[:3] - S @ J[3:]) * self._point_mask[:, None, :]  # (m+1, 3, n)
+        return Kinematics(
+            q=q.copy(),
+            ee_position=p[-1].copy(),
+            ee_jacobian=Jp[-1].copy(),
+            sphere_positions=p[:-1],
+            sphere_jacobians=Jp[:-1],
+            sphere_radii=self.sphere_radii,
+        )
+
+    def frame_position(self, q: np.ndarray, frame: str) -> np.ndarray:
+        """World position of a named frame (reference path for tests)."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self.data.oMf[self.model.getFrameId(frame)].translation.copy()
+
+    def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
+        """A uniformly random configuration ``margin`` rad inside the joint limits."""
+        return rng.uniform(self.q_min + margin, self.q_max - margin)
