@@ -1,0 +1,267 @@
+"""Message dataclasses: what travels on the bus, defined once.
+
+The classes here are plain records; they do not validate on construction (so building one in
+a 1 kHz loop stays cheap). Validation happens in :mod:`shared.wire.codec`, on *both* sides:
+``encode`` refuses to put a bad message on the wire and ``decode`` refuses to hand a bad one
+to a service. ``codec.validate(msg)`` runs the same checks without encoding.
+
+Conventions shared by all messages:
+
+* Every message starts with a :class:`Header` (schema version, source time stamp, per-publisher
+  sequence number, frame). Use :func:`make_header` to fill it.
+* Vectors are ``numpy`` ``float64`` arrays (integer arrays are ``int64``); decoded messages
+  always hold arrays of exactly the documented shape and dtype. Lists are accepted when
+  encoding.
+* Units: metres, seconds, radians, m/s, rad/s. Positions and velocities are expressed in
+  ``header.frame`` (default ``"base"``, the robot base frame).
+* Time stamps are integers in nanoseconds of the ``time.time_ns()`` clock; ``0`` means "none".
+* Messages compare equal (``==``) field by field, arrays by shape and value; they are
+  unhashable because they are mutable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "DEFAULT_FRAME",
+    "STATUSES",
+    "COMMAND_SOURCES",
+    "ROBOT_MODES",
+    "SAFETY_MODES",
+    "NEVER_COMMANDED_AGE_S",
+    "MAX_PARTS",
+    "MAX_KEYPOINTS",
+    "MAX_JOINTS",
+    "MAX_PRIORITY",
+    "Header",
+    "make_header",
+    "Message",
+    "BodyParts",
+    "JointVelocityCommand",
+    "RobotState",
+    "SafetyStatus",
+    "PerceptionStatus",
+    "MESSAGE_TYPES",
+]
+
+#: Version of the wire schema written by this code. Any change to a field (name, type, unit,
+#: meaning, range) is a new version; see docs/wire.md for the policy.
+SCHEMA_VERSION: int = 1
+
+#: Frame used when none is given: the robot base frame.
+DEFAULT_FRAME: str = "base"
+
+#: Outcome of one safety-filter cycle (``JointVelocityCommand.status`` from safety and
+#: ``SafetyStatus.status``): ``ok`` no constraint relaxed; ``relaxed`` some lower-priority
+#: constraint relaxed (delta > 0); ``degraded`` running on a fallback (e.g. stale input held
+#: conservatively); ``infeasible`` the QP failed and a fallback command was sent; ``stop`` the
+#: command is a stop ramp; ``hold`` zero velocity while waiting (e.g. for inputs at start-up).
+STATUSES: tuple[str, ...] = ("ok", "relaxed", "degraded", "infeasible", "stop", "hold")
+
+#: Who produced a joint-velocity command; the controller leaves ``status`` empty.
+COMMAND_SOURCES: tuple[str, ...] = ("controller", "safety")
+
+#: ``RobotState.mode``: following commands / ramping down / at rest / backend error.
+ROBOT_MODES: tuple[str, ...] = ("moving", "stopping", "stopped", "fault")
+
+#: Known ``SafetyStatus.mode`` values (informative; the codec accepts any short identifier so a
+#: new filter variant does not need a schema change): hierarchical CBF, plain CBF, no filtering.
+SAFETY_MODES: tuple[str, ...] = ("hcbf", "cbf", "passthrough")
+
+#: ``RobotState.command_age_s`` before the first command: large but finite, because the wire
+#: never carries non-finite numbers.
+NEVER_COMMANDED_AGE_S: float = 1e9
+
+#: Size limits: bound the work a hostile or buggy publisher can cause.
+MAX_PARTS: int = 256
+MAX_KEYPOINTS: int = 256
+MAX_JOINTS: int = 32
+#: Body-part priorities are 0 (highest, e.g. the head) .. MAX_PRIORITY (lowest).
+MAX_PRIORITY: int = 15
+
+
+@dataclass(frozen=True, slots=True)
+class Header:
+    """Common header of every message.
+
+    ``stamp_ns`` is when the *data* was produced at the source (``time.time_ns()``), not when
+    it was sent, so latency can be measured end to end. ``seq`` counts messages per publisher
+    (from 0) so gaps and reordering are visible.
+    """
+
+    stamp_ns: int
+    seq: int
+    frame: str = DEFAULT_FRAME
+    schema: int = SCHEMA_VERSION
+
+
+def make_header(seq: int, frame: str = DEFAULT_FRAME, stamp_ns: int | None = None) -> Header:
+    """Header for the current schema version, stamped now unless ``stamp_ns`` is given."""
+    return Header(stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns, seq=seq, frame=frame)
+
+
+def _zeros3() -> np.ndarray:
+    return np.zeros(3)
+
+
+def _empty_points() -> np.ndarray:
+    return np.zeros((0, 3))
+
+
+def _field_equal(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and bool(np.array_equal(a, b))
+    return bool(a == b)
+
+
+class Message:
+    """Base class of all messages; gives array-aware equality.
+
+    Subclasses set ``TYPE``, the type tag written on the wire.
+    """
+
+    __slots__ = ()
+    TYPE: ClassVar[str] = ""
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(
+            _field_equal(getattr(self, f.name), getattr(other, f.name))
+            for f in dataclasses.fields(self)  # type: ignore[arg-type]
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(eq=False, slots=True)
+class BodyParts(Message):
+    """The person (or people) near the robot, as spheres: what the safety filter avoids.
+
+    One entry per part, ``k`` parts (0 <= k <= MAX_PARTS); all per-part arrays have length
+    ``k``. Parts of several people are concatenated and told apart by ``track_ids``.
+    ``priorities`` order the constraints (0 = highest, never relaxed, e.g. the head).
+    ``ages_s`` say how old each part's last measurement is, so the filter can inflate or drop
+    parts that were predicted rather than seen. ``keypoints`` are raw skeleton points for
+    visualisation only; the filter ignores them.
+    """
+
+    TYPE: ClassVar[str] = "body_parts"
+
+    header: Header
+    names: list[str]
+    track_ids: np.ndarray  # (k,) int64, person track id (>= -1; -1 if the source does not track)
+    positions: np.ndarray  # (k, 3) m, sphere centres
+    velocities: np.ndarray  # (k, 3) m/s
+    radii: np.ndarray  # (k,) m, >= 0
+    priorities: np.ndarray  # (k,) int64 in [0, MAX_PRIORITY]
+    ages_s: np.ndarray  # (k,) s >= 0 since the part was last measured
+    confidences: np.ndarray  # (k,) in [0, 1]
+    keypoints: np.ndarray = field(default_factory=_empty_points)  # (K, 3) m, K <= MAX_KEYPOINTS
+    keypoint_names: list[str] = field(default_factory=list)  # (K,)
+
+    @property
+    def k(self) -> int:
+        """Number of parts."""
+        return len(self.names)
+
+
+@dataclass(eq=False, slots=True)
+class JointVelocityCommand(Message):
+    """Joint velocities for the arm: ``qdot_perf`` (controller) or ``qdot_safe`` (safety).
+
+    The same type on both keys so the safety filter is a drop-in stage between controller and
+    bridge. The safety filter fills ``status`` and the provenance stamps
+    (``body_parts_stamp_ns``, ``state_stamp_ns``, ``perf_seq``: what this command was computed
+    from) so the bridge and monitor can measure end-to-end latency; the controller leaves
+    ``status`` empty and fills ``p_des``/``pdot_des`` (desired end-effector position/velocity,
+    for tracking-error plots).
+    """
+
+    TYPE: ClassVar[str] = "joint_velocity_command"
+
+    header: Header
+    qdot: np.ndarray  # (n,) rad/s, 1 <= n <= MAX_JOINTS
+    source: str  # one of COMMAND_SOURCES
+    status: str = ""  # "" from the controller, one of STATUSES from safety
+    body_parts_stamp_ns: int = 0  # stamp of the BodyParts used, 0 if none
+    state_stamp_ns: int = 0  # stamp of the RobotState used, 0 if none
+    perf_seq: int = -1  # seq of the qdot_perf filtered, -1 if none
+    p_des: np.ndarray = field(default_factory=_zeros3)  # (3,) m
+    pdot_des: np.ndarray = field(default_factory=_zeros3)  # (3,) m/s
+
+
+@dataclass(eq=False, slots=True)
+class RobotState(Message):
+    """Measured arm state published by the robot bridge.
+
+    ``command_age_s`` is the time since the last applied command (NEVER_COMMANDED_AGE_S before
+    the first one) so every subscriber can see the watchdog's view. ``last_body_parts_stamp_ns``
+    is copied from the last applied ``qdot_safe`` and closes the latency loop camera -> robot.
+    """
+
+    TYPE: ClassVar[str] = "robot_state"
+
+    header: Header
+    q: np.ndarray  # (n,) rad, 1 <= n <= MAX_JOINTS
+    dq: np.ndarray  # (n,) rad/s
+    ee_position: np.ndarray  # (3,) m
+    mode: str  # one of ROBOT_MODES
+    command_age_s: float = NEVER_COMMANDED_AGE_S  # s >= 0, finite
+    backend: str = "sim"  # e.g. "sim", "franky", "pylibfranka"
+    last_command_stamp_ns: int = 0  # header stamp of the last applied qdot_safe, 0 if none
+    last_body_parts_stamp_ns: int = 0  # its body_parts_stamp_ns, 0 if none
+
+
+@dataclass(eq=False, slots=True)
+class SafetyStatus(Message):
+    """Per-cycle diagnostics of the safety filter (for the monitor, logs and evaluations).
+
+    ``deltas`` maps priority level -> relaxation used (0 where strict); ``min_h`` maps body-part
+    name -> smallest barrier value over robot spheres (negative = violated); ``stale`` maps
+    input name -> whether it is currently stale; ``bad_messages`` counts rejected payloads per
+    key or input name.
+    """
+
+    TYPE: ClassVar[str] = "safety_status"
+
+    header: Header
+    mode: str  # e.g. one of SAFETY_MODES
+    status: str  # one of STATUSES
+    deltas: dict[int, float] = field(default_factory=dict)
+    min_h: dict[str, float] = field(default_factory=dict)
+    solve_us: float = 0.0  # QP solve time, microseconds >= 0
+    iterations: int = 0  # QP iterations >= 0
+    stale: dict[str, bool] = field(default_factory=dict)
+    bad_messages: dict[str, int] = field(default_factory=dict)
+    stop_reason: str = ""  # "" unless status == "stop" (or a stop is latched)
+
+
+@dataclass(eq=False, slots=True)
+class PerceptionStatus(Message):
+    """Health of the perception service: which source, how fast, whether it is stale."""
+
+    TYPE: ClassVar[str] = "perception_status"
+
+    header: Header
+    source: str  # e.g. "sim", "replay", "rgbd", "zed"
+    fps: float = 0.0  # measured frame rate, >= 0
+    stale: bool = False
+    people: int = 0  # people currently tracked, >= 0
+    bad_frames: int = 0  # frames dropped as unusable since start, >= 0
+    detail: str = ""  # free text for humans
+
+
+#: Type tag -> class, for every message type of this schema version.
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.TYPE: cls
+    for cls in (BodyParts, JointVelocityCommand, RobotState, SafetyStatus, PerceptionStatus)
+}
