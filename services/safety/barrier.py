@@ -37,14 +37,18 @@ class FilterInputError(ValueError):
 
 
 def _finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise FilterInputError(name, f"not numeric ({exc})") from None
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value  # the hot path: no conversion
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise FilterInputError(name, f"not numeric ({exc})") from None
+    got = arr.shape
+    if len(got) != len(shape) or any(s is not None and s != a for s, a in zip(shape, got)):
         want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
         raise FilterInputError(name, f"expected shape {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise FilterInputError(f"{name}{list(bad)}", "is not finite")
     return arr
@@ -122,13 +126,16 @@ def barrier_rows(
     m, n = P.shape[0], sphere_jacobians.shape[2]
     k = len(obstacles)
     diff = P[None, :, :] - obstacles.positions[:, None, :]  # (k, m, 3): p_j - p_i
-    dist = np.sqrt(np.einsum("kma,kma->km", diff, diff))
-    safe = dist > _MIN_DISTANCE
-    normal = np.where(safe[..., None], diff / np.where(safe, dist, 1.0)[..., None], (0.0, 0.0, 1.0))
+    dist = np.sqrt((diff * diff).sum(axis=2))
+    if dist.min(initial=np.inf) > _MIN_DISTANCE:
+        normal = diff / dist[..., None]
+    else:
+        safe = dist > _MIN_DISTANCE
+        normal = np.where(safe[..., None], diff / np.where(safe, dist, 1.0)[..., None], (0.0, 0.0, 1.0))
     h = dist - sphere_radii[None, :] - obstacles.radii[:, None] - epsilon
     # Row (i, j): (A_ij J_j) qdot >= -gamma_i h_ij + A_ij pdot_i
-    C = np.einsum("kma,man->kmn", normal, sphere_jacobians).reshape(k * m, n)
-    rhs = -gamma[:, None] * h + np.einsum("kma,ka->km", normal, obstacles.velocities)
+    C = (normal[:, :, None, :] @ sphere_jacobians[None]).reshape(k * m, n)
+    rhs = -gamma[:, None] * h + (normal * obstacles.velocities[:, None, :]).sum(axis=2)
     return BarrierRows(
         C=C,
         lower=rhs.reshape(k * m),

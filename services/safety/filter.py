@@ -44,7 +44,14 @@ from typing import Literal
 import numpy as np
 import proxsuite
 
-from services.safety.barrier import BarrierRows, FilterInputError, SphereObstacles, barrier_rows, _finite_array
+from services.safety.barrier import (
+    MAX_LEVEL,
+    BarrierRows,
+    FilterInputError,
+    SphereObstacles,
+    _finite_array,
+    barrier_rows,
+)
 
 Mode = Literal["hcbf", "cbf"]
 STATUSES = ("ok", "relaxed", "degraded", "infeasible")
@@ -84,6 +91,8 @@ class FilterConfig:
     check_tolerance: float = 1.0e-5
     #: Relaxation below this counts as none (status ok rather than relaxed).
     relaxed_tolerance: float = 1.0e-6
+    #: Rounds of working-set growth before a stage gives up (each round is one QP).
+    working_set_rounds: int = 8
 
     def validate(self) -> None:
         if self.mode not in ("hcbf", "cbf"):
@@ -153,6 +162,11 @@ class HierarchicalCBFFilter:
         self.config.validate()
         # One ProxSuite object per problem shape, created on first use and updated afterwards.
         self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
+        cfg = self.config
+        levels = range(MAX_LEVEL + 1)
+        self._gamma_table = np.array([cfg.gamma_of(lv) for lv in levels])
+        self._beta_table = np.array([cfg.beta_of(lv) for lv in levels])
+        self._cap_table = np.array([cfg.delta_max.get(lv, np.inf) for lv in levels])
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -173,24 +187,23 @@ class HierarchicalCBFFilter:
         m = P.shape[0]
         Js = _finite_array("sphere_jacobians", sphere_jacobians, (m, 3, n))
         R = _finite_array("sphere_radii", sphere_radii, (m,))
-        if np.any(R < 0):
+        if m and R.min() < 0:
             raise FilterInputError("sphere_radii", "must be >= 0")
         lo = _finite_array("qdot_lo", qdot_lo, (n,))
         hi = _finite_array("qdot_hi", qdot_hi, (n,))
-        if np.any(lo > hi):
+        if (lo > hi).any():
             raise FilterInputError("qdot_lo", "must be <= qdot_hi")
         if not isinstance(obstacles, SphereObstacles):
             raise FilterInputError("obstacles", "must be a SphereObstacles")
 
-        cfg = self.config
         levels = obstacles.priorities
-        gamma = np.array([cfg.gamma_of(lv) for lv in levels]) if len(levels) else np.zeros(0)
-        rows = barrier_rows(P, Js, R, obstacles, gamma, cfg.epsilon)
-        level_of_row = levels[rows.obstacle_of_row] if rows.lower.size else np.zeros(0, dtype=int)
+        rows = barrier_rows(P, Js, R, obstacles, self._gamma_table[levels], self.config.epsilon)
+        level_of_row = levels[rows.obstacle_of_row]
 
         # Fast path: the clipped performance command already satisfies every row.
         q_clip = np.clip(qdot_perf, lo, hi)
-        if rows.lower.size == 0 or np.all(rows.C @ q_clip >= rows.lower):
+        working = rows.C @ q_clip < rows.lower
+        if not working.any():
             return self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"])
 
         attempts: list[str] = []
@@ -198,21 +211,17 @@ class HierarchicalCBFFilter:
         qp_ns = 0
         imminent = -1
         for problem in self._stages(rows, levels, level_of_row, obstacles):
-            x, solved, iters, ns = self._solve_qp(problem, rows, qdot_perf, lo, hi)
+            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
             imminent = max(imminent, problem.imminent)
             if solved:
-                qdot = np.clip(x[:n], lo, hi)
-                if self._strict_rows_hold(problem, rows, qdot):
-                    attempts.append(f"{problem.stage}:solved")
-                    status = self._status(problem.stage, rows, level_of_row, qdot)
-                    res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
-                    res.imminent = imminent
-                    return res
-                attempts.append(f"{problem.stage}:strict-row-violated")
-            else:
-                attempts.append(f"{problem.stage}:not-solved")
+                attempts.append(f"{problem.stage}:solved")
+                status = self._status(problem.stage, rows, qdot)
+                res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
+                res.imminent = imminent
+                return res
+            attempts.append(f"{problem.stage}:not-solved")
         # Nothing solved: controlled stop (the admissible velocity closest to rest).
         qdot = np.clip(np.zeros(n), lo, hi)
         attempts.append("stop")
@@ -224,7 +233,7 @@ class HierarchicalCBFFilter:
     def _stages(self, rows: BarrierRows, levels: np.ndarray, level_of_row: np.ndarray, obstacles: SphereObstacles):
         """Yield the problems of the fallback chain, built lazily (most cycles need one)."""
         cfg = self.config
-        present = sorted(set(int(lv) for lv in levels))
+        present = np.unique(levels).tolist()
         inf = np.inf
         if cfg.mode == "cbf":
             yield _Problem("primary", np.full(level_of_row.shape, -1), np.zeros(0), np.zeros(0))
@@ -235,10 +244,11 @@ class HierarchicalCBFFilter:
             return
 
         relaxed_levels = [lv for lv in present if lv > 0]
-        group_index = {lv: g for g, lv in enumerate(relaxed_levels)}
-        groups = np.array([group_index.get(int(lv), -1) for lv in level_of_row], dtype=int)
-        weights = np.array([cfg.beta_of(lv) for lv in relaxed_levels])
-        caps = np.array([cfg.delta_max.get(lv, inf) for lv in relaxed_levels])
+        lut = np.full(MAX_LEVEL + 1, -1)
+        lut[relaxed_levels] = np.arange(len(relaxed_levels))
+        groups = lut[level_of_row]
+        weights = self._beta_table[relaxed_levels]
+        caps = self._cap_table[relaxed_levels]
         yield _Problem("primary", groups, weights, caps)
 
         # Secondary: the most imminent level-0 obstacle stays strict; other level-0 obstacles
@@ -265,10 +275,11 @@ class HierarchicalCBFFilter:
         for lv in present:
             w = w if not lr_weights else min(cfg.beta_of(lv), lr_weights[-1] / cfg.fallback_level_ratio)
             lr_weights.append(w)
-        lr_index = {lv: g for g, lv in enumerate(present)}
+        lut = np.full(MAX_LEVEL + 1, -1)
+        lut[present] = np.arange(len(present))
         yield _Problem(
             "last_resort",
-            np.array([lr_index[int(lv)] for lv in level_of_row], dtype=int),
+            lut[level_of_row],
             np.array(lr_weights),
             np.full(len(present), inf),
         )
@@ -284,36 +295,94 @@ class HierarchicalCBFFilter:
         return int(candidates[key[0]])
 
     # -- QP ------------------------------------------------------------------------------
-    def _solve_qp(
-        self, problem: _Problem, rows: BarrierRows, qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    def _solve_working_set(
+        self,
+        problem: _Problem,
+        rows: BarrierRows,
+        working: np.ndarray,
+        qdot_perf: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
     ) -> tuple[np.ndarray, bool, int, int]:
+        """Solve ``problem`` over a growing working set of rows (exact constraint generation).
+
+        Start with the rows the clipped performance command violates; solve; add every row the
+        answer violates; repeat. An answer that satisfies *all* rows solves the full problem (it
+        is optimal for a relaxation of it and feasible for it), and an infeasible working set
+        proves the full problem infeasible. ``working`` is updated in place so the next fallback
+        stage starts from what this one learnt. Far rows, the vast majority with hundreds of
+        body spheres, never enter the QP.
+        """
+        n = self.n
+        tol = self.config.check_tolerance * 0.1
+        iterations = 0
+        qp_ns = 0
+        relaxed = problem.group_of_row >= 0
+        for _ in range(self.config.working_set_rounds):
+            idx = np.flatnonzero(working)
+            x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi)
+            iterations += iters
+            qp_ns += ns
+            if not solved:
+                return x[:n], False, iterations, qp_ns
+            qdot = np.clip(x[:n], lo, hi)  # removes solver-tolerance excursions from the box
+            slack = rows.C @ qdot - rows.lower
+            if problem.group_weight.size:
+                slack[relaxed] += x[n + problem.group_of_row[relaxed]]
+            violated = slack < -tol
+            if not (violated & ~working).any():
+                # Strict rows must hold (ProxSuite's tolerance applies to the scaled problem).
+                strict = ~relaxed
+                strict_ok = not strict.any() or slack[strict].min() >= -self.config.check_tolerance
+                return qdot, bool(strict_ok), iterations, qp_ns
+            working |= violated
+        return np.zeros(n), False, iterations, qp_ns
+
+    def _solve_qp(
+        self,
+        problem: _Problem,
+        rows: BarrierRows,
+        idx: np.ndarray,
+        qdot_perf: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> tuple[np.ndarray, bool, int, int]:
+        """One ProxSuite solve over the rows ``idx``, padded to a power-of-two row count.
+
+        Padding rows are ``-inf <= 0 <= inf`` (inactive), so a handful of QP objects (one per
+        variable count and row bucket) are created once and then only updated.
+        """
         cfg = self.config
         n = self.n
         n_groups = problem.group_weight.size
         nv = n + n_groups
-        n_rows = rows.lower.size
+        bucket = max(4, 1 << int(len(idx) - 1).bit_length())
         H = np.zeros((nv, nv))
-        H[np.arange(n), np.arange(n)] = 2.0 * cfg.performance_weight
-        if n_groups:
-            H[np.arange(n, nv), np.arange(n, nv)] = 2.0 * problem.group_weight
+        diag = np.empty(nv)
+        diag[:n] = 2.0 * cfg.performance_weight
+        diag[n:] = 2.0 * problem.group_weight
+        np.fill_diagonal(H, diag)
         g = np.zeros(nv)
         g[:n] = -2.0 * cfg.performance_weight * qdot_perf
-        C = np.zeros((n_rows, nv))
-        C[:, :n] = rows.C
-        relaxed = problem.group_of_row >= 0
+        C = np.zeros((bucket, nv))
+        C[: len(idx), :n] = rows.C[idx]
+        lower = np.full(bucket, -np.inf)
+        lower[: len(idx)] = rows.lower[idx]
         if n_groups:
-            C[np.flatnonzero(relaxed), n + problem.group_of_row[relaxed]] = 1.0
-        upper = np.full(n_rows, np.inf)
+            groups = problem.group_of_row[idx]
+            sel = np.flatnonzero(groups >= 0)
+            C[sel, n + groups[sel]] = 1.0
+        upper = np.full(bucket, np.inf)
         l_box = np.concatenate([lo, np.zeros(n_groups)])
         u_box = np.concatenate([hi, problem.group_cap])
 
-        key = (nv, n_rows)
+        key = (nv, bucket)
         t = time.perf_counter_ns()
         qp = self._qps.get(key)
         if qp is None:
             dense = proxsuite.proxqp.dense
             # H is diagonal; the primal-dual LDLT backend measured fastest for these sizes.
-            qp = dense.QP(nv, 0, n_rows, True, dense.HessianType.Diagonal, dense.DenseBackend.PrimalDualLDLT)
+            qp = dense.QP(nv, 0, bucket, True, dense.HessianType.Diagonal, dense.DenseBackend.PrimalDualLDLT)
             s = qp.settings
             s.max_iter = cfg.max_iter
             s.max_iter_in = cfg.max_iter_in
@@ -325,25 +394,18 @@ class HierarchicalCBFFilter:
                 else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
             )
             s.verbose = False
-            qp.init(H, g, None, None, C, rows.lower, upper, l_box, u_box)
+            qp.init(H, g, None, None, C, lower, upper, l_box, u_box)
             self._qps[key] = qp
         else:
-            qp.update(H, g, None, None, C, rows.lower, upper, l_box, u_box, update_preconditioner=True)
+            qp.update(H, g, None, None, C, lower, upper, l_box, u_box, update_preconditioner=True)
         qp.solve()
         ns = time.perf_counter_ns() - t
         info = qp.results.info
         x = np.array(qp.results.x, dtype=float)
-        solved = info.status == _SOLVED and x.shape == (nv,) and bool(np.all(np.isfinite(x)))
+        solved = info.status == _SOLVED and x.shape == (nv,) and bool(np.isfinite(x).all())
         return x, solved, int(info.iter), ns
 
-    def _strict_rows_hold(self, problem: _Problem, rows: BarrierRows, qdot: np.ndarray) -> bool:
-        strict = problem.group_of_row < 0
-        if not np.any(strict):
-            return True
-        slack = rows.C[strict] @ qdot - rows.lower[strict]
-        return bool(slack.min() >= -self.config.check_tolerance)
-
-    def _status(self, stage: str, rows: BarrierRows, level_of_row: np.ndarray, qdot: np.ndarray) -> str:
+    def _status(self, stage: str, rows: BarrierRows, qdot: np.ndarray) -> str:
         if stage == "secondary":
             return "degraded"
         if stage == "last_resort":
@@ -365,9 +427,10 @@ class HierarchicalCBFFilter:
     ) -> FilterResult:
         deltas: dict[int, float] = {}
         if rows.lower.size:
-            viol = np.maximum(rows.lower - rows.C @ qdot, 0.0)
-            for lv in np.unique(level_of_row):
-                deltas[int(lv)] = float(viol[level_of_row == lv].max())
+            k = rows.h.shape[0]
+            per_obstacle = np.maximum(rows.lower - rows.C @ qdot, 0.0).reshape(k, -1).max(axis=1)
+            for lv, value in zip(level_of_row[:: rows.h.shape[1]].tolist(), per_obstacle.tolist()):
+                deltas[lv] = max(deltas.get(lv, 0.0), value)
         return FilterResult(
             qdot=qdot,
             status=status,

@@ -2,6 +2,12 @@
 
 ``SafetyStep`` is what the safety service, the in-process simulation and the benchmark call, so
 all three exercise exactly the same code path.
+
+The joint box is the robot's position-dependent velocity box (``RobotModel.velocity_bounds``)
+and, when the current joint velocity ``dq`` and the command period ``dt`` are given, the window
+reachable within the acceleration limit, ``dq +- a_max dt``. With that window the filter plans
+with the velocity the robot will really take, so the bridge's rate limiter never silently
+undoes a CBF correction.
 """
 
 from __future__ import annotations
@@ -11,6 +17,22 @@ import numpy as np
 from services.safety.barrier import SphereObstacles
 from services.safety.filter import FilterConfig, FilterResult, HierarchicalCBFFilter
 from shared.robot.model import Kinematics, RobotModel
+
+
+def acceleration_window(
+    lo: np.ndarray, hi: np.ndarray, dq: np.ndarray, a_max: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Intersect the box with ``[dq - a_max dt, dq + a_max dt]``, never leaving it empty.
+
+    If the window lies entirely outside the box (e.g. braking near a joint limit takes longer
+    than one period) the result is the window's point closest to the box.
+    """
+    wlo, whi = dq - a_max * dt, dq + a_max * dt
+    new_lo, new_hi = np.maximum(lo, wlo), np.minimum(hi, whi)
+    below, above = whi < lo, wlo > hi
+    new_lo = np.where(below, whi, np.where(above, wlo, new_lo))
+    new_hi = np.where(below, whi, np.where(above, wlo, new_hi))
+    return new_lo, new_hi
 
 
 class SafetyStep:
@@ -25,15 +47,23 @@ class SafetyStep:
     def config(self) -> FilterConfig:
         return self.filter.config
 
+    def bounds(self, q: np.ndarray, dq: np.ndarray | None = None, dt: float | None = None):
+        lo, hi = self.model.velocity_bounds(q, self.gamma_q)
+        if dq is not None and dt is not None:
+            lo, hi = acceleration_window(lo, hi, np.asarray(dq, dtype=float), self.model.a_max, dt)
+        return lo, hi
+
     def __call__(
         self,
         q: np.ndarray,
         qdot_perf: np.ndarray,
         obstacles: SphereObstacles,
         kin: Kinematics | None = None,
+        dq: np.ndarray | None = None,
+        dt: float | None = None,
     ) -> FilterResult:
         kin = self.model.compute(q) if kin is None else kin
-        lo, hi = self.model.velocity_bounds(kin.q, self.gamma_q)
+        lo, hi = self.bounds(kin.q, dq, dt)
         return self.filter.solve(
             qdot_perf, kin.sphere_positions, kin.sphere_jacobians, kin.sphere_radii, obstacles, lo, hi
         )

@@ -1,0 +1,1 @@
+"""Benchmarks printing JSON (``hcbf bench ...``)."""

@@ -1,0 +1,33 @@
+"""``hcbf bench filter|pipeline|perception``: benchmarks that print (and optionally write) JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from hcbf.jsonio import write_json_atomic
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks (JSON output)")
+    bsub = p.add_subparsers(dest="bench", metavar="BENCH")
+    bsub.required = True
+    f = bsub.add_parser("filter", help="time the whole safety step over random states")
+    f.add_argument("--samples", type=int, default=2000)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
+    f.add_argument("--json", dest="json_out", default=None)
+    f.set_defaults(func=_filter)
+
+
+def _emit(result: dict, path: str | None) -> int:
+    if path:
+        write_json_atomic(path, result)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+def _filter(args: argparse.Namespace) -> int:
+    from hcbf.bench.filter import run
+
+    return _emit(run(samples=args.samples, seed=args.seed, cases=args.case), args.json_out)

@@ -1,0 +1,45 @@
+"""``hcbf sim``: run one scenario in-process and write its metrics as JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from hcbf.jsonio import write_json_atomic
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run a scenario in-process (no transport) and report metrics")
+    p.add_argument("--scenario", default="hard", help="easy | medium | hard | PATH to a YAML/JSON scenario")
+    p.add_argument("--method", choices=("hcbf", "cbf"), default="hcbf")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=None, help="override the scenario duration (s)")
+    p.add_argument("--json", dest="json_out", default=None, help="write the metrics to this file")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hcbf.sim import run_simulation
+    from shared.scenario import ScenarioError, load_scenario
+
+    if args.duration is not None and args.duration <= 0:
+        print("hcbf sim: --duration must be > 0", file=sys.stderr)
+        return 2
+    try:
+        scenario = load_scenario(args.scenario, seed=args.seed)
+    except ScenarioError as exc:
+        print(f"hcbf sim: {exc}", file=sys.stderr)
+        return 2
+    result = run_simulation(scenario, args.method, seed=args.seed, duration=args.duration).to_dict()
+    if args.json_out:
+        write_json_atomic(args.json_out, result)
+    summary = ", ".join(
+        f"{o['name']} d_min {o['d_min']:.3f}{' VIOLATED' if o['violated'] else ''}" for o in result["obstacles"]
+    )
+    print(
+        f"{result['scenario']} / {result['method']} / seed {result['seed']}: rmse {result['rmse']:.4f} m; "
+        f"{summary or 'no obstacles'}; status {json.dumps(result['status_counts'])}; "
+        f"filter median {result['solve_us']['median']:.0f} us p99 {result['solve_us']['p99']:.0f} us"
+    )
+    return 0

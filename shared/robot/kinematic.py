@@ -1,0 +1,58 @@
+"""A kinematic arm: joint positions integrate the commanded velocity under the FR3 limits.
+
+Used by the simulated robot bridge and the in-process simulation. Each step the command is
+clipped to the velocity limits and rate-limited to the acceleration limit (what libfranka's
+rate limiter and the FR3 itself impose), then ``q`` integrates the applied velocity. Joint
+positions are clamped to the limits and a hit is counted (a real FR3 would fault there).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class KinematicArm:
+    q: np.ndarray
+    q_min: np.ndarray
+    q_max: np.ndarray
+    v_max: np.ndarray
+    a_max: np.ndarray
+    dq: np.ndarray = field(default=None)  # type: ignore[assignment]
+    limit_hits: int = 0
+    non_finite_commands: int = 0
+
+    def __post_init__(self) -> None:
+        self.q = np.array(self.q, dtype=float)
+        n = self.q.shape[0]
+        self.dq = np.zeros(n) if self.dq is None else np.array(self.dq, dtype=float)
+        for name in ("q_min", "q_max", "v_max", "a_max"):
+            setattr(self, name, np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (n,)).copy())
+
+    @classmethod
+    def for_model(cls, model, q0: np.ndarray) -> "KinematicArm":
+        return cls(q0, model.q_min, model.q_max, model.v_max, model.a_max)
+
+    def applied_velocity(self, qdot_cmd: np.ndarray, dt: float) -> np.ndarray:
+        """The velocity the arm would actually take for ``qdot_cmd`` over ``dt``."""
+        cmd = np.asarray(qdot_cmd, dtype=float)
+        if cmd.shape != self.dq.shape or not np.all(np.isfinite(cmd)):
+            # Never integrate garbage: treat it as a request to stop.
+            self.non_finite_commands += 1
+            cmd = np.zeros_like(self.dq)
+        cmd = np.clip(cmd, -self.v_max, self.v_max)
+        step = self.a_max * dt
+        return np.clip(cmd, self.dq - step, self.dq + step)
+
+    def step(self, qdot_cmd: np.ndarray, dt: float) -> np.ndarray:
+        """Advance by ``dt`` under ``qdot_cmd``; returns the new joint positions."""
+        self.dq = self.applied_velocity(qdot_cmd, dt)
+        q = self.q + self.dq * dt
+        clamped = np.clip(q, self.q_min, self.q_max)
+        if np.any(clamped != q):
+            self.limit_hits += 1
+            self.dq = np.where(clamped != q, 0.0, self.dq)
+        self.q = clamped
+        return self.q

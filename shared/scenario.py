@@ -1,0 +1,265 @@
+"""Scenario files: the task, the people (obstacle spheres and their motion) and the filter.
+
+A scenario is YAML or JSON (see the README for the format)::
+
+    duration: 20.0          # s
+    dt: 0.01                # s
+    trajectory: {type: circle_xy, center: [0.45, 0.0, 0.45], radius: 0.1, period: 8.0}
+    obstacles:
+      - {name: head, priority: 0, radius: 0.1,
+         motion: {type: spring_damper, start: [0.7, 0.2, 0.5], k: 4.0, b: 0.1, vmax: 0.15}}
+    safety: {gamma: 1.0, beta: {1: 500}, performance_weight: 200, delta_max: {}}
+    robot: {q0: [0, -0.3, 0, -2.2, 0, 2.0, 0.785]}      # optional
+    controller: {gain: 2.0}                             # optional
+
+Extra fields are allowed (kept in ``extra``). ``easy``, ``medium`` and ``hard`` are built in: the
+paper's Table 2, three spheres red/blue/green at priorities 0/1/2 chasing the end effector with
+the spring-damper of Eq. 17, started at a random distance (from the seed) clear of the robot.
+Everything is validated before a run; errors name the offending field.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from shared.motion import motion_from_config
+
+#: Default start configuration of the FR3 (end effector near [0.47, 0, 0.52]).
+DEFAULT_Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
+DEFAULT_TRAJECTORY = {"type": "circle_xy", "center": [0.45, 0.0, 0.45], "radius": 0.1, "period": 8.0}
+
+#: Table 2 of the paper: initial distance range (m), k, b, max speed (m/s).
+TABLE2: dict[str, dict[str, Any]] = {
+    "easy": {"distance": (0.75, 1.2), "k": 0.5, "b": 1.0, "vmax": 0.05},
+    "medium": {"distance": (0.6, 0.9), "k": 2.0, "b": 0.2, "vmax": 0.10},
+    "hard": {"distance": (0.3, 0.6), "k": 4.0, "b": 0.1, "vmax": 0.15},
+}
+#: The three spheres of Section 4.1. Their radii are not stated in the paper (our choice).
+TABLE2_SPHERES = (("red", 0, 0.10), ("blue", 1, 0.07), ("green", 2, 0.05))
+#: Section 4.1: gamma 1.0 for all, beta blue 500 / green 250, performance weight 200.
+TABLE2_SAFETY = {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0, "delta_max": {}}
+BUILTIN = tuple(TABLE2)
+
+
+class ScenarioError(ValueError):
+    """A scenario is malformed; ``field`` names the offending entry."""
+
+    def __init__(self, field_name: str, message: str) -> None:
+        super().__init__(f"scenario field '{field_name}': {message}")
+        self.field = field_name
+
+
+@dataclass
+class ObstacleSpec:
+    name: str
+    priority: int
+    radius: float
+    motion: dict[str, Any]
+
+
+@dataclass
+class Scenario:
+    name: str
+    duration: float
+    dt: float
+    trajectory: dict[str, Any]
+    obstacles: list[ObstacleSpec]
+    safety: dict[str, Any]
+    q0: np.ndarray
+    controller: dict[str, Any] = field(default_factory=dict)
+    seed: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def make_motions(self) -> list:
+        return [motion_from_config(o.motion, f"obstacles[{i}].motion") for i, o in enumerate(self.obstacles)]
+
+    def filter_config(self, mode: str | None = None):
+        """The ``FilterConfig`` of this scenario (``mode`` overrides the scenario's)."""
+        from services.safety.filter import FilterConfig
+
+        s = dict(self.safety)
+        gamma = s.pop("gamma", 1.0)
+        kwargs: dict[str, Any] = {}
+        if isinstance(gamma, dict):
+            kwargs["gamma"] = {int(k): float(v) for k, v in gamma.items()}
+        else:
+            kwargs["gamma_default"] = float(gamma)
+        for key in ("beta", "delta_max"):
+            if key in s:
+                kwargs[key] = {int(k): float(v) for k, v in (s.pop(key) or {}).items()}
+        kwargs.update(s)
+        if mode is not None:
+            kwargs["mode"] = mode
+        try:
+            cfg = FilterConfig(**kwargs)
+            cfg.validate()
+        except TypeError as exc:
+            raise ScenarioError("safety", str(exc)) from None
+        except ValueError as exc:
+            raise ScenarioError("safety", str(exc)) from None
+        return cfg
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "duration": self.duration,
+            "dt": self.dt,
+            "trajectory": self.trajectory,
+            "obstacles": [o.__dict__ for o in self.obstacles],
+            "safety": self.safety,
+            "robot": {"q0": [float(v) for v in self.q0]},
+            "controller": self.controller,
+            "seed": self.seed,
+        }
+
+
+def _number(raw: dict, key: str, default: float | None, positive: bool = True) -> float:
+    if key not in raw:
+        if default is None:
+            raise ScenarioError(key, "is required")
+        return float(default)
+    value = raw[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(key, f"must be a number, got {value!r}")
+    value = float(value)
+    if not np.isfinite(value) or (positive and value <= 0):
+        raise ScenarioError(key, f"must be a finite number > 0, got {value}")
+    return value
+
+
+def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
+    """Validate a scenario mapping and build a ``Scenario``."""
+    if not isinstance(raw, dict):
+        raise ScenarioError("<root>", "a scenario must be a mapping")
+    raw = copy.deepcopy(raw)
+    duration = _number(raw, "duration", 20.0)
+    dt = _number(raw, "dt", 0.01)
+    if dt > duration:
+        raise ScenarioError("dt", f"must be <= duration ({duration})")
+    trajectory = raw.get("trajectory", DEFAULT_TRAJECTORY)
+    try:
+        from services.controller.trajectories import trajectory_from_config
+
+        trajectory_from_config(trajectory)
+    except ValueError as exc:
+        raise ScenarioError("trajectory", str(exc)) from None
+    obstacles_raw = raw.get("obstacles", [])
+    if not isinstance(obstacles_raw, list):
+        raise ScenarioError("obstacles", "must be a list")
+    obstacles = []
+    for i, o in enumerate(obstacles_raw):
+        where = f"obstacles[{i}]"
+        if not isinstance(o, dict):
+            raise ScenarioError(where, "must be a mapping")
+        prio = o.get("priority", 0)
+        if isinstance(prio, bool) or not isinstance(prio, int) or not 0 <= prio <= 15:
+            raise ScenarioError(f"{where}.priority", f"must be an integer in [0, 15], got {prio!r}")
+        radius = o.get("radius")
+        if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not np.isfinite(radius) or radius < 0:
+            raise ScenarioError(f"{where}.radius", f"must be a number >= 0, got {radius!r}")
+        motion = o.get("motion")
+        try:
+            motion_from_config(motion, f"{where}.motion")
+        except ValueError as exc:
+            raise ScenarioError(f"{where}.motion", str(exc)) from None
+        obstacles.append(ObstacleSpec(str(o.get("name", f"obstacle{i}")), int(prio), float(radius), motion))
+    names = [o.name for o in obstacles]
+    if len(set(names)) != len(names):
+        raise ScenarioError("obstacles", f"names must be unique, got {names}")
+    safety = raw.get("safety", {}) or {}
+    if not isinstance(safety, dict):
+        raise ScenarioError("safety", "must be a mapping")
+    robot = raw.get("robot", {}) or {}
+    q0 = np.asarray(robot.get("q0", DEFAULT_Q0), dtype=float) if isinstance(robot, dict) else None
+    if q0 is None or q0.shape != (7,) or not np.all(np.isfinite(q0)):
+        raise ScenarioError("robot.q0", "must be 7 finite joint angles")
+    controller = raw.get("controller", {}) or {}
+    if not isinstance(controller, dict):
+        raise ScenarioError("controller", "must be a mapping")
+    known = {"duration", "dt", "trajectory", "obstacles", "safety", "robot", "controller", "name", "seed"}
+    scenario = Scenario(
+        name=str(raw.get("name", name)),
+        duration=duration,
+        dt=dt,
+        trajectory=trajectory,
+        obstacles=obstacles,
+        safety=safety,
+        q0=q0,
+        controller=controller,
+        seed=raw.get("seed"),
+        extra={k: v for k, v in raw.items() if k not in known},
+    )
+    scenario.filter_config()  # validates the safety section
+    return scenario
+
+
+def builtin_scenario(name: str, seed: int, duration: float = 20.0, dt: float = 0.01) -> Scenario:
+    """Table 2 scenario ``name`` with start positions drawn from ``seed``.
+
+    Each sphere starts at a distance from the end effector drawn uniformly from the scenario's
+    range, in a random direction (z kept above the table), and clear of every robot sphere.
+    """
+    from shared.robot.model import RobotModel
+
+    if name not in TABLE2:
+        raise ScenarioError("scenario", f"unknown built-in {name!r}; choose from {', '.join(BUILTIN)}")
+    params = TABLE2[name]
+    model = RobotModel()
+    kin = model.compute(np.asarray(DEFAULT_Q0))
+    ee = kin.ee_position
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for sphere_name, priority, radius in TABLE2_SPHERES:
+        for _ in range(10_000):
+            direction = rng.normal(size=3)
+            direction /= np.linalg.norm(direction)
+            start = ee + rng.uniform(*params["distance"]) * direction
+            clearance = np.linalg.norm(kin.sphere_positions - start, axis=1) - kin.sphere_radii - radius
+            if start[2] > 0.05 and clearance.min() > 0.02:
+                break
+        else:  # pragma: no cover - the ranges make this practically impossible
+            raise RuntimeError("could not place an obstacle clear of the robot")
+        obstacles.append(
+            {
+                "name": sphere_name,
+                "priority": priority,
+                "radius": radius,
+                "motion": {"type": "spring_damper", "start": [float(v) for v in start],
+                           "k": params["k"], "b": params["b"], "vmax": params["vmax"]},
+            }
+        )
+    raw = {
+        "name": name,
+        "seed": seed,
+        "duration": duration,
+        "dt": dt,
+        "trajectory": DEFAULT_TRAJECTORY,
+        "obstacles": obstacles,
+        "safety": copy.deepcopy(TABLE2_SAFETY),
+    }
+    return parse_scenario(raw, name)
+
+
+def load_scenario(spec: str | Path, seed: int = 0) -> Scenario:
+    """A built-in name (``easy``/``medium``/``hard``) or a YAML/JSON file path."""
+    if str(spec) in TABLE2:
+        return builtin_scenario(str(spec), seed)
+    path = Path(spec)
+    if not path.is_file():
+        raise ScenarioError("scenario", f"{spec!r} is neither a built-in ({', '.join(BUILTIN)}) nor a file")
+    text = path.read_text()
+    try:
+        raw = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise ScenarioError("<file>", f"cannot parse {path}: {exc}") from None
+    scenario = parse_scenario(raw, path.stem)
+    if scenario.seed is None:
+        scenario.seed = seed
+    return scenario
