@@ -72,8 +72,14 @@ def velocity_bounds(
     empty because ``q_min < q_max``.
     """
     q = np.asarray(q, dtype=float)
-    lo = np.maximum(-v_max, gamma_q * (q_min - q))
-    hi = np.minimum(v_max, gamma_q * (q_max - q))
+    if q.shape != np.shape(q_min):
+        raise ValueError(f"q must have shape {np.shape(q_min)}, got {q.shape}")
+    if not np.isfinite(q).all():
+        raise ValueError("q contains non-finite values")
+    # The barrier term is clipped to the datasheet speed on both sides, so even far outside a
+    # limit the box never asks for more than v_max.
+    lo = np.clip(gamma_q * (q_min - q), -v_max, v_max)
+    hi = np.clip(gamma_q * (q_max - q), -v_max, v_max)
     if rate_limits:
         rl_lo, rl_hi = position_dependent_velocity_limits(q)
         lo = np.maximum(lo, rl_lo)

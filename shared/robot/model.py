@@ -72,6 +72,8 @@ def fr3_link_spheres(
         raise ValueError("per_link must be >= 1")
     out = []
     for link, radius in radii.items():
+        if link not in dh.LINK_NAMES:
+            raise ValueError(f"unknown FR3 link {link!r}; links are {', '.join(dh.LINK_NAMES[1:])}")
         index = dh.LINK_NAMES.index(link)
         if index == 0:
             raise ValueError("fr3_link0 is the fixed base; it needs no collision sphere")
@@ -210,7 +212,7 @@ class RobotModel:
             ee_jacobian=Jp[-1].copy(),
             sphere_positions=p[:-1],
             sphere_jacobians=Jp[:-1],
-            sphere_radii=self.sphere_radii,
+            sphere_radii=self.sphere_radii.copy(),
         )
 
     def frame_position(self, q: np.ndarray, frame: str) -> np.ndarray:

@@ -1,0 +1,106 @@
+"""Scenario files and built-in Table 2 scenarios: validation and start positions."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from shared.robot.model import RobotModel
+from shared.scenario import TABLE2, ScenarioError, builtin_scenario, load_scenario, parse_scenario
+
+EXAMPLE = """
+duration: 2.0
+dt: 0.01
+trajectory: {type: circle_xy, center: [0.45, 0.0, 0.45], radius: 0.1, period: 8.0}
+obstacles:
+  - {name: head, priority: 0, radius: 0.1,
+     motion: {type: spring_damper, start: [0.7, 0.2, 0.5], k: 4.0, b: 0.1, vmax: 0.15}}
+  - {name: hand, priority: 1, radius: 0.05,
+     motion: {type: linear, start: [0.6, -0.3, 0.4], velocity: [0.0, 0.05, 0.0]}}
+safety: {gamma: 1.0, beta: {1: 500}, performance_weight: 200, delta_max: {}}
+operator: "extra fields are kept"
+"""
+
+
+def test_issue_example_parses(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text(EXAMPLE)
+    sc = load_scenario(path)
+    assert sc.duration == 2.0 and sc.dt == 0.01
+    assert [o.name for o in sc.obstacles] == ["head", "hand"]
+    assert sc.extra == {"operator": "extra fields are kept"}
+    cfg = sc.filter_config()
+    assert cfg.gamma_default == 1.0 and cfg.beta[1] == 500 and cfg.performance_weight == 200
+    assert sc.filter_config(mode="cbf").mode == "cbf"
+
+
+def test_json_scenario(tmp_path):
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(yaml.safe_load(EXAMPLE)))
+    assert len(load_scenario(path).obstacles) == 2
+
+
+@pytest.mark.parametrize(
+    "mutate, field",
+    [
+        (lambda d: d.update(dt=-1), "dt"),
+        (lambda d: d.update(duration="long"), "duration"),
+        (lambda d: d["obstacles"][0].update(radius=-0.1), "obstacles[0].radius"),
+        (lambda d: d["obstacles"][1].update(priority=1.5), "obstacles[1].priority"),
+        (lambda d: d["obstacles"][0]["motion"].update(k=-2), "obstacles[0].motion"),
+        (lambda d: d["obstacles"][0]["motion"].update(type="teleport"), "obstacles[0].motion"),
+        (lambda d: d["obstacles"][1]["motion"].update(velocity=[0, "x", 0]), "obstacles[1].motion"),
+        (lambda d: d["trajectory"].update(radius=0), "trajectory"),
+        (lambda d: d["safety"].update(beta={0: 10}), "safety"),
+        (lambda d: d["safety"].update(performance_weight=-1), "safety"),
+        (lambda d: d["safety"].update(bogus=1), "safety"),
+        (lambda d: d.update(robot={"q0": [0, 0]}), "robot.q0"),
+        (lambda d: d["obstacles"].append(dict(d["obstacles"][0])), "obstacles"),
+    ],
+)
+def test_malformed_scenario_names_the_field(mutate, field):
+    raw = yaml.safe_load(EXAMPLE)
+    mutate(raw)
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(raw)
+    assert err.value.field == field, str(err.value)
+    assert field in str(err.value)
+
+
+def test_unparseable_file(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("duration: [1,\n")
+    with pytest.raises(ScenarioError, match="cannot parse"):
+        load_scenario(path)
+    with pytest.raises(ScenarioError, match="neither a built-in"):
+        load_scenario(tmp_path / "missing.yaml")
+
+
+@pytest.mark.parametrize("name", list(TABLE2))
+def test_builtin_follows_table2(name):
+    model = RobotModel()
+    params = TABLE2[name]
+    for seed in range(5):
+        sc = builtin_scenario(name, seed)
+        assert [(o.name, o.priority) for o in sc.obstacles] == [("red", 0), ("blue", 1), ("green", 2)]
+        kin = model.compute(sc.q0)
+        for o in sc.obstacles:
+            m = o.motion
+            assert m["type"] == "spring_damper"
+            assert (m["k"], m["b"], m["vmax"]) == (params["k"], params["b"], params["vmax"])
+            start = np.array(m["start"])
+            lo, hi = params["distance"]
+            assert lo - 1e-9 <= np.linalg.norm(start - kin.ee_position) <= hi + 1e-9
+            clearance = np.linalg.norm(kin.sphere_positions - start, axis=1) - kin.sphere_radii - o.radius
+            assert clearance.min() > 0, "every obstacle starts clear of the robot"
+        cfg = sc.filter_config()
+        assert cfg.gamma_default == 1.0 and cfg.beta == {1: 500.0, 2: 250.0} and cfg.performance_weight == 200.0
+
+
+def test_builtin_is_deterministic_in_seed():
+    a, b, c = builtin_scenario("hard", 7), builtin_scenario("hard", 7), builtin_scenario("hard", 8)
+    assert a.obstacles == b.obstacles
+    assert a.obstacles != c.obstacles
