@@ -72,8 +72,8 @@ def velocity_bounds(
     empty because ``q_min < q_max``.
     """
     q = np.asarray(q, dtype=float)
-    if q.shape != np.shape(q_min):
-        raise ValueError(f"q must have shape {np.shape(q_min)}, got {q.shape}")
+    if q.shape[-1:] != np.shape(q_min):  # (n,) or a batch (..., n)
+        raise ValueError(f"q must have shape {np.shape(q_min)} (or a batch of them), got {q.shape}")
     if not np.isfinite(q).all():
         raise ValueError("q contains non-finite values")
     # The barrier term is clipped to the datasheet speed on both sides, so even far outside a
