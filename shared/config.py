@@ -282,8 +282,10 @@ def _coerce_parsed(value: Any, tp: Any, path: str, source: str, raw: str | None)
     if tp is str:
         if isinstance(value, str):
             return value
-        if raw is not None and not isinstance(value, (list, dict)):
-            return raw  # HCBF_CELL=007 is the string "007", not the int 7
+        if raw is not None:
+            # Text given for a string field is that string: HCBF_CELL=007 is "007" (not the
+            # int 7) and "-" is "-" (not the YAML list [null]).
+            return raw
         raise _Mismatch
     if origin in (list, tuple, Sequence) or tp in (list, tuple):
         if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):

@@ -7,7 +7,9 @@ Cases (random states from a fixed seed, each timed call being one full ``SafetyS
   take the fast path (no row violated by the clipped performance command).
 * ``paper_active``: the same, but every state has a row violated by the performance command,
   so every call solves the QP: the cost when someone is in the way.
-* ``large``: 3 people x 20 body spheres against 7 link spheres (420 CBF rows + box).
+* ``large``: 3 people x 20 body spheres against 7 link spheres (420 CBF rows + box). Each person
+  is a standing body (head priority 0, hands priority 2, the rest priority 1) placed 0.35-1.0 m
+  from the robot's base axis, facing it, with the hands reaching towards the robot.
 """
 
 from __future__ import annotations
@@ -28,6 +30,47 @@ class Case:
     model: RobotModel
     obstacles_per_state: int
     force_active: bool
+    people: bool = False
+
+
+# A standing person as 20 spheres in its own frame (x towards the robot, z up, m): head, neck,
+# 4 torso, 2 x (shoulder, upper arm, elbow, forearm, wrist, hand), 2 hips. Priority by part.
+_BODY = [
+    ((0.0, 0.0, 1.65), 0.11, 0), ((0.0, 0.0, 1.50), 0.07, 1),
+    ((0.0, 0.0, 1.35), 0.15, 1), ((0.0, 0.0, 1.20), 0.15, 1), ((0.0, 0.0, 1.05), 0.14, 1), ((0.0, 0.0, 0.92), 0.14, 1),
+    *[((0.0, s * 0.20, 1.42), 0.07, 1) for s in (-1, 1)],
+    *[((0.10, s * 0.24, 1.30), 0.06, 1) for s in (-1, 1)],
+    *[((0.22, s * 0.22, 1.22), 0.05, 1) for s in (-1, 1)],
+    *[((0.33, s * 0.18, 1.17), 0.05, 1) for s in (-1, 1)],
+    *[((0.44, s * 0.14, 1.12), 0.04, 1) for s in (-1, 1)],
+    *[((0.52, s * 0.12, 1.10), 0.05, 2) for s in (-1, 1)],
+    *[((0.0, s * 0.10, 0.80), 0.10, 1) for s in (-1, 1)],
+]
+assert len(_BODY) == 20
+
+
+def _person(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Body spheres of one person standing near the robot, facing it (base frame)."""
+    yaw = rng.uniform(-np.pi, np.pi)
+    dist = rng.uniform(0.35, 1.0) + 0.55  # torso centre from the base axis; hands reach ~0.5 m
+    centre = np.array([dist * np.cos(yaw), dist * np.sin(yaw), rng.uniform(-0.85, -0.55)])
+    facing = yaw + np.pi  # x of the person points at the robot
+    c, s = np.cos(facing), np.sin(facing)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    offsets = np.array([b[0] for b in _BODY])
+    return centre + offsets @ R.T, np.array([b[1] for b in _BODY]), np.array([b[2] for b in _BODY])
+
+
+def _people_state(rng: np.random.Generator, model: RobotModel, people: int):
+    q = model.random_configuration(rng, margin=0.2)
+    kin = model.compute(q)
+    parts = [_person(rng) for _ in range(people)]
+    positions = np.vstack([p[0] for p in parts])
+    radii = np.concatenate([p[1] for p in parts])
+    priorities = np.concatenate([p[2] for p in parts])
+    velocities = rng.normal(scale=0.2, size=positions.shape)
+    obstacles = SphereObstacles(positions, velocities, radii, priorities)
+    return q, kin, rng.normal(scale=0.5, size=model.n), obstacles
 
 
 def _random_state(rng: np.random.Generator, model: RobotModel, k: int):
@@ -52,7 +95,10 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
     step = SafetyStep(case.model)
     states = []
     while len(states) < samples:
-        q, kin, qdot_perf, obstacles = _random_state(rng, case.model, case.obstacles_per_state)
+        if case.people:
+            q, kin, qdot_perf, obstacles = _people_state(rng, case.model, case.obstacles_per_state // len(_BODY))
+        else:
+            q, kin, qdot_perf, obstacles = _random_state(rng, case.model, case.obstacles_per_state)
         if case.force_active:
             # Push the performance command into the closest obstacle so the QP must act.
             r = step(q, qdot_perf, obstacles, kin=kin)
@@ -91,7 +137,7 @@ def run(samples: int = 2000, seed: int = 0, cases: list[str] | None = None) -> d
     all_cases = [
         Case("paper", paper, 3, False),
         Case("paper_active", paper, 3, True),
-        Case("large", large, 60, False),
+        Case("large", large, 3 * len(_BODY), False, people=True),
     ]
     selected = [c for c in all_cases if cases is None or c.name in cases]
     return {"machine": machine_info(), "cases": [run_case(c, samples, seed) for c in selected]}

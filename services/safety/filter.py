@@ -80,9 +80,10 @@ class FilterConfig:
     fallback_top_weight: float = 1.0e6
     fallback_level_ratio: float = 10.0
     #: ProxSuite settings. ``max_iter`` caps the outer (ALM) iterations and ``max_iter_in`` the
-    #: inner ones; feasible problems of this size converge in about 10 outer iterations, while
-    #: an infeasible one runs until the cap, so these bound the time of every call (~1 ms).
-    max_iter: int = 40
+    #: inner ones. Over 2280 solved random paper-size problems the outer count had median 6,
+    #: p99 12 and max 17; an infeasible problem runs until the cap, so the cap bounds the time
+    #: of every call (about 1 ms per failing solve here).
+    max_iter: int = 25
     max_iter_in: int = 20
     eps_abs: float = 1.0e-7
     #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
