@@ -1,0 +1,83 @@
+"""Configuration of the safety service (defaults: the paper's Section 4.1 values)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from services.safety.filter import FilterConfig
+from services.safety.staleness import StalenessConfig
+from shared.config import BusConfig
+
+
+@dataclass
+class FilterSection:
+    """The filter parameters as they appear in a config file (levels as keys)."""
+
+    mode: Literal["hcbf", "cbf"] = "hcbf"
+    gamma: float = 1.0
+    gamma_levels: dict = field(default_factory=dict)  # {level: gamma}, overrides ``gamma``
+    beta: dict = field(default_factory=lambda: {1: 500.0, 2: 250.0})
+    beta_default: float = 250.0
+    delta_max: dict = field(default_factory=dict)
+    performance_weight: float = 200.0
+    epsilon: float = 0.02
+    max_iter: int = 25
+    max_iter_in: int = 20
+
+    def to_filter_config(self) -> FilterConfig:
+        def levels(name: str, raw: dict) -> dict[int, float]:
+            out = {}
+            for key, value in raw.items():
+                try:
+                    out[int(key)] = float(value)
+                except (TypeError, ValueError):
+                    raise ValueError(f"{name}: level {key!r} -> {value!r} must be integer -> number") from None
+            return out
+
+        cfg = FilterConfig(
+            mode=self.mode,
+            gamma=levels("gamma_levels", self.gamma_levels),
+            gamma_default=self.gamma,
+            beta=levels("beta", self.beta),
+            beta_default=self.beta_default,
+            delta_max=levels("delta_max", self.delta_max),
+            performance_weight=self.performance_weight,
+            epsilon=self.epsilon,
+            max_iter=self.max_iter,
+            max_iter_in=self.max_iter_in,
+        )
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        self.to_filter_config()
+
+
+@dataclass
+class SafetyServiceConfig:
+    bus: BusConfig = field(default_factory=BusConfig)
+    #: Filter cycles per second (each publishes one qdot_safe).
+    rate_hz: float = 250.0
+    #: SafetyStatus messages per second.
+    status_hz: float = 20.0
+    filter: FilterSection = field(default_factory=FilterSection)
+    staleness: StalenessConfig = field(default_factory=StalenessConfig)
+    #: The joint box is intersected with the velocities reachable from the measured ``dq``
+    #: within this horizon at the acceleration limit (``dq +- a_max * horizon``; 0 disables).
+    #: One 4 ms cycle would make every fast approach look infeasible; 50 ms keeps the plan
+    #: within what the bridge's rate limiter will actually deliver soon.
+    accel_horizon_s: float = 0.05
+    #: Collision spheres per FR3 link (links 2-7) and optional radii {link: radius}.
+    spheres_per_link: int = 1
+    link_radii: dict = field(default_factory=dict)
+
+    def validate(self) -> None:
+        if not 1.0 <= self.rate_hz <= 2000.0:
+            raise ValueError(f"rate_hz must be in [1, 2000], got {self.rate_hz}")
+        if not 0.0 < self.status_hz <= self.rate_hz:
+            raise ValueError(f"status_hz must be in (0, rate_hz], got {self.status_hz}")
+        if not 0.0 <= self.accel_horizon_s <= 1.0:
+            raise ValueError(f"accel_horizon_s must be in [0, 1], got {self.accel_horizon_s}")
+        if self.spheres_per_link < 1:
+            raise ValueError("spheres_per_link must be >= 1")

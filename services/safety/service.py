@@ -1,0 +1,179 @@
+"""The safety service: qdot_perf + body parts + robot state -> qdot_safe (and its status).
+
+Wiring, every cycle at ``rate_hz``:
+
+    inputs   hcbf/<cell>/robot/state              RobotState   (newest only)
+             hcbf/<cell>/perception/body_parts    BodyParts    (newest only)
+             hcbf/<cell>/controller/qdot_perf     JointVelocityCommand (newest only)
+    policy   services.safety.staleness.assess     stop / zero task velocity / inflate radii
+    filter   services.safety.step.SafetyStep      the hierarchical CBF QP
+    outputs  hcbf/<cell>/safety/qdot_safe         JointVelocityCommand(source="safety")
+             hcbf/<cell>/safety/status            SafetyStatus (at status_hz)
+
+Only two things are ever published on qdot_safe: the filter's answer, or zero velocity (a
+controlled stop: the bridge ramps down within the acceleration limit). A filter exception, a
+missing or stale robot state, and missing or very stale body parts all give the stop; nothing
+unfiltered and nothing non-finite is ever sent.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from services.safety.barrier import SphereObstacles
+from services.safety.config import SafetyServiceConfig
+from services.safety.staleness import assess
+from services.safety.step import SafetyStep
+from shared.bus import Bus
+from shared.robot.model import DEFAULT_LINK_RADII, RobotModel, fr3_link_spheres
+from shared.service import Service
+from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, encode, make_header
+
+log = logging.getLogger("hcbf")
+
+
+class SafetyService(Service):
+    """Hierarchical CBF safety filter service."""
+
+    name = "safety"
+    config_class = SafetyServiceConfig
+
+    def __init__(self, config: SafetyServiceConfig, stop_event=None) -> None:
+        super().__init__(config, stop_event)
+        radii = {**DEFAULT_LINK_RADII, **{str(k): float(v) for k, v in config.link_radii.items()}}
+        self.model = RobotModel(spheres=fr3_link_spheres(radii, per_link=config.spheres_per_link))
+        self.step = SafetyStep(self.model, config.filter.to_filter_config())
+        self.mode = config.filter.mode
+        self._status_every = max(1, int(round(config.rate_hz / config.status_hz)))
+        self._last_result = None
+        self._last_stop_reason = ""
+        self.commands = 0
+        self.stops = 0
+
+    # -- wiring ------------------------------------------------------------------------
+    def setup(self, bus: Bus, keys: Keys) -> None:
+        self.state_in = self.inbox(bus, keys.robot_state, RobotState, "robot_state")
+        self.parts_in = self.inbox(bus, keys.body_parts, BodyParts, "body_parts")
+        self.perf_in = self.inbox(bus, keys.qdot_perf, JointVelocityCommand, "qdot_perf")
+        self.out = bus.publisher(keys.qdot_safe)
+        self.status_out = bus.publisher(keys.safety_status)
+
+    def tick(self, now_ns: int) -> None:
+        state = self.state_in.poll()
+        parts = self.parts_in.poll()
+        perf = self.perf_in.poll()
+        command, status = self.cycle(now_ns, time.time_ns(), state, parts, perf)
+        self.out.put(encode(command))
+        self.commands += 1
+        if self.ticks % self._status_every == 0:
+            self.status_out.put(encode(status))
+
+    def teardown(self) -> None:
+        # Leave the robot with an explicit stop rather than a silence it must time out on.
+        if hasattr(self, "out"):
+            self.out.put(encode(self._stop_command("safety service stopping", None, None, None)[0]))
+
+    # -- one cycle (no transport: tested directly) ----------------------------------------
+    def cycle(self, now_ns: int, wall_ns: int, state, parts, perf):
+        """Decide this cycle's command from the newest inputs (``Inbound`` or None)."""
+        cfg = self.config
+        state_age = self._age(state, now_ns, wall_ns)
+        perf_age = self._age(perf, now_ns, wall_ns)
+        parts_age = self._age(parts, now_ns, wall_ns)
+        msg = parts.message if parts is not None else None
+        decision = assess(
+            cfg.staleness,
+            state_age,
+            perf_age,
+            parts_age,
+            msg.ages_s if msg is not None else np.zeros(0),
+            msg.names if msg is not None else [],
+            have_parts=msg is not None,
+        )
+        if decision.stop_reason:
+            return self._stop_command(decision.stop_reason, state, parts, perf, decision.stale)
+        st: RobotState = state.message
+        if msg is not None and msg.k:
+            obstacles = SphereObstacles(
+                msg.positions, msg.velocities, msg.radii + decision.radius_margin, msg.priorities, list(msg.names)
+            )
+        else:
+            obstacles = SphereObstacles.empty()
+        qdot_perf = np.zeros(self.model.n) if decision.zero_task else perf.message.qdot
+        try:
+            if st.q.shape != (self.model.n,) or qdot_perf.shape != (self.model.n,):
+                raise ValueError(f"expected {self.model.n} joints, got q {st.q.shape}, qdot_perf {qdot_perf.shape}")
+            horizon = cfg.accel_horizon_s
+            result = self.step(st.q, qdot_perf, obstacles, dq=st.dq if horizon > 0 else None, dt=horizon or None)
+        except Exception as exc:  # never crash, never send something unfiltered
+            self.tick_errors += 1
+            if self.tick_errors <= 3:
+                log.exception("safety: filter failed")
+            return self._stop_command(f"filter error: {type(exc).__name__}: {exc}", state, parts, perf, decision.stale)
+        self._last_result = result
+        if self._last_stop_reason:
+            log.info("safety: resuming after stop (%s)", self._last_stop_reason)
+            self._last_stop_reason = ""
+        command = JointVelocityCommand(
+            header=make_header(self.next_seq("qdot_safe")),
+            qdot=result.qdot,
+            source="safety",
+            status=result.status,
+            body_parts_stamp_ns=msg.header.stamp_ns if msg is not None else 0,
+            state_stamp_ns=st.header.stamp_ns,
+            perf_seq=perf.message.header.seq if (perf is not None and not decision.zero_task) else -1,
+        )
+        min_h = {}
+        if msg is not None and msg.k:
+            for name, value in zip(msg.names, result.min_h_per_obstacle().tolist()):
+                min_h[name] = min(min_h.get(name, np.inf), value)
+        status = SafetyStatus(
+            header=make_header(self.next_seq("status")),
+            mode=self.mode,
+            status=result.status,
+            deltas={int(k): float(v) for k, v in result.deltas.items()},
+            min_h={k: float(v) for k, v in min_h.items()},
+            solve_us=float(result.solve_us),
+            iterations=int(result.iterations),
+            stale=decision.stale,
+            bad_messages=self.bad.snapshot(),
+            stop_reason="",
+        )
+        return command, status
+
+    # -- helpers -------------------------------------------------------------------------
+    @staticmethod
+    def _age(inbound, now_ns: int, wall_ns: int) -> float:
+        """Age of an input: since its source timestamp, and never less than since arrival."""
+        if inbound is None:
+            return float("inf")
+        since_arrival = (now_ns - inbound.recv_ns) / 1e9
+        since_source = (wall_ns - inbound.message.header.stamp_ns) / 1e9
+        return max(since_arrival, since_source)
+
+    def _stop_command(self, reason: str, state, parts, perf, stale=None):
+        if reason != self._last_stop_reason:
+            log.warning("safety: controlled stop: %s", reason)
+            self._last_stop_reason = reason
+        self.stops += 1
+        command = JointVelocityCommand(
+            header=make_header(self.next_seq("qdot_safe")),
+            qdot=np.zeros(self.model.n),
+            source="safety",
+            status="stop",
+            body_parts_stamp_ns=parts.message.header.stamp_ns if parts is not None else 0,
+            state_stamp_ns=state.message.header.stamp_ns if state is not None else 0,
+            perf_seq=-1,
+        )
+        status = SafetyStatus(
+            header=make_header(self.next_seq("status")),
+            mode=self.mode,
+            status="stop",
+            stale=stale or {},
+            bad_messages=self.bad.snapshot(),
+            stop_reason=reason[:200],
+        )
+        return command, status

@@ -1,0 +1,227 @@
+"""The skeleton every hcbf service shares: config, bus, liveliness, a paced loop, clean exit.
+
+A service is a small class::
+
+    class SafetyService(Service):
+        name = "safety"
+        config_class = SafetyServiceConfig
+
+        def setup(self, bus: Bus, keys: Keys) -> None:    # declare inputs and outputs
+            ...
+        def tick(self, now_ns: int) -> None:              # one cycle, at config.rate_hz
+            ...
+
+and its ``__main__`` is ``sys.exit(SafetyService.main())``. ``main`` parses ``--config``,
+``--set`` and ``--print-config`` (see ``shared.config``), installs SIGINT/SIGTERM handlers,
+opens the bus in client mode (waiting for the router, but not past a signal), declares the
+liveliness token ``hcbf/<cell>/alive/<name>``, runs ``tick`` at the configured rate until
+stopped, and always closes the bus (undeclaring every subscriber first: a callback
+subscriber left declared hangs the interpreter at exit). An exception in ``tick`` is logged
+and counted, never fatal: a service keeps going with what it has.
+
+Inputs are read with :class:`Inbox`: the newest sample of a key, decoded and validated with
+``shared.wire``; a bad message is counted and logged once per burst (:class:`BadMessages`),
+and the last good message is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar, Generic, TypeVar
+
+from shared.bus import Bus, BusError, LatestValue, install_signal_handlers
+from shared.config import ConfigError, add_config_arguments, config_from_args, dump_config
+from shared.wire import Keys, WireError, decode
+
+M = TypeVar("M")
+log = logging.getLogger("hcbf")
+
+
+class BadMessages:
+    """Counts rejected messages per input and logs the first of each burst.
+
+    A burst ends after ``quiet_s`` without a bad message on that input; the next bad message
+    is logged again together with how many were suppressed.
+    """
+
+    def __init__(self, service: str, quiet_s: float = 1.0) -> None:
+        self.service = service
+        self.quiet_s = quiet_s
+        self.counts: dict[str, int] = {}
+        self._last_ns: dict[str, int] = {}
+        self._suppressed: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def record(self, name: str, error: Exception) -> None:
+        now = time.monotonic_ns()
+        with self._lock:
+            self.counts[name] = self.counts.get(name, 0) + 1
+            last = self._last_ns.get(name)
+            self._last_ns[name] = now
+            if last is not None and (now - last) / 1e9 < self.quiet_s:
+                self._suppressed[name] = self._suppressed.get(name, 0) + 1
+                return
+            suppressed = self._suppressed.pop(name, 0)
+        more = f" ({suppressed} more suppressed in the previous burst)" if suppressed else ""
+        log.warning("%s: rejected message on %s: %s%s", self.service, name, error, more)
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counts)
+
+
+@dataclass
+class Inbound(Generic[M]):
+    """The newest valid message of an input and when it arrived."""
+
+    message: M
+    recv_ns: int  # time.monotonic_ns() at arrival
+
+
+class Inbox(Generic[M]):
+    """Newest valid message of one key: decode on demand, keep the last good one."""
+
+    def __init__(self, bus: Bus, key: str, message_type: type[M], name: str, bad: BadMessages) -> None:
+        self.key = key
+        self.name = name
+        self.message_type = message_type
+        self._bad = bad
+        self._latest: LatestValue = bus.latest(key)
+        self._seen = 0
+        self._good: Inbound[M] | None = None
+
+    def poll(self) -> Inbound[M] | None:
+        """Decode the newest sample if it is new; returns the newest *valid* message."""
+        sample = self._latest.get()
+        if sample is not None and sample.seq != self._seen:
+            self._seen = sample.seq
+            try:
+                self._good = Inbound(decode(sample.payload, self.message_type), sample.recv_ns)
+            except WireError as exc:
+                self._bad.record(self.name, exc)
+        return self._good
+
+    def wait(self, timeout: float) -> Inbound[M] | None:
+        """Block until a new sample arrives (or ``timeout``), then ``poll``."""
+        self._latest.wait(timeout, newer_than=self._seen)
+        return self.poll()
+
+    def age_s(self, now_ns: int | None = None) -> float:
+        """Seconds since the newest *valid* message arrived (inf if none)."""
+        good = self._good
+        if good is None:
+            return float("inf")
+        return ((time.monotonic_ns() if now_ns is None else now_ns) - good.recv_ns) / 1e9
+
+
+class Service:
+    """Base class: subclasses set ``name`` and ``config_class`` and implement setup/tick."""
+
+    name: ClassVar[str] = "service"
+    config_class: ClassVar[type] = object
+
+    def __init__(self, config: Any, stop_event: threading.Event | None = None) -> None:
+        self.config = config
+        self.stop_event = stop_event or threading.Event()
+        self.keys = Keys(config.bus.cell)
+        self.bad = BadMessages(self.name)
+        self.tick_errors = 0
+        self.ticks = 0
+        self._seq: dict[str, int] = {}
+
+    # -- to implement ------------------------------------------------------------------
+    @property
+    def period_s(self) -> float:
+        return 1.0 / float(self.config.rate_hz)
+
+    def setup(self, bus: Bus, keys: Keys) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def tick(self, now_ns: int) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def teardown(self) -> None:
+        """Called once after the loop ends, before the bus closes (e.g. a last stop command)."""
+
+    # -- helpers -----------------------------------------------------------------------
+    def next_seq(self, stream: str) -> int:
+        seq = self._seq.get(stream, 0)
+        self._seq[stream] = seq + 1
+        return seq
+
+    def inbox(self, bus: Bus, key: str, message_type: type[M], name: str) -> Inbox[M]:
+        return Inbox(bus, key, message_type, name, self.bad)
+
+    # -- running -----------------------------------------------------------------------
+    def run(self, bus: Bus) -> None:
+        """Run the paced loop on an open bus until ``stop_event`` is set."""
+        bus.declare_liveliness(self.keys.liveliness(self.name))
+        self.setup(bus, self.keys)
+        period_ns = int(self.period_s * 1e9)
+        next_ns = time.monotonic_ns()
+        try:
+            while not self.stop_event.is_set():
+                now = time.monotonic_ns()
+                try:
+                    self.tick(now)
+                except Exception:  # a bad cycle must never take the service down
+                    self.tick_errors += 1
+                    if self.tick_errors <= 3 or self.tick_errors % 1000 == 0:
+                        log.exception("%s: tick failed (%d so far)", self.name, self.tick_errors)
+                self.ticks += 1
+                next_ns += period_ns
+                delay = next_ns - time.monotonic_ns()
+                if delay < -10 * period_ns:  # fell far behind (suspended?): don't burst
+                    next_ns = time.monotonic_ns()
+                elif delay > 0:
+                    self.stop_event.wait(delay / 1e9)
+        finally:
+            try:
+                self.teardown()
+            except Exception:
+                log.exception("%s: teardown failed", self.name)
+
+    @classmethod
+    def build_parser(cls) -> argparse.ArgumentParser:
+        parser = argparse.ArgumentParser(prog=f"hcbf {cls.name}", description=(cls.__doc__ or "").splitlines()[0])
+        add_config_arguments(parser)
+        parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+        return parser
+
+    @classmethod
+    def main(cls, argv: Sequence[str] | None = None) -> int:
+        """Command-line entry point: returns the process exit code."""
+        args = cls.build_parser().parse_args(argv)
+        logging.basicConfig(
+            level=logging.DEBUG if args.verbose else logging.INFO,
+            format=f"%(asctime)s {cls.name} %(levelname)s %(message)s",
+            stream=sys.stderr,
+        )
+        try:
+            config = config_from_args(cls.config_class, args)
+        except ConfigError as exc:
+            print(f"hcbf {cls.name}: {exc}", file=sys.stderr)
+            return 2
+        if args.print_config:
+            print(dump_config(config), end="")
+            return 0
+        stop = threading.Event()
+        install_signal_handlers(stop)
+        service = cls(config, stop)
+        try:
+            with Bus(config.bus, stop_event=stop) as bus:
+                log.info("%s: connected (cell %s, %s)", cls.name, config.bus.cell, ", ".join(config.bus.connect))
+                service.run(bus)
+        except BusError as exc:
+            if stop.is_set():
+                return 0  # stopped while waiting for the router
+            print(f"hcbf {cls.name}: {exc}", file=sys.stderr)
+            return 1
+        log.info("%s: stopped after %d cycles", cls.name, service.ticks)
+        return 0

@@ -1,0 +1,160 @@
+"""The safety service's cycle logic and staleness policy, without a transport."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from services.safety.config import SafetyServiceConfig
+from services.safety.service import SafetyService
+from services.safety.staleness import StalenessConfig, assess
+from shared.config import ConfigError, load_config
+from shared.robot.model import RobotModel
+from shared.service import Inbound
+from shared.wire import BodyParts, JointVelocityCommand, RobotState, encode, make_header
+
+Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+MODEL = RobotModel()
+EE = MODEL.compute(Q0).ee_position
+
+
+def _state(wall_ns: int, q=Q0) -> RobotState:
+    return RobotState(header=make_header(1, stamp_ns=wall_ns), q=q.copy(), dq=np.zeros(7),
+                      ee_position=MODEL.compute(q).ee_position, mode="moving")
+
+
+def _parts(wall_ns: int, positions, velocities=None, radii=None, priorities=None, names=None, ages=None) -> BodyParts:
+    positions = np.atleast_2d(np.asarray(positions, dtype=float))
+    k = len(positions)
+    return BodyParts(
+        header=make_header(1, stamp_ns=wall_ns),
+        names=names or [f"part{i}" for i in range(k)],
+        track_ids=np.zeros(k, dtype=np.int64),
+        positions=positions,
+        velocities=np.zeros((k, 3)) if velocities is None else np.asarray(velocities, dtype=float),
+        radii=np.full(k, 0.1) if radii is None else np.asarray(radii, dtype=float),
+        priorities=np.zeros(k, dtype=np.int64) if priorities is None else np.asarray(priorities),
+        ages_s=np.zeros(k) if ages is None else np.asarray(ages, dtype=float),
+        confidences=np.ones(k),
+    )
+
+
+def _perf(wall_ns: int, qdot) -> JointVelocityCommand:
+    return JointVelocityCommand(header=make_header(5, stamp_ns=wall_ns), qdot=np.asarray(qdot, dtype=float),
+                                source="controller")
+
+
+@pytest.fixture()
+def service() -> SafetyService:
+    return SafetyService(SafetyServiceConfig())
+
+
+def _run(service, state=None, parts=None, perf=None, age_s=0.0):
+    mono, wall = time.monotonic_ns(), time.time_ns()
+    recv = mono - int(age_s * 1e9)
+    wrap = lambda m: None if m is None else Inbound(m, recv)  # noqa: E731
+    return service.cycle(mono, wall, wrap(state), wrap(parts), wrap(perf))
+
+
+def test_far_person_passes_the_performance_command(service):
+    now = time.time_ns()
+    qdot = np.full(7, 0.05)
+    cmd, status = _run(service, _state(now), _parts(now, [[2.0, 2.0, 1.0]]), _perf(now, qdot))
+    assert cmd.source == "safety" and cmd.status == "ok"
+    np.testing.assert_allclose(cmd.qdot, qdot)
+    assert cmd.body_parts_stamp_ns == now and cmd.perf_seq == 5
+    encode(cmd), encode(status)  # valid on the wire
+
+
+def test_head_in_the_way_changes_the_command(service):
+    now = time.time_ns()
+    kin = MODEL.compute(Q0)
+    J = kin.ee_jacobian
+    qdot = np.linalg.pinv(J) @ np.array([0.3, 0.0, 0.0])  # drive the end effector into +x
+    head = EE + np.array([0.2, 0.0, 0.0])
+    cmd, status = _run(service, _state(now), _parts(now, [head], velocities=[[-0.2, 0, 0]], names=["head"]),
+                       _perf(now, qdot))
+    assert cmd.status in ("ok", "relaxed")
+    assert not np.allclose(cmd.qdot, qdot)
+    assert (J @ cmd.qdot)[0] < (J @ qdot)[0]
+    assert "head" in status.min_h
+
+
+@pytest.mark.parametrize(
+    "inputs, reason",
+    [
+        (dict(state=False), "robot state missing"),
+        (dict(parts=False), "no body parts"),
+    ],
+)
+def test_missing_inputs_stop(service, inputs, reason):
+    now = time.time_ns()
+    state = None if inputs.get("state") is False else _state(now)
+    parts = None if inputs.get("parts") is False else _parts(now, [[2, 2, 1]])
+    cmd, status = _run(service, state, parts, _perf(now, np.full(7, 0.3)))
+    assert cmd.status == "stop" and np.all(cmd.qdot == 0)
+    assert reason in status.stop_reason
+
+
+def test_stale_robot_state_stops(service):
+    now = time.time_ns()
+    old = now - int(0.2e9)
+    cmd, status = _run(service, _state(old), _parts(now, [[2, 2, 1]]), _perf(now, np.full(7, 0.3)))
+    assert cmd.status == "stop" and "robot state stale" in status.stop_reason
+
+
+def test_stale_qdot_perf_is_zero_task_velocity(service):
+    now = time.time_ns()
+    cmd, status = _run(service, _state(now), _parts(now, [[2, 2, 1]]), _perf(now - int(1e9), np.full(7, 0.3)))
+    assert cmd.status == "ok"
+    np.testing.assert_allclose(cmd.qdot, 0.0)
+    assert status.stale["qdot_perf"] and cmd.perf_seq == -1
+
+
+def test_stale_body_parts_inflate_then_stop(service):
+    cfg = StalenessConfig()
+    names = ["head", "left_hand"]
+    soft = assess(cfg, 0.0, 0.0, 0.2, np.array([0.0, 0.05]), names, True)
+    assert soft.stop_reason == "" and soft.stale["body_parts"]
+    np.testing.assert_allclose(soft.radius_margin, [1.6 * 0.2, 2.0 * 0.25])
+    fresh = assess(cfg, 0.0, 0.0, 0.01, np.zeros(2), names, True)
+    np.testing.assert_allclose(fresh.radius_margin, 0.0)
+    hard = assess(cfg, 0.0, 0.0, 0.6, np.zeros(2), names, True)
+    assert "body parts stale" in hard.stop_reason
+    # A part predicted (not seen) for long enough also triggers the stop.
+    predicted = assess(cfg, 0.0, 0.0, 0.01, np.array([0.0, 0.7]), names, True)
+    assert "body parts stale" in predicted.stop_reason
+
+
+def test_stale_parts_command_through_the_service(service):
+    now = time.time_ns()
+    head = EE + np.array([0.35, 0.0, 0.0])
+    # 0.2 s old: inflated by 0.32 m, so the head now overlaps the robot and the command changes.
+    fresh, _ = _run(service, _state(now), _parts(now, [head], names=["head"]), _perf(now, np.zeros(7)))
+    old, _ = _run(service, _state(now), _parts(now - int(0.2e9), [head], names=["head"]), _perf(now, np.zeros(7)))
+    assert fresh.status == "ok" and np.allclose(fresh.qdot, 0)
+    assert old.status != "stop" and not np.allclose(old.qdot, 0)
+    very_old, st = _run(service, _state(now), _parts(now - int(0.6e9), [head], names=["head"]), _perf(now, np.zeros(7)))
+    assert very_old.status == "stop" and "body parts stale" in st.stop_reason
+
+
+def test_filter_failure_is_a_stop_not_a_crash(service):
+    now = time.time_ns()
+    bad_q = RobotState(header=make_header(1, stamp_ns=now), q=np.zeros(6), dq=np.zeros(6),
+                       ee_position=np.zeros(3), mode="moving")
+    cmd, status = _run(service, bad_q, _parts(now, [[2, 2, 1]]), _perf(now, np.zeros(7)))
+    assert cmd.status == "stop" and "filter error" in status.stop_reason
+    assert np.all(np.isfinite(cmd.qdot))
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ConfigError) as err:
+        load_config(SafetyServiceConfig, overrides=["filter.beta={0: 5}"], env={})
+    assert "filter" in err.value.field
+    with pytest.raises(ConfigError) as err:
+        load_config(SafetyServiceConfig, overrides=["staleness.body_parts_hard_s=0.01"], env={})
+    assert "staleness" in err.value.field
+    cfg = load_config(SafetyServiceConfig, overrides=["filter.mode=cbf", "rate_hz=100"], env={})
+    assert cfg.filter.to_filter_config().mode == "cbf" and cfg.rate_hz == 100
