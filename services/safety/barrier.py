@@ -41,8 +41,13 @@ def _finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray
         arr = value  # the hot path: no conversion
     else:
         try:
-            arr = np.asarray(value, dtype=float)
+            arr = np.asarray(value)
+            if arr.dtype.kind == "c":
+                raise FilterInputError(name, "must be real, got complex values")
+            arr = arr.astype(float)
         except (TypeError, ValueError) as exc:
+            if isinstance(exc, FilterInputError):
+                raise
             raise FilterInputError(name, f"not numeric ({exc})") from None
     got = arr.shape
     if len(got) != len(shape) or any(s is not None and s != a for s, a in zip(shape, got)):
@@ -50,7 +55,7 @@ def _finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray
         raise FilterInputError(name, f"expected shape {want}, got {arr.shape}")
     if not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise FilterInputError(f"{name}{list(bad)}", "is not finite")
+        raise FilterInputError(f"{name}[{', '.join(map(str, bad.tolist()))}]", "is not finite")
     return arr
 
 

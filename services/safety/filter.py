@@ -112,10 +112,16 @@ class FilterConfig:
                 raise ValueError(f"safety.{name} must be finite and > 0, got {value}")
         if not np.isfinite(self.epsilon) or self.epsilon < 0:
             raise ValueError(f"safety.epsilon must be >= 0, got {self.epsilon}")
-        if self.fallback_level_ratio <= 1:
-            raise ValueError("safety.fallback_level_ratio must be > 1")
-        if self.max_iter < 1 or self.max_iter_in < 1:
-            raise ValueError("safety.max_iter and safety.max_iter_in must be >= 1")
+        if not (np.isfinite(self.fallback_level_ratio) and self.fallback_level_ratio > 1):
+            raise ValueError(f"safety.fallback_level_ratio must be finite and > 1, got {self.fallback_level_ratio}")
+        for name in ("max_iter", "max_iter_in", "working_set_rounds"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"safety.{name} must be a whole number >= 1, got {value!r}")
+        for name in ("eps_abs", "check_tolerance", "relaxed_tolerance"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"safety.{name} must be finite and > 0, got {value}")
 
     def gamma_of(self, level: int) -> float:
         return float(self.gamma.get(int(level), self.gamma_default))
@@ -215,8 +221,8 @@ class HierarchicalCBFFilter:
             qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
-            imminent = max(imminent, problem.imminent)
             if solved:
+                imminent = problem.imminent
                 attempts.append(f"{problem.stage}:solved")
                 status = self._status(problem.stage, rows, qdot)
                 res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
@@ -389,6 +395,12 @@ class HierarchicalCBFFilter:
             s.max_iter_in = cfg.max_iter_in
             s.eps_abs = cfg.eps_abs
             s.eps_rel = 0.0
+            # Without the duality-gap test ProxSuite can stop early at a point with wrong
+            # multipliers on inactive rows (seen at small performance weights: answers off by
+            # 1e-2 rad/s); with it the answer no longer depends on the cost scaling.
+            s.check_duality_gap = True
+            s.eps_duality_gap_abs = cfg.eps_abs
+            s.eps_duality_gap_rel = 0.0
             s.initial_guess = (
                 proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
                 if cfg.warm_start
