@@ -18,6 +18,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
     f.add_argument("--json", dest="json_out", default=None)
     f.set_defaults(func=_filter)
+    pl = bsub.add_parser("pipeline", help="end-to-end latency through a loopback router (starts the stack)")
+    pl.add_argument("--duration", type=float, default=20.0)
+    pl.add_argument("--scenario", default="hard")
+    pl.add_argument("--seed", type=int, default=0)
+    pl.add_argument("--json", dest="json_out", default=None)
+    pl.set_defaults(func=_pipeline)
 
 
 def _emit(result: dict, path: str | None) -> int:
@@ -31,3 +37,9 @@ def _filter(args: argparse.Namespace) -> int:
     from hcbf.bench.filter import run
 
     return _emit(run(samples=args.samples, seed=args.seed, cases=args.case), args.json_out)
+
+
+def _pipeline(args: argparse.Namespace) -> int:
+    from hcbf.bench.pipeline import run
+
+    return _emit(run(duration=args.duration, scenario=args.scenario, seed=args.seed), args.json_out)

@@ -411,6 +411,10 @@ class HierarchicalCBFFilter:
             self._qps[key] = qp
         else:
             qp.update(H, g, None, None, C, lower, upper, l_box, u_box, update_preconditioner=True)
+        # The last resort is feasible by construction, so a larger cap there only costs time
+        # on the rare problems that converge slowly (seen: 72 outer iterations), instead of
+        # ending in a stop.
+        qp.settings.max_iter = cfg.max_iter * (4 if problem.stage == "last_resort" else 1)
         qp.solve()
         ns = time.perf_counter_ns() - t
         info = qp.results.info

@@ -1,0 +1,348 @@
+"""Start the whole system on this machine: a Zenoh router and the four services, as processes.
+
+``Stack`` is what ``hcbf up``, the pipeline benchmark and the integration tests use. Each
+service is a separate OS process (``python -m services.<name> --config FILE``), connected in
+client mode to the router started here on a loopback port; the configuration of each is
+derived from one scenario (the person for perception, the task for the controller, the filter
+parameters for safety, the start configuration for the bridge) and written to a YAML file, so
+a run can be reproduced service by service.
+
+``StackMonitor`` is a read-only bus client: it counts messages, measures the end-to-end
+latency (a body-part message's source timestamp to the arrival of the ``qdot_safe`` computed
+from it, received through the router exactly as the bridge receives it) and the distance
+between the robot's spheres and each body part.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from shared.scenario import Scenario, load_scenario
+
+SERVICES = ("robot_bridge", "safety", "controller", "perception")  # start order
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def service_configs(scenario: Scenario, scenario_spec: str, seed: int, endpoint: str, cell: str) -> dict[str, dict]:
+    """The config file content of each service for ``scenario``."""
+    bus = {"connect": [endpoint], "cell": cell}
+    s = dict(scenario.safety)
+    gamma = s.pop("gamma", 1.0)
+    filt: dict[str, Any] = {}
+    if isinstance(gamma, dict):
+        filt["gamma_levels"] = {int(k): float(v) for k, v in gamma.items()}
+    else:
+        filt["gamma"] = float(gamma)
+    for key in ("beta", "delta_max"):
+        if key in s:
+            filt[key] = {int(k): float(v) for k, v in (s.pop(key) or {}).items()}
+    for key in ("performance_weight", "epsilon", "mode", "max_iter", "max_iter_in", "beta_default"):
+        if key in s:
+            filt[key] = s.pop(key)
+    return {
+        "robot_bridge": {"bus": bus, "q0": [float(v) for v in scenario.q0]},
+        "safety": {"bus": bus, "filter": filt},
+        "controller": {"bus": bus, "trajectory": scenario.trajectory, **_controller_fields(scenario)},
+        "perception": {"bus": bus, "source": "sim", "scenario": scenario_spec, "seed": int(seed)},
+    }
+
+
+def _controller_fields(scenario: Scenario) -> dict:
+    return {k: v for k, v in scenario.controller.items() if k in ("gain", "damping", "null_space_gain")}
+
+
+@dataclass
+class ServiceProcess:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    exit_code: int | None = None
+
+    def start(self, env: dict[str, str]) -> None:
+        log = open(self.log_path, "wb")
+        # fork+exec (subprocess) is safe even though the caller may hold Zenoh sessions later;
+        # a new session per process, never a fork of one.
+        self.proc = subprocess.Popen(
+            self.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=ROOT,
+            start_new_session=True,
+        )
+        log.close()
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.exit_code = self.proc.returncode
+        return self.exit_code
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+
+    def tail(self, lines: int = 20) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+class Stack:
+    """Router + four services as processes; a context manager that always cleans up."""
+
+    def __init__(
+        self,
+        scenario: str = "hard",
+        seed: int = 0,
+        cell: str = "up",
+        port: int | None = None,
+        workdir: str | Path | None = None,
+        overrides: dict[str, list[str]] | None = None,
+        services: tuple[str, ...] = SERVICES,
+    ) -> None:
+        self.scenario_spec = str(Path(scenario).resolve()) if Path(scenario).is_file() else scenario
+        self.scenario = load_scenario(self.scenario_spec, seed)
+        self.seed = seed
+        self.cell = cell
+        self.port = port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self._tmp = None
+        if workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="hcbf-up-")
+            workdir = self._tmp.name
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.overrides = overrides or {}
+        self.service_names = services
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        # The services' config comes from files only, not from this shell's HCBF_* variables.
+        for key in [k for k in self.env if k.upper().startswith("HCBF_")]:
+            del self.env[key]
+        self.router = ServiceProcess(
+            "router",
+            [sys.executable, "-m", "hcbf.cli", "router", "--listen", self.endpoint],
+            self.workdir / "router.log",
+        )
+        configs = service_configs(self.scenario, self.scenario_spec, seed, self.endpoint, cell)
+        self.processes: dict[str, ServiceProcess] = {}
+        for name in services:
+            path = self.workdir / f"{name}.yaml"
+            path.write_text(yaml.safe_dump(configs[name], sort_keys=False))
+            argv = [sys.executable, "-m", f"services.{name}", "--config", str(path)]
+            for item in self.overrides.get(name, []):
+                argv += ["--set", item]
+            self.processes[name] = ServiceProcess(name, argv, self.workdir / f"{name}.log")
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def start_router(self, timeout: float = 15.0) -> None:
+        self.router.start(self.env)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if not self.router.alive:
+                raise RuntimeError(f"router exited:\n{self.router.tail()}")
+            if "router listening" in self.router.tail(50):
+                return
+            time.sleep(0.05)
+        raise RuntimeError(f"router not ready after {timeout} s:\n{self.router.tail()}")
+
+    def start(self) -> "Stack":
+        self.start_router()
+        for proc in self.processes.values():
+            proc.start(self.env)
+        return self
+
+    def restart(self, name: str) -> None:
+        proc = self.router if name == "router" else self.processes[name]
+        proc.stop()
+        proc.start(self.env)
+        if name == "router":
+            deadline = time.monotonic() + 15
+            while "router listening" not in proc.tail(5) and time.monotonic() < deadline:
+                time.sleep(0.05)
+
+    def stop(self) -> dict[str, int | None]:
+        """Stop services (perception and controller first, the bridge last), then the router."""
+        codes = {}
+        for name in ("perception", "controller", "safety", "robot_bridge"):
+            if name in self.processes:
+                codes[name] = self.processes[name].stop()
+        codes["router"] = self.router.stop()
+        return codes
+
+    def kill_all(self) -> None:
+        for proc in [*self.processes.values(), self.router]:
+            proc.kill()
+
+    def __enter__(self) -> "Stack":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.stop()
+        finally:
+            self.kill_all()
+            if self._tmp is not None:
+                self._tmp.cleanup()
+
+    def bus_config(self):
+        from shared.config import BusConfig
+
+        return BusConfig(connect=[self.endpoint], cell=self.cell, connect_timeout_ms=10000)
+
+
+@dataclass
+class StackMonitor:
+    """Read-only observer of a running cell (counts, distances, latency)."""
+
+    bus: Any
+    cell: str
+    latency_ms: deque = field(default_factory=lambda: deque(maxlen=200_000))
+    counts: dict[str, int] = field(default_factory=dict)
+    d_min: dict[str, float] = field(default_factory=dict)
+    priorities: dict[str, int] = field(default_factory=dict)
+    last_status: Any = None
+    last_state: Any = None
+    last_parts: Any = None
+    last_distance: dict[str, float] = field(default_factory=dict)
+    bad: int = 0
+    non_finite_commands: int = 0
+
+    def __post_init__(self) -> None:
+        from shared.robot.model import RobotModel
+        from shared.wire import Keys
+
+        self.model = RobotModel()
+        self._lock = threading.Lock()
+        keys = Keys(self.cell)
+        self._subs = [
+            self.bus.subscribe(keys.qdot_safe, self._on_safe),
+            self.bus.subscribe(keys.robot_state, self._on_state),
+            self.bus.subscribe(keys.body_parts, self._on_parts),
+            self.bus.subscribe(keys.safety_status, self._on_status),
+            self.bus.subscribe(keys.qdot_perf, lambda r: self._count("qdot_perf")),
+        ]
+        self.started = time.monotonic()
+
+    def _count(self, name: str) -> None:
+        with self._lock:
+            self.counts[name] = self.counts.get(name, 0) + 1
+
+    def _decode(self, payload: bytes, cls):
+        from shared.wire import WireError, decode
+
+        try:
+            return decode(payload, cls)
+        except WireError:
+            with self._lock:
+                self.bad += 1
+            return None
+
+    def _on_safe(self, rec) -> None:
+        from shared.wire import JointVelocityCommand
+
+        wall = time.time_ns()
+        self._count("qdot_safe")
+        msg = self._decode(rec.payload, JointVelocityCommand)
+        if msg is None:
+            return
+        if not np.isfinite(msg.qdot).all():
+            self.non_finite_commands += 1
+        if msg.body_parts_stamp_ns:
+            with self._lock:
+                self.latency_ms.append((wall - msg.body_parts_stamp_ns) / 1e6)
+
+    def _on_state(self, rec) -> None:
+        from shared.wire import RobotState
+
+        self._count("robot_state")
+        msg = self._decode(rec.payload, RobotState)
+        if msg is not None:
+            self.last_state = msg
+
+    def _on_parts(self, rec) -> None:
+        from shared.wire import BodyParts
+
+        self._count("body_parts")
+        msg = self._decode(rec.payload, BodyParts)
+        if msg is None:
+            return
+        self.last_parts = msg
+        state = self.last_state
+        if state is None or not msg.k:
+            return
+        kin = self.model.compute(state.q)
+        d = np.linalg.norm(kin.sphere_positions[None] - msg.positions[:, None], axis=2)
+        surface = (d - kin.sphere_radii[None] - msg.radii[:, None]).min(axis=1)
+        with self._lock:
+            for name, prio, value in zip(msg.names, msg.priorities.tolist(), surface.tolist()):
+                self.d_min[name] = min(self.d_min.get(name, np.inf), value)
+                self.priorities[name] = int(prio)
+                self.last_distance[name] = value
+
+    def _on_status(self, rec) -> None:
+        from shared.wire import SafetyStatus
+
+        self._count("safety_status")
+        msg = self._decode(rec.payload, SafetyStatus)
+        if msg is not None:
+            self.last_status = msg
+
+    def rates(self, since: dict[str, int], dt: float) -> dict[str, float]:
+        with self._lock:
+            return {k: (v - since.get(k, 0)) / dt for k, v in self.counts.items()}
+
+    def latency_summary(self) -> dict[str, float]:
+        with self._lock:
+            values = np.array(self.latency_ms)
+        if values.size == 0:
+            return {"median": float("nan"), "p99": float("nan"), "max": float("nan"), "samples": 0}
+        return {
+            "median": float(np.median(values)),
+            "p99": float(np.percentile(values, 99)),
+            "max": float(values.max()),
+            "samples": int(values.size),
+        }
+
+    def status_line(self, rates: dict[str, float]) -> str:
+        status = self.last_status
+        mode = "-" if status is None else status.status + (f" ({status.stop_reason})" if status.stop_reason else "")
+        dist = " ".join(f"{n} {v:.2f}m" for n, v in sorted(self.last_distance.items()))
+        rate = " ".join(f"{k.split('_')[0] if k != 'qdot_safe' else 'safe'} {v:.0f}/s" for k, v in sorted(rates.items())
+                        if k in ("qdot_safe", "robot_state", "body_parts", "qdot_perf"))
+        lat = self.latency_summary()
+        return f"safety {mode} | {dist or 'no person'} | {rate} | latency p50 {lat['median']:.1f} ms"
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.close()
