@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "safety": "hcbf.commands.services",
     "robot_bridge": "hcbf.commands.services",
     "eval": "hcbf.commands.eval",
+    "health": "hcbf.commands.health",
 }
 
 
@@ -50,8 +51,18 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     return parser
 
 
+#: Sub-commands that hand all their arguments to a service's own parser.
+PASSTHROUGH = ("perception", "controller", "safety", "robot_bridge")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in PASSTHROUGH:
+        # argparse.REMAINDER would swallow or reject options placed right after the name
+        # (``hcbf safety --set ...``); the service parses its own arguments instead.
+        from hcbf.commands.services import service_class
+
+        return int(service_class(argv[0]).main(argv[1:]) or 0)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     return int(args.func(args) or 0)

@@ -105,7 +105,7 @@ class ClosedLoop:
     def step(self) -> StepRecord:
         dt = self.scenario.dt
         t = self.t
-        obstacles = self.obstacles_at(t, dt)
+        obstacles = self.obstacles_at(t + dt, dt)  # the obstacles' state at the end of this step
         p_des, pdot_des = self.trajectory.sample(t)
         qdot_perf = self.controller.qdot_perf(self.arm.q, p_des, pdot_des, kin=self.kin)
         result = self.safety(self.arm.q, qdot_perf, obstacles, kin=self.kin, dq=self.arm.dq, dt=dt)

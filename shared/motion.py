@@ -1,7 +1,10 @@
 """Obstacle (body-part) motion models for simulated people.
 
-Each model is a small stateful object with ``step(t, dt, target) -> (position, velocity)``:
-``target`` is the robot end-effector position (only the spring-damper uses it). Models are
+Each model is a small stateful object with ``step(t, dt, target) -> (position, velocity)``
+that advances the model over the interval ``[t - dt, t]`` and returns its state at time ``t``
+(the end of the interval): the time-driven models evaluate at ``t``, the spring-damper
+integrates one step of ``dt``. ``target`` is the robot end-effector position (only the
+spring-damper uses it). Models are
 built from scenario config dicts with ``motion_from_config``.
 
 * ``static``: never moves.

@@ -213,7 +213,11 @@ class Service:
             return 0
         stop = threading.Event()
         install_signal_handlers(stop)
-        service = cls(config, stop)
+        try:
+            service = cls(config, stop)
+        except (ValueError, OSError) as exc:  # e.g. a source option that cannot work
+            print(f"hcbf {cls.name}: {exc}", file=sys.stderr)
+            return 2
         try:
             with Bus(config.bus, stop_event=stop) as bus:
                 log.info("%s: connected (cell %s, %s)", cls.name, config.bus.cell, ", ".join(config.bus.connect))

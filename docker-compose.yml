@@ -1,0 +1,171 @@
+# hcbf: one robot cell as containers -- a Zenoh router and the four services.
+#
+#   docker compose up -d --build          # router + perception, controller, safety, robot_bridge
+#                                         # (simulated person and simulated FR3: no hardware)
+#   docker compose ps                     # health of each service (hcbf health, see below)
+#   docker compose logs -f safety
+#   docker compose down
+#
+# Profiles (docs/deploy.md). A profile variant REPLACES the default service: scale that one to
+# zero, otherwise two bridges (or two perceptions) publish into the same cell:
+#
+#   docker compose --profile fr3 up -d --scale robot_bridge=0    # real FR3 (robot_bridge_fr3)
+#   docker compose --profile gpu up -d --scale perception=0      # ZED camera (perception_gpu)
+#
+# Separate hosts: every service only needs to reach the router (tcp/7447). On the router host
+# publish the port on the LAN, on the other hosts start only the services that run there and
+# point them at the router host (--no-deps: do not start a second router):
+#
+#   router host:  HCBF_ROUTER_BIND=0.0.0.0 docker compose up -d router safety controller
+#   camera host:  HCBF_ROUTER=tcp/10.0.0.5:7447 docker compose --profile gpu up -d --no-deps perception_gpu
+#   robot PC:     HCBF_ROUTER=tcp/10.0.0.5:7447 docker compose --profile fr3 up -d --no-deps robot_bridge_fr3
+#
+# Variables read by this file (shell or an .env file next to it):
+#   HCBF_CELL          work-cell name, the key prefix hcbf/<cell>/ (default cell0)
+#   HCBF_ROUTER        router endpoint the services connect to (default: the router service)
+#   HCBF_ROUTER_BIND   host address the router port is published on (default 127.0.0.1: the
+#                      Zenoh bus carries robot commands unauthenticated, keep it off the LAN
+#                      unless the services run on other hosts)
+# Inside the containers every setting is an HCBF_<SECTION>__<FIELD> variable (docs/config.md);
+# unknown keys inside a known section stop the service at start-up with a clear message.
+
+x-hcbf-service: &hcbf-service
+  build: .
+  image: hcbf:latest
+  init: true                  # tini as PID 1: forwards SIGTERM, reaps healthcheck processes
+  restart: unless-stopped
+  depends_on:
+    - router                  # start order only: services wait for the router and reconnect
+  stop_signal: SIGTERM        # services leave their loop and close the bus on SIGTERM
+  stop_grace_period: 5s
+  volumes:
+    - hcbf-out:/data/out      # recordings and other outputs (working directory is /data)
+
+x-healthcheck-timing: &healthcheck-timing
+  interval: 10s
+  timeout: 5s                 # hcbf health gives up after its own --timeout (2 s)
+  retries: 3
+  start_period: 30s           # first start: imports (pinocchio, zenoh) and model building
+
+services:
+  router:
+    # The official Zenoh router, the same version as the eclipse-zenoh Python package the
+    # services use (tests/unit/test_compose.py checks the tag against the installed package).
+    image: eclipse/zenoh:1.10.2
+    restart: unless-stopped
+    command:
+      - --listen=tcp/0.0.0.0:7447
+      - --no-multicast-scouting              # nodes meet only through configured endpoints
+      - --rest-http-port=127.0.0.1:8000      # REST/admin API for the healthcheck only, not published
+      - --cfg=transport/link/tx/lease:1000   # clients notice a hung router within ~1 s
+    ports:
+      - "${HCBF_ROUTER_BIND:-127.0.0.1}:7447:7447/tcp"
+    healthcheck:
+      # The image is Alpine-based (busybox wget); the check asks the router's own REST API.
+      # If an image lacks wget, delete this block: every service's healthcheck below also
+      # fails when the router is unreachable (hcbf health queries through it).
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
+      <<: *healthcheck-timing
+      start_period: 5s
+    stop_grace_period: 5s
+
+  perception:
+    <<: *hcbf-service
+    command: ["perception"]
+    environment:
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+    healthcheck:
+      test: ["CMD", "hcbf", "health", "--service", "perception", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      <<: *healthcheck-timing
+
+  # ZED 2i camera host: the perception service with the GPU (NVIDIA container toolkit) and the
+  # camera's USB bus. Replaces `perception` (--scale perception=0). Needs the "zed" source of
+  # services/perception (not implemented yet: the service refuses to start and says so) and
+  # the ZED SDK (pyzed), which is not on PyPI and is not in this image (docs/deploy.md).
+  perception_gpu:
+    <<: *hcbf-service
+    profiles: ["gpu"]
+    command: ["perception"]
+    environment:
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+      HCBF_SOURCE: zed
+    devices:
+      - /dev/bus/usb:/dev/bus/usb            # the ZED 2i is a USB 3 camera
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]
+    healthcheck:
+      test: ["CMD", "hcbf", "health", "--service", "perception", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      <<: *healthcheck-timing
+
+  controller:
+    <<: *hcbf-service
+    command: ["controller"]
+    environment:
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+    healthcheck:
+      test: ["CMD", "hcbf", "health", "--service", "controller", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      <<: *healthcheck-timing
+
+  safety:
+    <<: *hcbf-service
+    command: ["safety"]
+    environment:
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+    healthcheck:
+      test: ["CMD", "hcbf", "health", "--service", "safety", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      <<: *healthcheck-timing
+
+  # The simulated FR3 (kinematic arm): the default, no hardware.
+  robot_bridge:
+    <<: *hcbf-service
+    command: ["robot_bridge"]
+    stop_grace_period: 10s                   # time to ramp the arm down to zero velocity
+    environment:
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+      HCBF_BACKEND: sim
+    healthcheck:
+      test: ["CMD", "hcbf", "health", "--service", "robot_bridge", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      <<: *healthcheck-timing
+
+  # The real FR3 through libfranka's FCI (1 kHz UDP to the robot controller). Replaces
+  # `robot_bridge` (--scale robot_bridge=0). Host network as Franka recommends (no NAT/bridge
+  # jitter on the FCI link); the router is then reached through its published port. Realtime:
+  # rtprio lets the unprivileged service user use SCHED_FIFO (libfranka's realtime mode),
+  # memlock lets it lock its memory; SYS_NICE only matters if run as root. The host needs a
+  # PREEMPT_RT kernel and the CPU governor on "performance" (docs/deploy.md).
+  robot_bridge_fr3:
+    <<: *hcbf-service
+    profiles: ["fr3"]
+    command: ["robot_bridge"]
+    network_mode: host
+    # Not restarted automatically: after a crash or a robot error a person decides when the
+    # real arm may move again (`docker compose --profile fr3 start robot_bridge_fr3`).
+    restart: "no"
+    stop_grace_period: 10s
+    cap_add:
+      - SYS_NICE
+    ulimits:
+      rtprio: 99
+      memlock:
+        soft: -1
+        hard: -1
+    environment:
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/127.0.0.1:7447}"]'
+      HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+      HCBF_BACKEND: fr3
+    healthcheck:
+      test: ["CMD", "hcbf", "health", "--service", "robot_bridge", "--connect", "${HCBF_ROUTER:-tcp/127.0.0.1:7447}"]
+      <<: *healthcheck-timing
+
+volumes:
+  hcbf-out:

@@ -1,0 +1,7 @@
+"""``python -m services.perception``: run the perception service (see ``--help``)."""
+
+import sys
+
+from .service import PerceptionService
+
+sys.exit(PerceptionService.main())

@@ -1,0 +1,43 @@
+"""Body-part sources: ``make_source(config)`` picks one by ``config.source``.
+
+========  ==================================================================  ===========
+source    what                                                                module
+========  ==================================================================  ===========
+``sim``   simulated person from a scenario (spring-damper chasing the EE)    ``sim``
+``replay`` body parts from a bus recording or a JSON Lines file, re-timed    ``replay``
+``zed``   ZED 2i body tracking (later issue)                                  --
+``rgbd``  RGB-D camera + pose model (later issue)                             --
+========  ==================================================================  ===========
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from .base import BodyPartSource, BodyPartsFrame, Clock, SourceError
+
+__all__ = ["PLANNED", "SOURCES", "BodyPartSource", "BodyPartsFrame", "Clock", "SourceError", "make_source"]
+
+#: Sources that exist.
+SOURCES: tuple[str, ...] = ("sim", "replay")
+#: Sources named in the design but not implemented yet.
+PLANNED: tuple[str, ...] = ("zed", "rgbd")
+
+
+def make_source(config: Any, *, clock: Clock = time.time_ns) -> BodyPartSource:
+    """The source ``config.source`` names, built from a ``PerceptionConfig`` (not started)."""
+    kind = getattr(config, "source", None)
+    if kind == "sim":
+        from .sim import SimPersonSource
+
+        return SimPersonSource(config.scenario, config.seed, clock=clock)
+    if kind == "replay":
+        from .replay import ReplaySource
+
+        if not config.replay_path:
+            raise SourceError("source 'replay' needs replay_path (a recording or .jsonl file)")
+        return ReplaySource(config.replay_path, config.replay_speed, config.replay_loop, clock=clock)
+    if kind in PLANNED:
+        raise SourceError(f"source {kind!r} is not implemented yet; choose one of {', '.join(SOURCES)}")
+    raise SourceError(f"unknown source {kind!r}; choose one of {', '.join(SOURCES)}")
