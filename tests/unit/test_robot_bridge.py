@@ -1,0 +1,466 @@
+"""Robot bridge without a transport: the sim backend's contract, backend selection, config
+checks and the bridge's control period (``RobotBridgeService.step``) driven with a fake clock.
+
+The last section tests the controller service's cycle the same way (the bridge's upstream:
+robot state in, qdot_perf out).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+import pytest
+
+from services.controller.config import ControllerConfig
+from services.controller.ik import PerformanceController, PerformanceControllerConfig
+from services.controller.service import ControllerService
+from services.controller.trajectories import CircleXY
+from services.robot_bridge.backends import (
+    BACKENDS,
+    Backend,
+    BackendError,
+    BackendUnavailable,
+    SimBackend,
+    make_backend,
+)
+from services.robot_bridge.config import DEFAULT_Q0, RobotBridgeConfig
+from services.robot_bridge.service import RobotBridgeService
+from shared.config import ConfigError, load_config
+from shared.robot.model import RobotModel
+from shared.service import Inbound
+from shared.wire import NEVER_COMMANDED_AGE_S, JointVelocityCommand, RobotState, decode, encode, make_header
+
+Q0 = np.array(DEFAULT_Q0)
+MS = 1_000_000  # ns
+MODEL = RobotModel()
+
+
+class FakeClock:
+    """A monotonic clock in ns that only moves when told to."""
+
+    def __init__(self, start_ns: int = 10**12) -> None:
+        self.now = start_ns
+
+    def __call__(self) -> int:
+        return self.now
+
+    def advance(self, ns: int) -> int:
+        self.now += ns
+        return self.now
+
+
+def sim(clock: FakeClock, **kw) -> SimBackend:
+    return SimBackend(Q0, 1e-3, clock=clock, **kw)
+
+
+def safe_cmd(qdot, seq: int = 0, source: str = "safety", stamp_ns: int | None = None, parts_ns: int = 0):
+    return JointVelocityCommand(
+        header=make_header(seq, stamp_ns=stamp_ns),
+        qdot=np.asarray(qdot, dtype=float),
+        source=source,
+        status="ok" if source == "safety" else "",
+        body_parts_stamp_ns=parts_ns,
+    )
+
+
+# ---- SimBackend: the backend contract -------------------------------------------------------
+
+
+def test_sim_backend_is_a_backend_at_rest_after_start():
+    clock = FakeClock()
+    b = sim(clock)
+    assert isinstance(b, Backend) and b.name == "sim" and b.period_s == 1e-3 and b.n_joints == 7
+    assert not b.running
+    with pytest.raises(BackendError, match="not started"):
+        b.read()
+    with pytest.raises(BackendError, match="not started"):
+        b.write(np.zeros(7))
+    b.start()
+    assert b.running
+    q, dq = b.read()
+    np.testing.assert_array_equal(q, Q0)
+    np.testing.assert_array_equal(dq, np.zeros(7))
+    q[0] = 99.0  # read returns copies
+    assert b.read()[0][0] == Q0[0]
+    b.start(Q0 + 0.1)  # restart elsewhere
+    np.testing.assert_allclose(b.read()[0], Q0 + 0.1)
+
+
+def test_sim_backend_integrates_in_clock_time_with_zero_order_hold():
+    clock = FakeClock()
+    b = sim(clock)
+    b.start()
+    cmd = np.array([0.01, -0.01, 0.0, 0.005, 0.0, 0.0, 0.01])  # one acceleration step
+    b.write(cmd)
+    clock.advance(MS // 2)
+    np.testing.assert_array_equal(b.read()[0], Q0)  # less than one period: nothing yet
+    clock.advance(MS // 2)
+    q, dq = b.read()
+    np.testing.assert_allclose(dq, cmd)
+    np.testing.assert_allclose(q, Q0 + cmd * 1e-3)
+    clock.advance(9 * MS)  # a late caller: the command holds for 9 more periods
+    q, dq = b.read()
+    np.testing.assert_allclose(q, Q0 + cmd * 10e-3)
+    assert b.steps == 10 and b.violations == {}
+
+
+def test_sim_backend_drops_clock_jumps_beyond_the_catch_up_limit():
+    clock = FakeClock()
+    b = sim(clock, max_catchup_s=0.02)
+    b.start()
+    b.write(np.full(7, 0.01))
+    clock.advance(5_000 * MS)  # a suspended process
+    q, _ = b.read()
+    assert b.steps == 20 and b.dropped_s == pytest.approx(4.98)
+    np.testing.assert_allclose(q, Q0 + 0.01 * 0.02)
+
+
+def test_sim_backend_counts_contract_violations_and_strict_mode_raises():
+    clock = FakeClock()
+    b = sim(clock)
+    b.start()
+    b.write(np.full(7, 0.5))  # a jump from rest
+    assert b.violations == {"velocity_discontinuity": 1}
+    clock.advance(MS)
+    _, dq = b.read()
+    np.testing.assert_allclose(dq, 0.01)  # the arm itself never accelerates beyond a_max
+    b.write(np.full(7, 10.0))
+    assert b.violations["velocity_limit"] == 1
+
+    strict = sim(FakeClock(), strict=True)
+    strict.start()
+    with pytest.raises(BackendError, match="velocity_discontinuity"):
+        strict.write(np.full(7, 0.5))
+    np.testing.assert_array_equal(strict.command, np.zeros(7))  # the bad command was not taken
+
+
+@pytest.mark.parametrize("bad", [np.full(7, np.nan), np.zeros(6), np.array([0, 0, 0, 0, 0, 0, np.inf])])
+def test_sim_backend_refuses_garbage(bad):
+    b = sim(FakeClock())
+    b.start()
+    with pytest.raises(BackendError):
+        b.write(bad)
+
+
+def test_sim_backend_start_outside_the_limits_fails():
+    b = sim(FakeClock())
+    with pytest.raises(BackendError, match="outside the joint limits"):
+        b.start(np.array([3.0, 0, 0, -1.0, 0, 2.0, 0]))
+    with pytest.raises(ValueError):
+        SimBackend([0.0, float("nan")])
+
+
+def test_sim_backend_stop_is_idempotent_and_brakes_a_moving_arm():
+    clock = FakeClock()
+    b = sim(clock)
+    b.start()
+    b.stop()
+    b.stop()
+    assert not b.running and b.stopped_while_moving == 0
+    b.start()
+    for _ in range(50):  # ramp to 0.5 rad/s properly
+        b.write(b.command + 0.01)
+        clock.advance(MS)
+        b.read()
+    assert b.violations == {}
+    arm = b.arm
+    b.stop()  # a caller that did not ramp down: the backend brakes by itself
+    assert b.stopped_while_moving == 1 and not np.any(arm.dq)
+
+
+# ---- make_backend -----------------------------------------------------------------------------
+
+
+def test_make_backend_sim_uses_the_config():
+    cfg = RobotBridgeConfig(q0=[0.1, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785], control_hz=500.0)
+    b = make_backend("sim", cfg)
+    assert isinstance(b, SimBackend) and b.period_s == pytest.approx(2e-3)
+    b.start()
+    assert b.read()[0][0] == pytest.approx(0.1)
+    b.stop()
+
+
+def test_make_backend_unknown_name_names_the_option():
+    with pytest.raises(ValueError) as info:
+        make_backend("franka", RobotBridgeConfig())
+    text = str(info.value)
+    assert "'franka'" in text and "'backend'" in text and "'sim'" in text and "'fr3'" in text
+
+
+def test_make_backend_fr3_is_a_clear_placeholder():
+    assert "fr3" in BACKENDS
+    with pytest.raises(BackendUnavailable) as info:
+        make_backend("fr3", RobotBridgeConfig(backend="fr3"))
+    text = str(info.value)
+    assert "not available on this machine" in text
+    assert "pylibfranka" in text and "franky" in text and "robot" in text.lower()
+
+
+# ---- RobotBridgeConfig -------------------------------------------------------------------------
+
+
+def test_config_defaults():
+    cfg = load_config(RobotBridgeConfig, env={})
+    assert cfg.backend == "sim" and cfg.q0 == list(DEFAULT_Q0)
+    assert cfg.control_hz == 1000.0 and cfg.rate_hz == 1000.0
+    assert cfg.state_hz == 250.0 and cfg.state_every == 4 and cfg.watchdog_s == 0.05
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("backend=franka", "backend"),
+        ("q0=[0, 0, 0]", "q0"),
+        ("q0=[0, 0, 0, -2.2, 0, 2.0, .nan]", "q0"),
+        ("q0=[3.0, -0.3, 0, -2.2, 0, 2.0, 0.785]", "q0"),  # J1 beyond 2.7437
+        ("q0=[0, -0.3, 0, 0.0, 0, 2.0, 0.785]", "q0"),  # J4 must be < -0.1518
+        ("control_hz=0", "control_hz"),
+        ("control_hz=1e6", "control_hz"),
+        ("state_hz=0", "state_hz"),
+        ("state_hz=2000", "state_hz"),
+        ("state_hz=300", "state_hz"),  # 1000 / 300 is not whole
+        ("watchdog_s=0", "watchdog_s"),
+        ("watchdog_s=0.001", "watchdog_s"),  # shorter than two control periods
+        ("watchdog_s=5", "watchdog_s"),
+        ("watchdog_s=abc", "watchdog_s"),
+    ],
+)
+def test_config_errors_name_the_field(override, field):
+    with pytest.raises(ConfigError) as info:
+        load_config(RobotBridgeConfig, overrides=[override], env={})
+    assert info.value.field == field
+    assert field in str(info.value)
+
+
+def test_config_fr3_needs_1khz():
+    with pytest.raises(ConfigError) as info:
+        load_config(RobotBridgeConfig, overrides=["backend=fr3", "control_hz=500"], env={})
+    assert info.value.field == "control_hz"
+    cfg = load_config(RobotBridgeConfig, overrides=["control_hz=500", "state_hz=100"], env={})
+    assert cfg.state_every == 5
+
+
+# ---- the bridge's control period, without Zenoh ------------------------------------------------
+
+
+@pytest.fixture
+def bridge():
+    clock = FakeClock()
+    service = RobotBridgeService(RobotBridgeConfig(), backend=sim(clock), model=MODEL)
+    service.clock = clock  # for the tests
+    service.start_robot()
+    return service
+
+
+def periods(service, n: int, command: Inbound | None = None, refresh: bool = False):
+    """Run ``n`` periods of 1 ms; returns the states published."""
+    clock = service.clock
+    states = []
+    for k in range(n):
+        cmd = command
+        if refresh and command is not None:  # a new message every period
+            cmd = Inbound(command.message, clock.now)
+        elif k > 0:
+            cmd = None
+        state = service.step(clock.now, cmd)
+        if state is not None:
+            states.append(state)
+        clock.advance(MS)
+    return states
+
+
+def test_bridge_publishes_state_at_state_hz_and_it_is_valid_on_the_wire(bridge):
+    states = periods(bridge, 100)
+    assert len(states) == 25  # 250 Hz of 1 kHz
+    s = states[0]
+    assert isinstance(decode(encode(s), RobotState), RobotState)
+    np.testing.assert_array_equal(s.q, Q0)
+    np.testing.assert_allclose(s.ee_position, MODEL.compute(Q0).ee_position)
+    assert s.mode == "stopped" and s.backend == "sim"
+    assert s.command_age_s == NEVER_COMMANDED_AGE_S and math.isfinite(s.command_age_s)
+    assert s.last_command_stamp_ns == 0 and s.last_body_parts_stamp_ns == 0
+    assert [st.header.seq for st in states] == list(range(25))
+
+
+def test_bridge_follows_qdot_safe_within_the_limits_and_copies_the_stamps(bridge):
+    qdot = np.array([0.5, 0.0, -0.2, 0.0, 0.0, 0.0, 0.3])
+    msg = safe_cmd(qdot, seq=7, stamp_ns=1_700_000_000_000_000_000, parts_ns=1_699_999_999_983_000_000)
+    states = periods(bridge, 200, Inbound(msg, bridge.clock.now), refresh=True)
+    last = states[-1]
+    assert last.mode == "moving"
+    np.testing.assert_allclose(last.dq, qdot)
+    assert last.q[0] > Q0[0] + 0.05 and last.q[2] < Q0[2]
+    assert last.last_command_stamp_ns == msg.header.stamp_ns
+    assert last.last_body_parts_stamp_ns == msg.body_parts_stamp_ns
+    assert last.command_age_s < 0.002
+    np.testing.assert_allclose(last.ee_position, MODEL.compute(last.q).ee_position)
+    dqs = [np.zeros(7)] + [s.dq for s in states]
+    for a, b in zip(dqs, dqs[1:]):  # 4 periods between states: at most 0.04 rad/s change
+        assert np.all(np.abs(b - a) <= 4 * 0.01 + 1e-9)
+    assert bridge.backend.violations == {}
+
+
+def test_bridge_stops_by_itself_when_qdot_safe_goes_stale(bridge):
+    qdot = np.array([1.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0])
+    periods(bridge, 150, Inbound(safe_cmd(qdot), bridge.clock.now), refresh=True)
+    t_last = bridge.clock.now - MS  # the last command arrived one period ago
+    states = periods(bridge, 400)
+    stopped = next(s for s in states if s.mode == "stopped" and not np.any(s.dq))
+    # decelerating from max |dq| = 1 rad/s at 10 rad/s^2 takes 0.1 s, after the 50 ms timeout
+    rest_s = stopped.command_age_s
+    assert rest_s <= 0.05 + 1.0 / 10.0 + 2 * 0.004 + 1e-9  # + state period + arm lag
+    modes = [s.mode for s in states]
+    assert modes[0] == "moving" and "stopping" in modes and modes[-1] == "stopped"
+    assert states[-1].command_age_s == pytest.approx((bridge.clock.now - t_last) / 1e9, abs=0.005)
+    assert bridge.backend.violations == {}
+
+
+def test_bridge_ignores_commands_from_other_sources_and_bad_shapes(bridge, caplog):
+    caplog.set_level(logging.WARNING, logger="hcbf")
+    now = bridge.clock.now
+    assert not bridge.offer(safe_cmd(np.full(7, 0.5), source="controller"), now)
+    assert not bridge.offer(safe_cmd(np.full(3, 0.5)), now)
+    nan = safe_cmd(np.full(7, 0.5))
+    nan.qdot[0] = np.nan  # cannot come off the wire (decode rejects it), but never trust it
+    assert not bridge.offer(nan, now)
+    assert bridge.bad.counts["qdot_safe"] == 3
+    assert "qdot_safe from a non-safety source" in caplog.text
+    states = periods(bridge, 100)
+    assert all(not np.any(s.dq) and s.mode == "stopped" for s in states)
+    np.testing.assert_array_equal(states[-1].q, Q0)
+    assert states[-1].command_age_s == NEVER_COMMANDED_AGE_S
+
+
+def test_bridge_reports_a_backend_fault_and_recovers():
+    class Flaky(SimBackend):
+        fail = False
+
+        def read(self):
+            if self.fail:
+                raise BackendError("communication_constraints_violation")
+            return super().read()
+
+    clock = FakeClock()
+    backend = Flaky(Q0, 1e-3, clock=clock)
+    service = RobotBridgeService(RobotBridgeConfig(state_hz=1000.0), backend=backend, model=MODEL)
+    service.clock = clock
+    service.start_robot()
+    periods(service, 20, Inbound(safe_cmd(np.full(7, 0.1)), clock.now), refresh=True)
+    backend.fail = True
+    states = periods(service, 3)
+    assert all(s.mode == "fault" for s in states) and service.faults == 3
+    backend.fail = False
+    # the command is still fresh: motion resumes from the measured velocity (no jump)
+    assert periods(service, 1)[0].mode == "moving"
+    np.testing.assert_allclose(backend.command, 0.1)
+    assert backend.violations == {}
+    # after an aborted motion (the arm braked to rest meanwhile) the ramp restarts from zero
+    backend.fail = True
+    periods(service, 2)
+    backend.arm.dq[:] = 0.0
+    backend._command[:] = 0.0
+    backend.fail = False
+    periods(service, 1)
+    np.testing.assert_allclose(backend.command, 0.01)
+    assert backend.violations == {}
+
+
+def test_bridge_teardown_ramps_down_before_stopping_the_backend():
+    # Real clock: teardown paces its ramp in wall time.
+    backend = SimBackend(Q0, 1e-3)
+    service = RobotBridgeService(RobotBridgeConfig(), backend=backend, model=MODEL)
+    service.start_robot()
+    qdot = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    deadline = time.monotonic() + 2.0
+    while not np.allclose(service.dq, qdot) and time.monotonic() < deadline:
+        now = time.monotonic_ns()
+        service.step(now, Inbound(safe_cmd(qdot), now))
+        time.sleep(0.0005)
+    assert np.allclose(service.dq, qdot)
+    arm = backend.arm
+    t0 = time.monotonic()
+    service.teardown()
+    elapsed = time.monotonic() - t0
+    assert not backend.running
+    assert backend.stopped_while_moving == 0  # the bridge brought it to rest itself
+    assert not np.any(arm.dq) and backend.violations == {}
+    assert 0.09 <= elapsed < 1.0  # 1 rad/s at 10 rad/s^2 = 0.1 s of ramp
+    assert service.mode == "stopped"
+    service.teardown()  # idempotent
+
+
+def test_bridge_main_reports_an_unavailable_backend(capsys):
+    rc = RobotBridgeService.main(["--set", "backend=fr3", "--set", "bus.connect=[tcp/127.0.0.1:9]"])
+    assert rc == 1
+    assert "not available on this machine" in capsys.readouterr().err
+
+
+def test_bridge_main_rejects_a_bad_config(capsys):
+    assert RobotBridgeService.main(["--set", "watchdog_s=-1"]) == 2
+    assert "watchdog_s" in capsys.readouterr().err
+
+
+# ---- the controller's cycle, without Zenoh -------------------------------------------------------
+
+
+def robot_state(q=Q0, seq: int = 3) -> RobotState:
+    return RobotState(header=make_header(seq), q=np.asarray(q, dtype=float), dq=np.zeros(7),
+                      ee_position=MODEL.compute(q).ee_position, mode="stopped")
+
+
+def test_controller_config_defaults_and_errors_name_the_field():
+    cfg = load_config(ControllerConfig, env={})
+    assert cfg.rate_hz == 100.0 and cfg.state_timeout_s == 0.1
+    assert cfg.trajectory_config() == {"type": "circle_xy", "center": [0.45, 0.0, 0.45], "radius": 0.1, "period": 8.0}
+    assert load_config(ControllerConfig, overrides=["trajectory.radius=0.15"], env={}).trajectory_config()["radius"] == 0.15
+    for override, field in [
+        ("trajectory.radius=-1", "trajectory"),
+        ("trajectory={type: spiral}", "trajectory"),
+        ("trajectory={type: square, radius: 1}", "trajectory"),
+        ("gain=0", "gain"),
+        ("damping=-1", "damping"),
+        ("null_space_gain=[1, 2]", "null_space_gain"),
+        ("null_space_gain=-1", "null_space_gain"),
+        ("rate_hz=0", "rate_hz"),
+        ("state_timeout_s=0", "state_timeout_s"),
+    ]:
+        with pytest.raises(ConfigError) as info:
+            load_config(ControllerConfig, overrides=[override], env={})
+        assert info.value.field == field, (override, info.value)
+        assert field in str(info.value)
+
+
+def test_controller_publishes_nothing_without_a_fresh_state_and_logs_once(caplog):
+    caplog.set_level(logging.WARNING, logger="hcbf")
+    svc = ControllerService(load_config(ControllerConfig, env={}), model=MODEL)
+    now = 5 * 10**12
+    assert svc.cycle(now, None) is None
+    assert svc.cycle(now + 10 * MS, None) is None
+    assert caplog.text.count("no robot state") == 1
+    stale = Inbound(robot_state(), now)
+    assert svc.cycle(now + 101 * MS, stale) is None
+    assert "stale" in caplog.text
+    assert svc.published == 0 and svc.skipped == 3
+
+
+def test_controller_cycle_follows_the_trajectory():
+    cfg = load_config(ControllerConfig, env={})
+    svc = ControllerService(cfg, model=MODEL)
+    traj = CircleXY()
+    reference = PerformanceController(MODEL, PerformanceControllerConfig())
+    t0 = 7 * 10**12
+    state = robot_state()
+    for k in range(5):
+        now = t0 + k * 250 * MS
+        cmd = svc.cycle(now, Inbound(state, now - MS))
+        assert cmd is not None and cmd.source == "controller" and cmd.status == ""
+        p, pdot = traj.sample(k * 0.25)
+        np.testing.assert_allclose(cmd.p_des, p)
+        np.testing.assert_allclose(cmd.pdot_des, pdot)
+        np.testing.assert_allclose(cmd.qdot, reference.qdot_perf(state.q, p, pdot))
+        assert cmd.state_stamp_ns == state.header.stamp_ns and cmd.header.seq == k
+        decode(encode(cmd), JointVelocityCommand)
+    assert svc.published == 5
