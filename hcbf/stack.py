@@ -244,6 +244,7 @@ class StackMonitor:
 
         self.model = RobotModel()
         self._lock = threading.Lock()
+        self._last_parts_stamp = 0
         keys = Keys(self.cell)
         self._subs = [
             self.bus.subscribe(keys.qdot_safe, self._on_safe),
@@ -278,7 +279,11 @@ class StackMonitor:
             return
         if not np.isfinite(msg.qdot).all():
             self.non_finite_commands += 1
-        if msg.body_parts_stamp_ns:
+        # Latency of the first command computed from each body-part message (later commands
+        # reuse the same message until the next frame arrives; they are not "computed from it"
+        # in the sense of a reaction to it).
+        if msg.body_parts_stamp_ns and msg.body_parts_stamp_ns != self._last_parts_stamp:
+            self._last_parts_stamp = msg.body_parts_stamp_ns
             with self._lock:
                 self.latency_ms.append((wall - msg.body_parts_stamp_ns) / 1e6)
 

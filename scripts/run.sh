@@ -1,14 +1,12 @@
 #!/usr/bin/env bash
-# Quick start, main job: set up .venv and run the whole system in simulation (no hardware).
-# Until the distributed stack lands (issue: Zenoh services), this is the in-process closed loop
-# of the hard scenario with both methods; metrics go to out/.
+# Quick start, main job: set up .venv and run the whole stack in simulation on this machine:
+# a Zenoh router (embedded, Python) and the four services (perception with a simulated person,
+# controller, safety, robot_bridge with the simulated FR3) as separate processes, with a live
+# status line. The run summary goes to out/up.json. Extra arguments go to `hcbf up`, e.g.
+#   bash scripts/run.sh --scenario medium --seed 3 --duration 60
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 bash scripts/setup-venv.sh
 mkdir -p out
-for method in hcbf cbf; do
-    .venv/bin/hcbf sim --scenario "${SCENARIO:-hard}" --method "$method" --seed "${SEED:-0}" \
-        --json "out/sim-${method}.json" "$@"
-done
-echo "metrics written to out/sim-hcbf.json and out/sim-cbf.json"
+exec .venv/bin/hcbf up --scenario hard --duration 20 --json out/up.json "$@"

@@ -149,6 +149,10 @@ class Service:
     def teardown(self) -> None:
         """Called once after the loop ends, before the bus closes (e.g. a last stop command)."""
 
+    def idle(self, timeout_s: float) -> None:
+        """Wait until the next cycle. Override to wake early on an input (event-driven)."""
+        self.stop_event.wait(timeout_s)
+
     # -- helpers -----------------------------------------------------------------------
     def next_seq(self, stream: str) -> int:
         seq = self._seq.get(stream, 0)
@@ -180,7 +184,7 @@ class Service:
                 if delay < -10 * period_ns:  # fell far behind (suspended?): don't burst
                     next_ns = time.monotonic_ns()
                 elif delay > 0:
-                    self.stop_event.wait(delay / 1e9)
+                    self.idle(delay / 1e9)
         finally:
             try:
                 self.teardown()

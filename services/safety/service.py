@@ -71,6 +71,11 @@ class SafetyService(Service):
         if self.ticks % self._status_every == 0:
             self.status_out.put(encode(status))
 
+    def idle(self, timeout_s: float) -> None:
+        # Wake as soon as a new body-part message arrives: the command computed from it then
+        # leaves within the filter time instead of waiting up to one period.
+        self.parts_in.wait(timeout_s)
+
     def teardown(self) -> None:
         # Leave the robot with an explicit stop rather than a silence it must time out on.
         if hasattr(self, "out"):
