@@ -58,7 +58,9 @@ class BadMessages:
         self._suppressed: dict[str, int] = {}
         self._lock = threading.Lock()
 
-    def record(self, name: str, error: Exception) -> None:
+    def record(self, name: str, error: BaseException, what: str | None = None) -> None:
+        """Count one failure of ``name``; ``what`` describes it in the log (default: a
+        rejected message on that input)."""
         now = time.monotonic_ns()
         with self._lock:
             self.counts[name] = self.counts.get(name, 0) + 1
@@ -69,7 +71,12 @@ class BadMessages:
                 return
             suppressed = self._suppressed.pop(name, 0)
         more = f" ({suppressed} more suppressed in the previous burst)" if suppressed else ""
-        log.warning("%s: rejected message on %s: %s%s", self.service, name, error, more)
+        what = what or f"rejected message on {name}"
+        log.warning("%s: %s (%d so far): %s: %s%s", self.service, what, self.counts[name], type(error).__name__, error, more)
+
+    def count(self, name: str) -> int:
+        with self._lock:
+            return self.counts.get(name, 0)
 
     def snapshot(self) -> dict[str, int]:
         with self._lock:

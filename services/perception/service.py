@@ -44,27 +44,6 @@ STALE_PERIODS = 3.0
 _MAX_DETAIL = 4096
 
 
-class _Burst:
-    """Log the first of a burst of failures, then one summary per ``quiet_s``."""
-
-    def __init__(self, what: str, quiet_s: float = 1.0) -> None:
-        self.what = what
-        self.quiet_s = quiet_s
-        self.count = 0
-        self._last_log = -float("inf")
-        self._suppressed = 0
-
-    def record(self, error: BaseException, now_s: float) -> None:
-        self.count += 1
-        if now_s - self._last_log < self.quiet_s:
-            self._suppressed += 1
-            return
-        more = f" ({self._suppressed} more since the last report)" if self._suppressed else ""
-        log.warning("perception: %s (%d so far): %s: %s%s", self.what, self.count, type(error).__name__, error, more)
-        self._last_log = now_s
-        self._suppressed = 0
-
-
 class PerceptionService(Service):
     """Perception: publishes the person as body-part spheres (BodyParts) and PerceptionStatus."""
 
@@ -81,8 +60,6 @@ class PerceptionService(Service):
         super().__init__(config, stop_event)
         self.source = source if source is not None else make_source(config)
         self.frames_published = 0
-        self.bad_frames = _Burst("frame dropped, fails validation")
-        self.source_errors = _Burst("source read failed")
         self.last_frame_ns: int | None = None  # monotonic time of the last published frame
         self.last_people = 0
         self._parts_seq = 0
@@ -117,7 +94,7 @@ class PerceptionService(Service):
         try:
             return self.source.read(now_ns, state)
         except Exception as exc:  # a broken source must not take the service down
-            self.source_errors.record(exc, now_ns / 1e9)
+            self.bad.record("source", exc, "source read failed")
             return None
 
     def _publish_frame(self, frame: Any, now_ns: int) -> None:
@@ -129,7 +106,7 @@ class PerceptionService(Service):
             msg = frame.to_message(self._parts_seq, self.config.frame)
             payload = encode(msg)  # validation: never a non-finite or mis-shaped message
         except Exception as exc:  # WireError mostly; anything else a source got wrong, too
-            self.bad_frames.record(exc, now_ns / 1e9)
+            self.bad.record("frame", exc, "frame dropped, fails validation")
             return
         self._parts_seq += 1
         self._parts_pub.put(payload)
@@ -160,8 +137,8 @@ class PerceptionService(Service):
             parts = [str(self.source.detail)]
         except Exception as exc:  # status must go out even if the source is broken
             parts = [f"source detail failed: {type(exc).__name__}"]
-        if self.source_errors.count:
-            parts.append(f"{self.source_errors.count} source errors")
+        if self.bad.count("source"):
+            parts.append(f"{self.bad.count('source')} source errors")
         for name, count in sorted(self.bad.snapshot().items()):
             parts.append(f"{count} bad {name} messages")
         if stale:
@@ -173,7 +150,7 @@ class PerceptionService(Service):
             fps=fps,
             stale=stale,
             people=0 if stale else self.last_people,
-            bad_frames=self.bad_frames.count,
+            bad_frames=self.bad.count("frame"),
             detail=detail,
         )
 

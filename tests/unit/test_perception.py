@@ -499,7 +499,7 @@ def test_service_survives_a_source_that_raises_or_returns_garbage():
     parts = published(bus, svc.keys.body_parts, BodyParts)
     assert [m.header.stamp_ns for m in parts] == [11, 12]
     assert [m.header.seq for m in parts] == [0, 1]  # dropped frames leave no seq gaps
-    assert svc.bad_frames.count == 4 and svc.source_errors.count == 2
+    assert svc.bad.count("frame") == 4 and svc.bad.count("source") == 2
     svc.tick(len(items) * 16 * MS + 2 * 10**9)
     last = published(bus, svc.keys.perception_status, PerceptionStatus)[-1]
     assert last.bad_frames == 4 and "2 source errors" in last.detail
