@@ -33,6 +33,11 @@ class RobotBridgeConfig:
     state_hz: float = 250.0
     #: A qdot_safe older than this (since it arrived) is stale: the arm ramps down to rest.
     watchdog_s: float = 0.05
+    #: A qdot_safe whose source timestamp is already older than this when it arrives is
+    #: rejected (e.g. commands queued during a short link outage and delivered late). Coarse
+    #: on purpose: it must tolerate the clock offset between the safety and robot hosts
+    #: (keep them NTP/PTP-synchronised); 0 disables the check.
+    max_command_delay_s: float = 0.25
 
     @property
     def rate_hz(self) -> float:
@@ -68,6 +73,8 @@ class RobotBridgeConfig:
                 f"control_hz / state_hz must be a whole number (a state every k control periods), "
                 f"got {self.control_hz:g} / {self.state_hz:g} = {ratio:.4g}",
             )
+        if not (math.isfinite(self.max_command_delay_s) and 0.0 <= self.max_command_delay_s <= 10.0):
+            raise ConfigError("max_command_delay_s", f"must be in [0, 10] s, got {self.max_command_delay_s}")
         period = 1.0 / self.control_hz
         if not (math.isfinite(self.watchdog_s) and 2 * period <= self.watchdog_s <= 1.0):
             raise ConfigError(

@@ -163,6 +163,11 @@ class RobotBridgeService(Service):
         if message.source != "safety":
             self.bad.record("qdot_safe", ValueError(f"qdot_safe from a non-safety source ({message.source!r})"))
             return False
+        max_delay = self.config.max_command_delay_s
+        delay_s = (time.time_ns() - message.header.stamp_ns) / 1e9
+        if max_delay > 0 and delay_s > max_delay:
+            self.bad.record("qdot_safe", ValueError(f"qdot_safe {delay_s:.3f} s old on arrival (> {max_delay} s)"))
+            return False
         why = self.watchdog.offer(message.qdot, recv_ns)
         if why:
             self.bad.record("qdot_safe", ValueError(why))

@@ -19,6 +19,7 @@ unfiltered and nothing non-finite is ever sent.
 from __future__ import annotations
 
 import logging
+import re
 import time
 
 import numpy as np
@@ -160,9 +161,10 @@ class SafetyService(Service):
         return max(since_arrival, since_source)
 
     def _stop_command(self, reason: str, state, parts, perf, stale=None):
-        if reason != self._last_stop_reason:
+        kind = re.sub(r"\s*\(.*\)$", "", reason)  # "robot state stale (3.07 s)" -> "robot state stale"
+        if kind != self._last_stop_reason:
             log.warning("safety: controlled stop: %s", reason)
-            self._last_stop_reason = reason
+            self._last_stop_reason = kind
         self.stops += 1
         command = JointVelocityCommand(
             header=make_header(self.next_seq("qdot_safe")),

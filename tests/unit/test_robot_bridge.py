@@ -285,9 +285,19 @@ def test_bridge_publishes_state_at_state_hz_and_it_is_valid_on_the_wire(bridge):
     assert [st.header.seq for st in states] == list(range(25))
 
 
+def test_bridge_rejects_a_command_delivered_late(bridge):
+    """A qdot_safe stamped long before it arrives (queued during an outage) never moves the arm."""
+    late = safe_cmd(np.full(7, 0.3), stamp_ns=time.time_ns() - int(1e9))
+    assert not bridge.offer(late, bridge.clock.now)
+    assert bridge.bad.count("qdot_safe") == 1
+    fresh = safe_cmd(np.full(7, 0.3), stamp_ns=time.time_ns())
+    assert bridge.offer(fresh, bridge.clock.now)
+
+
 def test_bridge_follows_qdot_safe_within_the_limits_and_copies_the_stamps(bridge):
     qdot = np.array([0.5, 0.0, -0.2, 0.0, 0.0, 0.0, 0.3])
-    msg = safe_cmd(qdot, seq=7, stamp_ns=1_700_000_000_000_000_000, parts_ns=1_699_999_999_983_000_000)
+    stamp = time.time_ns()
+    msg = safe_cmd(qdot, seq=7, stamp_ns=stamp, parts_ns=stamp - 17_000_000)
     states = periods(bridge, 200, Inbound(msg, bridge.clock.now), refresh=True)
     last = states[-1]
     assert last.mode == "moving"
