@@ -169,6 +169,7 @@ class HierarchicalCBFFilter:
         self.config.validate()
         # One ProxSuite object per problem shape, created on first use and updated afterwards.
         self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
+        self._identity2: dict[int, np.ndarray] = {}
         cfg = self.config
         levels = range(MAX_LEVEL + 1)
         self._gamma_table = np.array([cfg.gamma_of(lv) for lv in levels])
@@ -356,32 +357,41 @@ class HierarchicalCBFFilter:
     ) -> tuple[np.ndarray, bool, int, int]:
         """One ProxSuite solve over the rows ``idx``, padded to a power-of-two row count.
 
-        Padding rows are ``-inf <= 0 <= inf`` (inactive), so a handful of QP objects (one per
-        variable count and row bucket) are created once and then only updated.
+        The QP is handed to ProxSuite already well scaled, so its (costly, ~50 us) Ruiz
+        equilibration is skipped: dividing the cost by ``w_perf`` and substituting
+        ``delta_g = c_g delta'_g`` with ``c_g = sqrt(w_perf / beta_g)`` turns the Hessian into
+        ``2 I``; every row is then divided by its norm. The answer is mapped back
+        (``delta = c delta'``). Padding rows are ``-inf <= 0 <= inf`` (inactive), so a handful
+        of QP objects (one per variable count and row bucket) are created once and then only
+        updated.
         """
         cfg = self.config
         n = self.n
         n_groups = problem.group_weight.size
         nv = n + n_groups
-        bucket = max(4, 1 << int(len(idx) - 1).bit_length())
-        H = np.zeros((nv, nv))
-        diag = np.empty(nv)
-        diag[:n] = 2.0 * cfg.performance_weight
-        diag[n:] = 2.0 * problem.group_weight
-        np.fill_diagonal(H, diag)
+        k = len(idx)
+        bucket = max(4, 1 << int(k - 1).bit_length())
+        c = np.sqrt(cfg.performance_weight / problem.group_weight)
+        H = self._identity2.get(nv)
+        if H is None:
+            H = self._identity2[nv] = 2.0 * np.eye(nv)
         g = np.zeros(nv)
-        g[:n] = -2.0 * cfg.performance_weight * qdot_perf
+        g[:n] = -2.0 * qdot_perf
         C = np.zeros((bucket, nv))
-        C[: len(idx), :n] = rows.C[idx]
+        C[:k, :n] = rows.C[idx]
         lower = np.full(bucket, -np.inf)
-        lower[: len(idx)] = rows.lower[idx]
+        lower[:k] = rows.lower[idx]
         if n_groups:
             groups = problem.group_of_row[idx]
             sel = np.flatnonzero(groups >= 0)
-            C[sel, n + groups[sel]] = 1.0
+            C[sel, n + groups[sel]] = c[groups[sel]]
+        norms = np.sqrt((C[:k] * C[:k]).sum(axis=1))
+        norms[norms < 1e-12] = 1.0
+        C[:k] /= norms[:, None]
+        lower[:k] /= norms
         upper = np.full(bucket, np.inf)
         l_box = np.concatenate([lo, np.zeros(n_groups)])
-        u_box = np.concatenate([hi, problem.group_cap])
+        u_box = np.concatenate([hi, problem.group_cap / c])
 
         key = (nv, bucket)
         t = time.perf_counter_ns()
@@ -407,10 +417,10 @@ class HierarchicalCBFFilter:
                 else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
             )
             s.verbose = False
-            qp.init(H, g, None, None, C, lower, upper, l_box, u_box)
+            qp.init(H, g, None, None, C, lower, upper, l_box, u_box, compute_preconditioner=False)
             self._qps[key] = qp
         else:
-            qp.update(H, g, None, None, C, lower, upper, l_box, u_box, update_preconditioner=True)
+            qp.update(H, g, None, None, C, lower, upper, l_box, u_box, update_preconditioner=False)
         # The last resort is feasible by construction, so a larger cap there only costs time
         # on the rare problems that converge slowly (seen: 72 outer iterations), instead of
         # ending in a stop.
@@ -419,6 +429,8 @@ class HierarchicalCBFFilter:
         ns = time.perf_counter_ns() - t
         info = qp.results.info
         x = np.array(qp.results.x, dtype=float)
+        if x.shape == (nv,):
+            x[n:] *= c
         solved = info.status == _SOLVED and x.shape == (nv,) and bool(np.isfinite(x).all())
         return x, solved, int(info.iter), ns
 
