@@ -25,6 +25,11 @@ COMMANDS: dict[str, str] = {
     "robot_bridge": "hcbf.commands.services",
     "eval": "hcbf.commands.eval",
     "health": "hcbf.commands.health",
+    "monitor": "hcbf.commands.monitor",
+    "record": "hcbf.commands.record",
+    "replay": "hcbf.commands.record",
+    "report": "hcbf.commands.record",
+    "calibrate": "hcbf.commands.calibrate",
 }
 
 

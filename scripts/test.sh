@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
-# Quick start, tests: set up .venv with the test extras and run the whole suite (slow and
+# Quick start, tests: set up .venv with the test, eval and pose extras and run the whole suite (slow and
 # integration tests included; each test has a timeout, see pyproject.toml).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
-bash scripts/setup-venv.sh test
+# The pose extra (MediaPipe, ~15 s and ~700 MB, docs/perception.md) so that the pose-model tests
+# and the perception benchmark run here and in CI instead of being skipped.
+bash scripts/setup-venv.sh test,eval,pose
 # Optional: Debian's docker-compose validates docker-compose.yml offline (no Docker engine);
 # without it tests/unit/test_compose.py skips those checks and says why. Installed when
 # missing, only as root with apt-get, tried once per .venv; never fails the test run.

@@ -24,6 +24,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     pl.add_argument("--seed", type=int, default=0)
     pl.add_argument("--json", dest="json_out", default=None)
     pl.set_defaults(func=_pipeline)
+    pe = bsub.add_parser("perception", help="rgbd pipeline stages (pose, deprojection, tracking) on 640x480 input")
+    pe.add_argument("--frames", type=int, default=300)
+    pe.add_argument("--width", type=int, default=640)
+    pe.add_argument("--height", type=int, default=480)
+    pe.add_argument("--json", dest="json_out", default=None)
+    pe.set_defaults(func=_perception)
 
 
 def _emit(result: dict, path: str | None) -> int:
@@ -43,3 +49,24 @@ def _pipeline(args: argparse.Namespace) -> int:
     from hcbf.bench.pipeline import run
 
     return _emit(run(duration=args.duration, scenario=args.scenario, seed=args.seed), args.json_out)
+
+
+def _perception(args: argparse.Namespace) -> int:
+    import sys
+
+    from services.perception.pose import POSE_EXTRA_HINT, PoseModelUnavailable
+
+    if args.frames < 1 or args.width < 64 or args.height < 64:
+        print("hcbf bench perception: --frames must be >= 1 and the image at least 64x64", file=sys.stderr)
+        return 2
+    try:
+        from hcbf.bench.perception import run
+
+        result = run(frames=args.frames, width=args.width, height=args.height)
+    except PoseModelUnavailable as exc:
+        print(f"hcbf bench perception: {exc}", file=sys.stderr)
+        return 2
+    except ImportError as exc:  # scikit-image (the test photo) comes with the same extra
+        print(f"hcbf bench perception: {exc}; {POSE_EXTRA_HINT}", file=sys.stderr)
+        return 2
+    return _emit(result, args.json_out)

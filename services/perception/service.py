@@ -3,7 +3,7 @@
 Wiring (one cycle per ``rate_hz``, 60 Hz like the paper's ZED 2i)::
 
     inputs   robot/state          RobotState   newest valid one (the sim person chases its EE)
-    policy   frame = source.read(now, robot_state)        sim | replay | (later) zed, rgbd
+    policy   frame = source.read(now, robot_state)        sim | replay | zed | rgbd
              None        -> publish nothing (a dead camera makes the output stale)
              a frame     -> BodyParts, validated by shared.wire.encode
                             invalid (non-finite, mis-shaped...) -> dropped, counted, logged

@@ -17,8 +17,9 @@ class FilterSection:
     mode: Literal["hcbf", "cbf"] = "hcbf"
     gamma: float = 1.0
     gamma_levels: dict = field(default_factory=dict)  # {level: gamma}, overrides ``gamma``
-    beta: dict = field(default_factory=lambda: {1: 500.0, 2: 250.0})
-    beta_default: float = 250.0
+    #: Section 4.1 (blue 500, green 250), extended for the default body model's level 3 (hands).
+    beta: dict = field(default_factory=lambda: {1: 500.0, 2: 250.0, 3: 125.0})
+    beta_default: float = 100.0
     delta_max: dict = field(default_factory=dict)
     performance_weight: float = 200.0
     epsilon: float = 0.02

@@ -68,8 +68,8 @@ class FilterConfig:
     gamma: dict[int, float] = field(default_factory=dict)
     gamma_default: float = 1.0
     #: Relaxation weight per level >= 1; levels not listed use ``beta_default``.
-    beta: dict[int, float] = field(default_factory=lambda: {1: 500.0, 2: 250.0})
-    beta_default: float = 250.0
+    beta: dict[int, float] = field(default_factory=lambda: {1: 500.0, 2: 250.0, 3: 125.0})
+    beta_default: float = 100.0
     #: Optional cap on each level's relaxation variable (Fig. 11).
     delta_max: dict[int, float] = field(default_factory=dict)
     #: Weight of the performance term ||qdot - qdot_perf||^2.

@@ -331,7 +331,6 @@ def test_config_defaults():
         (["status_hz=0"], "status_hz"),
         (["status_hz=100"], "status_hz"),
         (["source=kinect"], "source"),
-        (["source=zed"], "source"),
         (["scenario=nope"], "scenario"),
         (["seed=-1"], "seed"),
         (["source=replay"], "replay_path"),
@@ -348,19 +347,14 @@ def test_config_validation_names_the_field(overrides, field):
     assert f"'{field}'" in str(info.value)
 
 
-def test_config_zed_is_named_as_not_implemented():
-    with pytest.raises(ConfigError, match="not implemented yet"):
-        load("source=zed")
-
-
 def test_make_source(tmp_path):
     assert isinstance(make_source(load()), SimPersonSource)
     path = write_recording(tmp_path / "r.hcbfrec", [0, 50])
     src = make_source(load("source=replay", f"replay_path={path}", "replay_speed=2", "replay_loop=true"))
     assert isinstance(src, ReplaySource) and src.speed == 2.0 and src.loop
     cfg = load()
-    for kind, match in [("kinect", "unknown source 'kinect'; choose one of sim, replay"),
-                        ("rgbd", "'rgbd' is not implemented yet")]:
+    for kind, match in [("kinect", "unknown source 'kinect'"),
+                        ("rgbd", "extrinsic file .* not found")]:
         cfg.source = kind
         with pytest.raises(SourceError, match=match):
             make_source(cfg)

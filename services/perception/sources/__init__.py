@@ -5,8 +5,8 @@ source    what                                                                mo
 ========  ==================================================================  ===========
 ``sim``   simulated person from a scenario (spring-damper chasing the EE)    ``sim``
 ``replay`` body parts from a bus recording or a JSON Lines file, re-timed    ``replay``
-``zed``   ZED 2i body tracking (later issue)                                  --
-``rgbd``  RGB-D camera + pose model (later issue)                             --
+``zed``   ZED 2i body tracking (pyzed.sl, BODY_34), Kalman-tracked            ``zed``
+``rgbd``  RGB-D camera + CPU pose model (MediaPipe, extra ``pose``), tracked  ``rgbd``
 ========  ==================================================================  ===========
 """
 
@@ -20,9 +20,9 @@ from .base import BodyPartSource, BodyPartsFrame, Clock, SourceError
 __all__ = ["PLANNED", "SOURCES", "BodyPartSource", "BodyPartsFrame", "Clock", "SourceError", "make_source"]
 
 #: Sources that exist.
-SOURCES: tuple[str, ...] = ("sim", "replay")
-#: Sources named in the design but not implemented yet.
-PLANNED: tuple[str, ...] = ("zed", "rgbd")
+SOURCES: tuple[str, ...] = ("sim", "replay", "zed", "rgbd")
+#: Sources named in the design but not implemented yet (none left).
+PLANNED: tuple[str, ...] = ()
 
 
 def make_source(config: Any, *, clock: Clock = time.time_ns) -> BodyPartSource:
@@ -38,6 +38,14 @@ def make_source(config: Any, *, clock: Clock = time.time_ns) -> BodyPartSource:
         if not config.replay_path:
             raise SourceError("source 'replay' needs replay_path (a recording or .jsonl file)")
         return ReplaySource(config.replay_path, config.replay_speed, config.replay_loop, clock=clock)
+    if kind == "zed":
+        from .zed import ZedSource
+
+        return ZedSource.from_config(config, clock=clock)
+    if kind == "rgbd":
+        from .rgbd import RgbdSource
+
+        return RgbdSource.from_config(config, clock=clock)
     if kind in PLANNED:
         raise SourceError(f"source {kind!r} is not implemented yet; choose one of {', '.join(SOURCES)}")
     raise SourceError(f"unknown source {kind!r}; choose one of {', '.join(SOURCES)}")
