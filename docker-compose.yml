@@ -167,5 +167,35 @@ services:
       test: ["CMD", "hcbf", "health", "--service", "robot_bridge", "--connect", "${HCBF_ROUTER:-tcp/127.0.0.1:7447}"]
       <<: *healthcheck-timing
 
+  # The monitor: shows the cell in rerun and, by default, records it to the output volume
+  # (/data/out/monitor-<UTC start time>.rrd; open it with `rerun monitor-....rrd`, or stream
+  # to a viewer elsewhere with HCBF_VIEWER=rerun+http://<viewer host>:9876/proxy). Read-only
+  # on the bus and niced: it drops (counted) rather than slow the control path.
+  # It starts with the real-hardware profiles (a session with a real person or arm is worth
+  # keeping) and, in simulation, with its own profile: docker compose --profile monitor up -d
+  # It runs the image the services above build (hcbf:latest, no build of its own: one image
+  # for the whole cell), so it is not one of the four services the compose checks expect.
+  monitor:
+    image: hcbf:latest
+    pull_policy: never                       # built locally by the services above, never pulled
+    profiles: ["monitor", "gpu", "fr3"]
+    command: ["monitor"]
+    init: true
+    restart: unless-stopped
+    depends_on:
+      - router
+    stop_signal: SIGTERM                     # flushes and closes the .rrd file
+    stop_grace_period: 15s
+    volumes:
+      - hcbf-out:/data/out
+    environment:
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+      HCBF_SAVE: /data/out/monitor-{time}.rrd    # "{time}": UTC start time, restarts never overwrite
+      HCBF_VIEWER: ${HCBF_VIEWER:-}
+    healthcheck:
+      test: ["CMD", "hcbf", "health", "--service", "monitor", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      <<: *healthcheck-timing
+
 volumes:
   hcbf-out:

@@ -16,6 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=None, help="override the scenario duration (s)")
     p.add_argument("--json", dest="json_out", default=None, help="write the metrics to this file")
+    p.add_argument("--rerun", dest="rerun_out", default=None, metavar="OUT.rrd",
+                   help="also write a rerun recording of the run (the monitor's pictures, hcbf.observe)")
     p.set_defaults(func=run)
 
 
@@ -31,7 +33,18 @@ def run(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"hcbf sim: {exc}", file=sys.stderr)
         return 2
-    result = run_simulation(scenario, args.method, seed=args.seed, duration=args.duration).to_dict()
+    if args.rerun_out:
+        from hcbf.observe.sim import SimRerunRecorder
+        from shared.robot.model import RobotModel
+
+        model = RobotModel()
+        with SimRerunRecorder(args.rerun_out, model=model, mode=args.method) as recorder:
+            result = run_simulation(
+                scenario, args.method, seed=args.seed, duration=args.duration, on_step=recorder, model=model
+            ).to_dict()
+        print(f"hcbf sim: rerun recording of {recorder.steps} steps written to {args.rerun_out}")
+    else:
+        result = run_simulation(scenario, args.method, seed=args.seed, duration=args.duration).to_dict()
     if args.json_out:
         write_json_atomic(args.json_out, result)
     summary = ", ".join(
