@@ -109,11 +109,13 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         step(q, qdot_perf, obstacles)
     times = np.empty(samples)
     stages: dict[str, int] = {}
+    by_stage: dict[str, list[float]] = {}
     for i, (q, qdot_perf, obstacles) in enumerate(states):
         t0 = time.perf_counter_ns()
         result = step(q, qdot_perf, obstacles)
         times[i] = (time.perf_counter_ns() - t0) / 1e3
         stages[result.stage] = stages.get(result.stage, 0) + 1
+        by_stage.setdefault(result.stage, []).append(times[i])
     m = len(case.model.spheres)
     return {
         "name": case.name,
@@ -125,6 +127,9 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         "p99_us": float(np.percentile(times, 99)),
         "max_us": float(times.max()),
         "stages": stages,
+        "stage_us": {
+            k: {"median": float(np.median(v)), "p99": float(np.percentile(v, 99))} for k, v in sorted(by_stage.items())
+        },
     }
 
 
