@@ -411,6 +411,11 @@ class HierarchicalCBFFilter:
             s.check_duality_gap = True
             s.eps_duality_gap_abs = cfg.eps_abs
             s.eps_duality_gap_rel = 0.0
+            # ProxSuite's primal-infeasibility test fired spuriously on small padded working
+            # sets whose answer satisfied every row (9 of 4000 coverage samples); a truly
+            # infeasible problem ends at the iteration cap anyway (facts.md), so the test is
+            # switched off and only PROXQP_SOLVED counts.
+            s.eps_primal_inf = 1e-300
             s.initial_guess = (
                 proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
                 if cfg.warm_start
