@@ -1,0 +1,62 @@
+"""Helpers shared by the experiments: scenario variants, robot models, custom obstacle motions."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from shared.robot.model import RobotModel, SphereSpec, fr3_link_spheres
+from shared.scenario import Scenario, builtin_scenario, parse_scenario
+
+_MODELS: dict[Any, RobotModel] = {}
+
+
+def fr3_model(link_radii: dict[str, float] | None = None) -> RobotModel:
+    """The FR3 with link spheres (default radii unless given); cached per process."""
+    key = ("links", tuple(sorted((link_radii or {}).items())) if link_radii else None)
+    if key not in _MODELS:
+        _MODELS[key] = RobotModel(spheres=fr3_link_spheres(link_radii)) if link_radii else RobotModel()
+    return _MODELS[key]
+
+
+def fr3_ee_model(radius: float) -> RobotModel:
+    """The FR3 with a single sphere at the flange (Table 1: barriers between EE and head/hand)."""
+    key = ("ee", float(radius))
+    if key not in _MODELS:
+        _MODELS[key] = RobotModel(spheres=[SphereSpec("ee", "fr3_flange", (0.0, 0.0, 0.0), float(radius))])
+    return _MODELS[key]
+
+
+def table2_scenario(name: str, seed: int, cfg: dict[str, Any]) -> Scenario:
+    """``builtin_scenario(name, seed)`` (Table 2 start positions and Eq. 17 constants) with the
+    open choices of the ``table3`` config section applied (duration, dt, task, radii, safety)."""
+    base = builtin_scenario(name, seed, duration=float(cfg["duration"]), dt=float(cfg["dt"]))
+    raw = base.to_dict()
+    raw["trajectory"] = copy.deepcopy(cfg["trajectory"])
+    radii = cfg.get("radii") or {}
+    for o in raw["obstacles"]:
+        if o["name"] in radii:
+            o["radius"] = float(radii[o["name"]])
+    safety = dict(raw["safety"])
+    safety.update(copy.deepcopy(cfg.get("safety") or {}))
+    raw["safety"] = safety
+    return parse_scenario(raw, name)
+
+
+def with_motions(scenario: Scenario, factory: Callable[[], list]) -> Scenario:
+    """Make ``scenario`` use motion models from ``factory`` instead of its config.
+
+    ``ClosedLoop`` builds its motions with ``scenario.make_motions()``; the person model of
+    ``hcbf.eval.human`` is not a config-file motion type, so this overrides that method on
+    this one instance (hook wanted upstream: a ``motions=`` argument to ``ClosedLoop`` /
+    ``run_simulation``).
+    """
+    scenario.make_motions = factory  # type: ignore[method-assign]
+    return scenario
+
+
+def seed_sequence(*keys: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([int(k) for k in keys])
