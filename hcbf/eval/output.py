@@ -12,8 +12,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,34 +22,11 @@ matplotlib.use("Agg")  # headless; must precede pyplot
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-from hcbf.jsonio import write_json_atomic  # noqa: E402
+from hcbf.jsonio import write_bytes_atomic, write_json_atomic  # noqa: E402
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-#: Mode of the files written (mkstemp creates 0600; results are meant to be shared).
-_FILE_MODE = 0o666 & ~_umask()
 
 #: Figure resolution: keeps the committed PNGs small (each well under 300 KB).
 DPI = 100
-
-
-def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def csv_text(rows: list[dict[str, Any]], fieldnames: list[str] | None = None) -> str:
@@ -114,9 +89,7 @@ class Bundle:
         for name, text in self.text.items():
             written.append(write_bytes_atomic(out_dir / name, text.encode()))
         for name, obj in self.json.items():
-            path = write_json_atomic(out_dir / name, clean_json(obj))
-            os.chmod(path, _FILE_MODE)  # write_json_atomic leaves mkstemp's 0600
-            written.append(path)
+            written.append(write_json_atomic(out_dir / name, clean_json(obj)))
         return written
 
 
