@@ -22,6 +22,7 @@ import threading
 from dataclasses import dataclass, field
 
 from shared.config import BusConfig  # light: zenoh is imported by the commands that need it
+from hcbf.jsonio import json_safe
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -181,7 +182,7 @@ def run_replay(args: argparse.Namespace) -> int:
         flush=True,
     )
     if args.json_out:
-        _write_json(args.json_out, _finite(stats.to_dict()))
+        _write_json(args.json_out, json_safe(stats.to_dict()))
     return 0
 
 
@@ -212,14 +213,3 @@ def run_report(args: argparse.Namespace) -> int:
         print(f"hcbf report: rerun recording written to {args.rerun}")
     return 0
 
-
-def _finite(obj):
-    import math
-
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 import threading
 import time
+from hcbf.jsonio import json_safe
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -89,17 +89,7 @@ def run(args: argparse.Namespace) -> int:
           + ", ".join(f"{o['name']} d_min {o['d_min']:.3f} m" for o in summary["obstacles"])
           + "; exit codes " + ", ".join(f"{n} {c['exit_code']}" for n, c in summary["services"].items()))
     if args.json_out:
-        write_json_atomic(args.json_out, _finite(summary))
+        write_json_atomic(args.json_out, json_safe(summary))
     ok = all(c["exit_code"] == 0 for c in summary["services"].values())
     return 0 if ok else 1
 
-
-def _finite(obj):
-    """JSON has no NaN/inf: replace them with null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj

@@ -22,6 +22,7 @@ matplotlib.use("Agg")  # headless; must precede pyplot
 
 import matplotlib.pyplot as plt  # noqa: E402
 
+from hcbf.jsonio import json_safe as clean_json  # noqa: E402  (also used by the eval modules)
 from hcbf.jsonio import write_bytes_atomic, write_json_atomic  # noqa: E402
 
 
@@ -50,19 +51,6 @@ def figure_png(fig) -> bytes:
     fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
     plt.close(fig)
     return buf.getvalue()
-
-
-def clean_json(value: Any) -> Any:
-    """NaN/inf -> None (strict JSON), numpy scalars -> Python, int keys -> str."""
-    if isinstance(value, dict):
-        return {str(k): clean_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [clean_json(v) for v in value]
-    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):
-        return clean_json(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 @dataclass

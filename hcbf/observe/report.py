@@ -35,6 +35,7 @@ from shared.recording import RecordingTruncatedWarning, open_recording
 from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, WireError, decode
 
 from .dispatch import stream_name
+from hcbf.jsonio import json_safe
 
 __all__ = ["Report", "format_report", "plot_report", "report"]
 
@@ -68,17 +69,8 @@ class Report:
 
     def to_dict(self) -> dict[str, Any]:
         out = {k: v for k, v in self.__dict__.items() if k != "series"}
-        return _finite(out)
+        return json_safe(out)
 
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj
 
 
 def _percentiles(values: list[float]) -> dict[str, float]:

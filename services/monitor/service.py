@@ -46,6 +46,7 @@ from shared.bus import Bus, Received
 from shared.config import add_config_arguments
 from shared.service import Service
 from shared.wire import Keys
+from hcbf.jsonio import json_safe
 
 log = logging.getLogger("hcbf")
 
@@ -389,7 +390,7 @@ class MonitorService(Service):
             path = Path(self.config.stats_json)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(path.suffix + ".tmp")
-            tmp.write_text(json.dumps(_finite(stats), indent=1))
+            tmp.write_text(json.dumps(json_safe(stats), indent=1))
             os.replace(tmp, path)
 
     @classmethod
@@ -398,12 +399,3 @@ class MonitorService(Service):
         add_monitor_arguments(parser)
         return parser
 
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj
