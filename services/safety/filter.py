@@ -332,6 +332,19 @@ class HierarchicalCBFFilter:
             iterations += iters
             qp_ns += ns
             if not solved:
+                # An unconverged iterate that nevertheless satisfies every row of the full
+                # problem (strict rows exactly, relaxed rows with its own deltas within their
+                # caps) is a feasible point of this stage: safer to use than the next fallback,
+                # which would relax more (seen: slow convergence past the iteration cap on
+                # problems an LP shows strictly feasible).
+                if x.shape == (n + problem.group_weight.size,) and np.isfinite(x).all():
+                    qdot = np.clip(x[:n], lo, hi)
+                    delta = np.clip(x[n:], 0.0, problem.group_cap)
+                    slack = rows.C @ qdot - rows.lower
+                    if delta.size:
+                        slack[relaxed] += delta[problem.group_of_row[relaxed]]
+                    if slack.size and slack.min() >= -self.config.check_tolerance:
+                        return qdot, True, iterations, qp_ns
                 return x[:n], False, iterations, qp_ns
             qdot = np.clip(x[:n], lo, hi)  # removes solver-tolerance excursions from the box
             slack = rows.C @ qdot - rows.lower
