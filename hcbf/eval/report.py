@@ -279,10 +279,11 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
     parts.append("\n## Notes on the filter found while reproducing\n\n")
     parts.append(
         f"- Spurious fallbacks. In the coverage test the filter's primary stage gave up on {n_dis} of {n_cov} QPs that "
-        "an LP finds strictly feasible. In the case we inspected, ProxSuite returned PROXQP_PRIMAL_INFEASIBLE for a "
-        "first working set of one "
-        "row (padded with inactive rows) although its iterate satisfied that row and the box, and the filter "
-        "then took its fallback (in `hcbf` mode the secondary stage lifts caps and the last resort relaxes red). "
+        "an LP finds strictly feasible. (Earlier versions of the filter did so on 9 of 8000: ProxSuite's "
+        "primal-infeasibility test fired on small padded working sets, and slow convergence hit the iteration cap "
+        "on feasible problems; the filter now switches that test off and accepts an unconverged iterate that "
+        "satisfies every row. A spurious fallback matters because in `hcbf` mode the secondary stage lifts caps "
+        "and the last resort relaxes red.) "
         f"In the Table 3 runs ({n_big} seeds) every step that left the primary QP was audited with an LP: {n_sp} of "
         f"{n_fb} were spurious" + (f", in {n_sp_runs} runs, largest LP margin {m_sp:.1e} m/s" if n_sp else "")
         + (f". Of the {n_viol_runs} runs with a violated barrier, {n_viol_sp} had at least one spurious fallback "
