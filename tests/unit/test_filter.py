@@ -634,3 +634,38 @@ def test_qp_objects_reused_across_cycles_fr3(fr3, pose):
         assert res.stage == first.stage
     assert step.filter._qps.keys() == qps.keys()
     assert all(step.filter._qps[key] is qp for key, qp in qps.items())
+
+
+def _point_robot_problem():
+    """A point robot (identity Jacobian) with one head ahead: the QP has to act."""
+    filt = HierarchicalCBFFilter(3, FilterConfig())
+    args = dict(
+        qdot_perf=np.array([0.5, 0.0, 0.0]),
+        sphere_positions=np.zeros((1, 3)),
+        sphere_jacobians=np.eye(3)[None],
+        sphere_radii=np.array([0.05]),
+        obstacles=obstacles([[0.3, 0.0, 0.0]], prio=[0]),
+        qdot_lo=np.full(3, -1.0),
+        qdot_hi=np.full(3, 1.0),
+    )
+    return filt, args
+
+
+def test_unconverged_but_feasible_iterate_is_used(monkeypatch):
+    filt, args = _point_robot_problem()
+    reference = filt.solve(**args)
+    assert reference.stage == "primary"
+    # The solver gives up (e.g. the iteration cap) but its iterate satisfies every row.
+    monkeypatch.setattr(filt, "_solve_qp", lambda *a, **k: (reference.qdot.copy(), False, 25, 1000))
+    result = filt.solve(**args)
+    assert result.stage == "primary" and result.status == "ok"
+    np.testing.assert_allclose(result.qdot, reference.qdot)
+
+
+def test_unconverged_infeasible_iterate_falls_back(monkeypatch):
+    filt, args = _point_robot_problem()
+    # An iterate that drives straight into the head must not be accepted.
+    monkeypatch.setattr(filt, "_solve_qp", lambda *a, **k: (np.array([1.0, 0.0, 0.0]), False, 25, 1000))
+    result = filt.solve(**args)
+    assert result.stage == "stop" and result.status == "infeasible"
+    assert np.all(result.qdot == 0.0)
