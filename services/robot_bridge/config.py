@@ -38,6 +38,9 @@ class RobotBridgeConfig:
     #: on purpose: it must tolerate the clock offset between the safety and robot hosts
     #: (keep them NTP/PTP-synchronised); 0 disables the check.
     max_command_delay_s: float = 0.25
+    #: Refuse to start when another robot_bridge of the same cell is alive: two bridges would
+    #: both drive one arm (e.g. a compose profile enabled without scaling the default one).
+    exclusive: bool = True
 
     @property
     def rate_hz(self) -> float:

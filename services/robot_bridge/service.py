@@ -90,6 +90,16 @@ class RobotBridgeService(Service):
         self.state_out = None
 
     # -- wiring ------------------------------------------------------------------------
+    def run(self, bus: Bus) -> None:
+        if self.config.exclusive:
+            key = self.keys.liveliness(self.name)
+            if bus.alive_now(key, timeout=1.0):
+                raise BackendError(
+                    f"another robot_bridge is already alive in cell {self.config.bus.cell!r} ({key}); "
+                    "refusing to start a second one, which would drive the same arm"
+                )
+        super().run(bus)
+
     def setup(self, bus: Bus, keys: Keys) -> None:
         self.commands_in = self.inbox(bus, keys.qdot_safe, JointVelocityCommand, "qdot_safe")
         self.state_out = bus.publisher(keys.robot_state)

@@ -417,3 +417,14 @@ def test_controller_publishes_qdot_perf_at_rate_following_the_trajectory(router)
                 assert rc_b == 0, bridge.output
             finally:
                 bridge.close()
+
+
+def test_a_second_bridge_in_the_same_cell_refuses_to_start(router):
+    with service("robot_bridge", router.endpoint) as first:
+        with Bus(BusConfig(connect=[router.endpoint], cell=CELL)) as bus:
+            assert wait_until(lambda: bool(bus.alive_now(f"hcbf/{CELL}/alive/robot_bridge", timeout=0.5)), 20)
+        with service("robot_bridge", router.endpoint) as second:
+            rc = second.proc.wait(timeout=30)
+            assert rc == 1, second.output
+            assert "already alive" in second.output
+        assert first.running
