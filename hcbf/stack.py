@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from hcbf.summary import sample_summary
 from shared.scenario import Scenario, load_scenario
 
 SERVICES = ("robot_bridge", "safety", "controller", "perception")  # start order
@@ -329,15 +330,8 @@ class StackMonitor:
 
     def latency_summary(self) -> dict[str, float]:
         with self._lock:
-            values = np.array(self.latency_ms)
-        if values.size == 0:
-            return {"median": float("nan"), "p99": float("nan"), "max": float("nan"), "samples": 0}
-        return {
-            "median": float(np.median(values)),
-            "p99": float(np.percentile(values, 99)),
-            "max": float(values.max()),
-            "samples": int(values.size),
-        }
+            values = list(self.latency_ms)
+        return sample_summary(values)
 
     def status_line(self, rates: dict[str, float]) -> str:
         status = self.last_status

@@ -38,8 +38,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
+from hcbf.summary import sample_summary
 from shared.bus import Bus, Received
 from shared.recording import RecordingWriter, open_recording
 from shared.wire import JointVelocityCommand, Keys, RobotState, WireError, decode, encode
@@ -67,19 +66,6 @@ PUBLISHER_OF: dict[str, str] = {
     "safety_status": "safety",
     "robot_state": "robot_bridge",
 }
-
-
-def _summary_ms(values_ns: Iterable[int]) -> dict[str, float]:
-    arr = np.asarray(list(values_ns), dtype=float) / 1e6
-    if arr.size == 0:
-        return {"median": float("nan"), "p99": float("nan"), "max": float("nan"), "samples": 0}
-    return {
-        "median": float(np.median(arr)),
-        "p99": float(np.percentile(arr, 99)),
-        "max": float(arr.max()),
-        "samples": int(arr.size),
-    }
-
 
 # --------------------------------------------------------------------------------- record
 
@@ -339,7 +325,7 @@ def replay(
                 on_progress(stats)
         stats.published = dict(published)
         stats.skipped = dict(skipped)
-        stats.lateness_ms = _summary_ms(lateness)
+        stats.lateness_ms = sample_summary(lateness, scale=1e-6)
         if first_recv is not None:
             stats.recording_span_s = (last_recv - first_recv) / 1e9
             stats.duration_s = (time.monotonic_ns() - t0_mono) / 1e9

@@ -38,7 +38,6 @@ from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from services.monitor.config import MonitorConfig
 from services.monitor.queue import DropOldestQueue
@@ -47,6 +46,7 @@ from shared.config import add_config_arguments
 from shared.service import Service
 from shared.wire import Keys
 from hcbf.jsonio import json_safe
+from hcbf.summary import sample_summary
 
 log = logging.getLogger("hcbf")
 
@@ -57,18 +57,6 @@ def expand_save_path(path: str, now: float | None = None) -> str:
     """``{time}`` -> UTC time stamp (``20250102T030405Z``), so restarts never overwrite."""
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(time.time() if now is None else now))
     return path.replace("{time}", stamp)
-
-
-def _summary(values: Any) -> dict[str, float]:
-    arr = np.asarray(list(values), dtype=float)
-    if arr.size == 0:
-        return {"median": float("nan"), "p99": float("nan"), "max": float("nan"), "samples": 0}
-    return {
-        "median": float(np.median(arr)),
-        "p99": float(np.percentile(arr, 99)),
-        "max": float(arr.max()),
-        "samples": int(arr.size),
-    }
 
 
 def lower_priority(sched_idle: bool, nice: int) -> str:
@@ -267,8 +255,8 @@ class MonitorPipeline:
             "worker_errors": self.worker_errors,
             "scene_frames": dict(getattr(self.logger, "scene_frames", {})),
             "samples": int(getattr(self.logger, "samples", 0)),
-            "latency_ms": _summary(self.wire.latency_ms),
-            "callback_us": {k: (v / 1000 if k != "samples" else v) for k, v in _summary(callback).items()},
+            "latency_ms": sample_summary(self.wire.latency_ms),
+            "callback_us": {k: (v / 1000 if k != "samples" else v) for k, v in sample_summary(callback).items()},
         }
 
 
