@@ -66,10 +66,11 @@ class SafetyService(Service):
         state = self.state_in.poll()
         parts = self.parts_in.poll()
         perf = self.perf_in.poll()
-        command, status = self.cycle(now_ns, time.time_ns(), state, parts, perf)
+        want_status = self.ticks % self._status_every == 0
+        command, status = self.cycle(now_ns, time.time_ns(), state, parts, perf, want_status)
         self.out.put(encode(command))
         self.commands += 1
-        if self.ticks % self._status_every == 0:
+        if status is not None:
             self.status_out.put(encode(status))
 
     def idle(self, timeout_s: float) -> None:
@@ -83,8 +84,11 @@ class SafetyService(Service):
             self.out.put(encode(self._stop_command("safety service stopping", None, None, None)[0]))
 
     # -- one cycle (no transport: tested directly) ----------------------------------------
-    def cycle(self, now_ns: int, wall_ns: int, state, parts, perf):
-        """Decide this cycle's command from the newest inputs (``Inbound`` or None)."""
+    def cycle(self, now_ns: int, wall_ns: int, state, parts, perf, want_status: bool = True):
+        """Decide this cycle's command from the newest inputs (``Inbound`` or None).
+
+        Returns ``(command, status)``; ``status`` is None unless ``want_status`` (it is only
+        published at ``status_hz``, and its sequence numbers count published messages)."""
         cfg = self.config
         state_age = self._age(state, now_ns, wall_ns)
         perf_age = self._age(perf, now_ns, wall_ns)
@@ -100,7 +104,7 @@ class SafetyService(Service):
             have_parts=msg is not None,
         )
         if decision.stop_reason:
-            return self._stop_command(decision.stop_reason, state, parts, perf, decision.stale)
+            return self._stop_command(decision.stop_reason, state, parts, perf, decision.stale, want_status)
         st: RobotState = state.message
         if msg is not None and msg.k:
             obstacles = SphereObstacles(
@@ -118,7 +122,9 @@ class SafetyService(Service):
             self.tick_errors += 1
             if self.tick_errors <= 3:
                 log.exception("safety: filter failed")
-            return self._stop_command(f"filter error: {type(exc).__name__}: {exc}", state, parts, perf, decision.stale)
+            return self._stop_command(
+                f"filter error: {type(exc).__name__}: {exc}", state, parts, perf, decision.stale, want_status
+            )
         self._last_result = result
         if self._last_stop_reason:
             log.info("safety: resuming after stop (%s)", self._last_stop_reason)
@@ -132,6 +138,8 @@ class SafetyService(Service):
             state_stamp_ns=st.header.stamp_ns,
             perf_seq=perf.message.header.seq if (perf is not None and not decision.zero_task) else -1,
         )
+        if not want_status:
+            return command, None
         min_h = {}
         if msg is not None and msg.k:
             for name, value in zip(msg.names, result.min_h_per_obstacle().tolist()):
@@ -160,7 +168,7 @@ class SafetyService(Service):
         since_source = (wall_ns - inbound.message.header.stamp_ns) / 1e9
         return max(since_arrival, since_source)
 
-    def _stop_command(self, reason: str, state, parts, perf, stale=None):
+    def _stop_command(self, reason: str, state, parts, perf, stale=None, want_status: bool = True):
         kind = re.sub(r"\s*\(.*\)$", "", reason)  # "robot state stale (3.07 s)" -> "robot state stale"
         if kind != self._last_stop_reason:
             log.warning("safety: controlled stop: %s", reason)
@@ -175,6 +183,8 @@ class SafetyService(Service):
             state_stamp_ns=state.message.header.stamp_ns if state is not None else 0,
             perf_seq=-1,
         )
+        if not want_status:
+            return command, None
         status = SafetyStatus(
             header=make_header(self.next_seq("status")),
             mode=self.mode,

@@ -158,3 +158,20 @@ def test_config_validation_names_the_field():
     assert "staleness" in err.value.field
     cfg = load_config(SafetyServiceConfig, overrides=["filter.mode=cbf", "rate_hz=100"], env={})
     assert cfg.filter.to_filter_config().mode == "cbf" and cfg.rate_hz == 100
+
+
+def test_status_is_built_only_when_due_and_its_seq_counts_published_messages(service):
+    now = time.time_ns()
+    mono = time.monotonic_ns()
+    inputs = (Inbound(_state(now), mono), Inbound(_parts(now, [[2, 2, 1]]), mono), Inbound(_perf(now, np.zeros(7)), mono))
+    seqs = []
+    for k in range(6):
+        cmd, status = service.cycle(mono, now, *inputs, want_status=(k % 3 == 0))
+        assert cmd.status == "ok"
+        assert (status is None) == (k % 3 != 0)
+        if status is not None:
+            seqs.append(status.header.seq)
+    assert seqs == [0, 1]
+    # The stop path follows the same rule.
+    cmd, status = service.cycle(mono, now, None, *inputs[1:], want_status=False)
+    assert cmd.status == "stop" and status is None
