@@ -244,8 +244,10 @@ def test_qdot_safe_moves_the_robot_and_silence_stops_it_within_the_bound(router)
             # silence: the watchdog times out, then the ramp to zero at 10 rad/s^2
             assert wait_until(lambda: (states.last.mode == "stopped" and not np.any(states.last.dq)), 3.0)
             after = states.timed_since(t_last)
-            t_rest = next(t for t, m in after if m.mode == "stopped" and not np.any(m.dq))
-            rest_s = (t_rest - t_last) / 1e9
+            t_rest, first_rest = next((t, m) for t, m in after if m.mode == "stopped" and not np.any(m.dq))
+            # Measured on the bridge's clock (state stamp) from the last command's stamp, so the
+            # observer's own delivery and scheduling delays do not count against the bridge.
+            rest_s = (first_rest.header.stamp_ns - sent[-1].header.stamp_ns) / 1e9
             bound = WATCHDOG_S + np.max(np.abs(qdot)) / A_MAX
             print(f"\nlast qdot_safe -> at rest: {rest_s * 1e3:.1f} ms (ideal bound {bound * 1e3:.0f} ms)")
             assert rest_s <= bound + SLACK_S, rest_s
