@@ -57,6 +57,7 @@ from .messages import (
     JointVelocityCommand,
     Message,
     PerceptionStatus,
+    RecoverRequest,
     RobotState,
     SafetyStatus,
     make_header,
@@ -88,6 +89,7 @@ __all__ = [
     "RobotState",
     "SafetyStatus",
     "PerceptionStatus",
+    "RecoverRequest",
     # codec
     "MAX_PAYLOAD_BYTES",
     "SUPPORTED_SCHEMAS",

@@ -1,6 +1,6 @@
 """Encode and decode messages: msgpack maps, validated on both sides.
 
-Encoding rules (schema version 1; docs/wire.md is the reader's version of this):
+Encoding rules (schema version 2; docs/wire.md is the reader's version of this):
 
 * A payload is one msgpack **map** with string keys, in a fixed order: ``type`` (type tag,
   e.g. ``"robot_state"``), ``schema`` (int), ``stamp_ns``, ``seq``, ``frame`` (the header,
@@ -73,6 +73,7 @@ from .messages import (
     JointVelocityCommand,
     Message,
     PerceptionStatus,
+    RecoverRequest,
     RobotState,
     SafetyStatus,
 )
@@ -362,6 +363,9 @@ def _v_robot_state(d: dict, h: Header) -> RobotState:
         backend=_str(d["backend"], "backend"),
         last_command_stamp_ns=_int(d["last_command_stamp_ns"], "last_command_stamp_ns"),
         last_body_parts_stamp_ns=_int(d["last_body_parts_stamp_ns"], "last_body_parts_stamp_ns"),
+        stale=_bool(d["stale"], "stale"),
+        fault=_str(d["fault"], "fault", max_len=MAX_TEXT_LEN, allow_empty=True),
+        clock_offset_s=_float(d["clock_offset_s"], "clock_offset_s"),
     )
 
 
@@ -377,6 +381,9 @@ def _v_safety_status(d: dict, h: Header) -> SafetyStatus:
         stale=_dict(d["stale"], "stale", _long_key, _bool),
         bad_messages=_dict(d["bad_messages"], "bad_messages", _long_key, _count),
         stop_reason=_str(d["stop_reason"], "stop_reason", max_len=MAX_TEXT_LEN, allow_empty=True),
+        stage=_str(d["stage"], "stage", allow_empty=True),
+        margins=_dict(d["margins"], "margins", _name_key, _non_negative, MAX_PARTS),
+        environment_min_h=_dict(d["environment_min_h"], "environment_min_h", _name_key, _float),
     )
 
 
@@ -390,6 +397,10 @@ def _v_perception_status(d: dict, h: Header) -> PerceptionStatus:
         bad_frames=_int(d["bad_frames"], "bad_frames"),
         detail=_str(d["detail"], "detail", max_len=MAX_TEXT_LEN, allow_empty=True),
     )
+
+
+def _v_recover_request(d: dict, h: Header) -> RecoverRequest:
+    return RecoverRequest(header=h, reason=_str(d["reason"], "reason", max_len=MAX_TEXT_LEN, allow_empty=True))
 
 
 class _Spec:
@@ -415,6 +426,7 @@ _SPECS: dict[str, _Spec] = {
         _Spec(RobotState, _v_robot_state),
         _Spec(SafetyStatus, _v_safety_status),
         _Spec(PerceptionStatus, _v_perception_status),
+        _Spec(RecoverRequest, _v_recover_request),
     )
 }
 _SPECS_BY_CLASS: dict[type, _Spec] = {s.cls: s for s in _SPECS.values()}

@@ -19,6 +19,7 @@ from .messages import (
     JointVelocityCommand,
     Message,
     PerceptionStatus,
+    RecoverRequest,
     RobotState,
     SafetyStatus,
 )
@@ -88,6 +89,11 @@ class Keys:
         """Measured arm state (:class:`RobotState`), from the robot bridge."""
         return f"{self.root}/robot/state"
 
+    @property
+    def robot_recover(self) -> str:
+        """Operator's request to clear a latched robot fault (:class:`RecoverRequest`)."""
+        return f"{self.root}/robot/recover"
+
     def liveliness(self, service: str) -> str:
         """``hcbf/<cell>/alive/<service>``: liveliness token of one service (no payload)."""
         return f"{self.root}/alive/{_check_name(service, 'service')}"
@@ -112,6 +118,7 @@ class Keys:
             self.qdot_safe: JointVelocityCommand,
             self.safety_status: SafetyStatus,
             self.robot_state: RobotState,
+            self.robot_recover: RecoverRequest,
         }
 
     def message_type_for(self, key: str) -> type[Message]:

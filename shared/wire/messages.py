@@ -48,12 +48,13 @@ __all__ = [
     "RobotState",
     "SafetyStatus",
     "PerceptionStatus",
+    "RecoverRequest",
     "MESSAGE_TYPES",
 ]
 
 #: Version of the wire schema written by this code. Any change to a field (name, type, unit,
 #: meaning, range) is a new version; see docs/wire.md for the policy.
-SCHEMA_VERSION: int = 1
+SCHEMA_VERSION: int = 2
 
 #: Frame used when none is given: the robot base frame.
 DEFAULT_FRAME: str = "base"
@@ -68,7 +69,8 @@ STATUSES: tuple[str, ...] = ("ok", "relaxed", "degraded", "infeasible", "stop", 
 #: Who produced a joint-velocity command; the controller leaves ``status`` empty.
 COMMAND_SOURCES: tuple[str, ...] = ("controller", "safety")
 
-#: ``RobotState.mode``: following commands / ramping down / at rest / backend error.
+#: ``RobotState.mode``: following commands / ramping down / at rest / robot or backend fault
+#: (latched: the bridge never resumes motion by itself; ``hcbf robot recover`` clears it).
 ROBOT_MODES: tuple[str, ...] = ("moving", "stopping", "stopped", "fault")
 
 #: Known ``SafetyStatus.mode`` values (informative; the codec accepts any short identifier so a
@@ -219,6 +221,13 @@ class RobotState(Message):
     backend: str = "sim"  # e.g. "sim", "franky", "pylibfranka"
     last_command_stamp_ns: int = 0  # header stamp of the last applied qdot_safe, 0 if none
     last_body_parts_stamp_ns: int = 0  # its body_parts_stamp_ns, 0 if none
+    #: True when q/dq could not be read from the backend this period: they are the last known
+    #: values, not a measurement at ``header.stamp_ns``. Subscribers treat a stale state as missing.
+    stale: bool = False
+    fault: str = ""  # why the bridge is in mode "fault" ("" otherwise)
+    #: Estimated offset (s) of the commanding safety host's clock minus this bridge's clock,
+    #: NTP-style from the command and state stamps; 0 before the first command.
+    clock_offset_s: float = 0.0
 
 
 @dataclass(eq=False, slots=True)
@@ -243,6 +252,13 @@ class SafetyStatus(Message):
     stale: dict[str, bool] = field(default_factory=dict)
     bad_messages: dict[str, int] = field(default_factory=dict)
     stop_reason: str = ""  # "" unless status == "stop" (or a stop is latched)
+    #: Filter stage that produced the command: fast | primary | secondary | last_resort | stop
+    #: (or a mode-specific stage name); "" when no filter ran (hold / stop by a guard).
+    stage: str = ""
+    #: Body-part name -> radius inflation (m) used this cycle (separation margin v_h * T_r).
+    margins: dict[str, float] = field(default_factory=dict)
+    #: Static workspace obstacle name -> smallest barrier value over the robot geometry.
+    environment_min_h: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(eq=False, slots=True)
@@ -260,8 +276,23 @@ class PerceptionStatus(Message):
     detail: str = ""  # free text for humans
 
 
+@dataclass(eq=False, slots=True)
+class RecoverRequest(Message):
+    """An operator's request to clear a latched robot fault (``hcbf robot recover``).
+
+    The bridge acts on it only in mode ``fault``; it never resumes motion by itself. Who may
+    publish it is decided by the router's access control (identity ``operator``), not by any
+    field here.
+    """
+
+    TYPE: ClassVar[str] = "recover_request"
+
+    header: Header
+    reason: str = ""  # free text for the audit trail
+
+
 #: Type tag -> class, for every message type of this schema version.
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
-    for cls in (BodyParts, JointVelocityCommand, RobotState, SafetyStatus, PerceptionStatus)
+    for cls in (BodyParts, JointVelocityCommand, RobotState, SafetyStatus, PerceptionStatus, RecoverRequest)
 }

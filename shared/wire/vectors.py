@@ -30,6 +30,7 @@ from .messages import (
     JointVelocityCommand,
     Message,
     PerceptionStatus,
+    RecoverRequest,
     RobotState,
     SafetyStatus,
 )
@@ -110,6 +111,23 @@ def example_messages() -> dict[str, Message]:
         backend="sim",
         last_command_stamp_ns=_STAMP - 700_000,
         last_body_parts_stamp_ns=_STAMP - 16_600_000,
+        stale=False,
+        fault="",
+        clock_offset_s=-0.00035,
+    )
+    faulted = RobotState(
+        header=Header(stamp_ns=_STAMP + 5_000_000, seq=123460, frame="base"),
+        q=np.array(_Q_HOME),
+        dq=np.zeros(7),
+        ee_position=np.array([0.307, 0.0, 0.5903]),
+        mode="fault",
+        command_age_s=0.004,
+        backend="franky",
+        last_command_stamp_ns=_STAMP - 700_000,
+        last_body_parts_stamp_ns=_STAMP - 16_600_000,
+        stale=True,
+        fault="ControlException: joint_motion_generator_acceleration_discontinuity",
+        clock_offset_s=0.0021,
     )
     status = SafetyStatus(
         header=Header(stamp_ns=_STAMP + 2_300_000, seq=997, frame="base"),
@@ -122,6 +140,13 @@ def example_messages() -> dict[str, Message]:
         stale={"body_parts": False, "qdot_perf": False, "robot_state": False},
         bad_messages={"hcbf/cell1/perception/body_parts": 2},
         stop_reason="",
+        stage="primary",
+        margins={"head": 0.064, "left_hand": 0.08, "right_hand": 0.08, "torso": 0.064},
+        environment_min_h={"table": 0.21},
+    )
+    recover = RecoverRequest(
+        header=Header(stamp_ns=_STAMP + 9_000_000, seq=0, frame="base"),
+        reason="reflex cleared after inspection",
     )
     perception = PerceptionStatus(
         header=Header(stamp_ns=_STAMP, seq=42, frame="base"),
@@ -138,6 +163,8 @@ def example_messages() -> dict[str, Message]:
         "qdot_perf": perf,
         "qdot_safe": safe,
         "robot_state": state,
+        "robot_state_fault": faulted,
+        "recover_request": recover,
         "safety_status": status,
         "perception_status": perception,
     }

@@ -18,7 +18,7 @@ import yaml
 
 from hcbf.stack import Stack, StackMonitor
 from shared.bus import Bus
-from shared.wire import Keys, RobotState, SafetyStatus, decode
+from shared.wire import SCHEMA_VERSION, Keys, RobotState, SafetyStatus, decode
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -168,14 +168,15 @@ def test_router_restart_services_reconnect(far_stack):
 
 def _bad_payloads(keys: Keys) -> list[tuple[str, bytes]]:
     rng = np.random.default_rng(0)
-    nan_state = msgpack.packb({"type": "robot_state", "schema": 1, "stamp_ns": time.time_ns(), "seq": 1,
-                               "frame": "base", "q": [float("nan")] * 7, "dq": [0.0] * 7,
+    nan_state = msgpack.packb({"type": "robot_state", "schema": SCHEMA_VERSION, "stamp_ns": time.time_ns(),
+                               "seq": 1, "frame": "base", "q": [float("nan")] * 7, "dq": [0.0] * 7,
                                "ee_position": [0.0] * 3, "mode": "moving", "command_age_s": 0.0,
-                               "backend": "sim", "last_command_stamp_ns": 0, "last_body_parts_stamp_ns": 0})
+                               "backend": "sim", "last_command_stamp_ns": 0, "last_body_parts_stamp_ns": 0,
+                               "stale": False, "fault": "", "clock_offset_s": 0.0})
     wrong_version = msgpack.packb({"type": "robot_state", "schema": 99, "stamp_ns": 1, "seq": 1})
-    wrong_shape = msgpack.packb({"type": "joint_velocity_command", "schema": 1, "stamp_ns": time.time_ns(),
+    wrong_shape = msgpack.packb({"type": "joint_velocity_command", "schema": SCHEMA_VERSION, "stamp_ns": time.time_ns(),
                                  "seq": 1, "frame": "base", "qdot": [0.1] * 3, "source": "safety"})
-    huge = msgpack.packb({"type": "body_parts", "schema": 1, "stamp_ns": time.time_ns(), "seq": 1,
+    huge = msgpack.packb({"type": "body_parts", "schema": SCHEMA_VERSION, "stamp_ns": time.time_ns(), "seq": 1,
                           "frame": "base", "names": ["x"] * 100_000, "positions": [[0.0, 0.0, 0.0]] * 100_000})
     payloads = []
     for key in (keys.robot_state, keys.body_parts, keys.qdot_perf, keys.qdot_safe, keys.safety_status,

@@ -439,7 +439,7 @@ def test_encode_refuses_oversized_output(monkeypatch: pytest.MonkeyPatch) -> Non
 # ------------------------------------------------------------------------ schema and type tag
 
 
-@pytest.mark.parametrize("schema", [0, 2, 99, -1, "1", 1.0, True, None, [1]])
+@pytest.mark.parametrize("schema", [0, 1, 3, 99, -1, "2", 2.0, True, None, [2]])
 def test_wrong_schema_version(schema: Any) -> None:
     d = wire_of("robot_state")
     d["schema"] = schema
@@ -450,7 +450,7 @@ def test_missing_schema_and_encode_of_other_version() -> None:
     d = wire_of("robot_state")
     del d["schema"]
     assert "missing" in str(rejects(d, SchemaVersionError, "schema"))
-    msg = dataclasses.replace(EXAMPLES["robot_state"], header=Header(1, 1, schema=2))
+    msg = dataclasses.replace(EXAMPLES["robot_state"], header=Header(1, 1, schema=SCHEMA_VERSION + 1))
     with pytest.raises(SchemaVersionError):
         encode(msg)
 
@@ -674,7 +674,7 @@ def test_encode_refuses_non_finite(name: str) -> None:
                 encode(dataclasses.replace(msg, **{f.name: {**v, key: math.inf}}))
             assert info.value.field == f"{f.name}[{key!r}]"
             tried += 1
-    assert tried or name == "body_parts_empty"
+    assert tried or name in ("body_parts_empty", "recover_request")  # nothing numeric to break
 
 
 # ---------------------------------------------------------------------------- shapes, ranges

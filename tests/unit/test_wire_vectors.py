@@ -81,3 +81,13 @@ def test_write_vectors_refuses_to_overwrite_changed_files_unless_forced(tmp_path
     assert (tmp_path / "robot_state.msgpack").read_bytes() == b"old format"
     write_vectors(tmp_path, force=True)
     assert (tmp_path / "robot_state.msgpack").read_bytes() == (VECTORS / "robot_state.msgpack").read_bytes()
+
+
+def test_schema_v1_is_rejected_with_a_clear_error() -> None:
+    """A v1 peer (the previous release) is refused by name, never misread as v2."""
+    from shared.wire import SchemaVersionError
+
+    v1 = (VECTORS.parent / "wire_v1" / "robot_state.msgpack").read_bytes()
+    with pytest.raises(SchemaVersionError) as err:
+        decode(v1)
+    assert "schema" in str(err.value) and "1" in str(err.value) and str(SCHEMA_VERSION) in str(err.value)
