@@ -26,11 +26,18 @@ import numpy as np
 from services.controller.ik import PerformanceController, PerformanceControllerConfig
 from services.controller.trajectories import trajectory_from_config
 from services.safety.barrier import SphereObstacles
+from services.safety.environment import Environment
 from services.safety.filter import FilterResult
+from services.safety.separation import SeparationConfig, separate
 from services.safety.step import SafetyStep
+from shared.robot.geometry import CollisionModel, load_collision_model, reference_capsules
 from shared.robot.kinematic import KinematicArm
 from shared.robot.model import RobotModel
 from shared.scenario import Scenario
+
+#: The old staleness rule, for comparisons only (``perception.margin: legacy``): no margin
+#: below 0.1 s of age, then the approach speed times the whole age.
+LEGACY_SOFT_S = 0.1
 
 #: An obstacle counts as violated when its barrier value goes below this (m).
 VIOLATION_TOLERANCE = 1e-3
@@ -78,10 +85,26 @@ class ClosedLoop:
     def __init__(self, scenario: Scenario, method: str = "hcbf", model: RobotModel | None = None) -> None:
         self.scenario = scenario
         self.method = method
-        self.model = model or RobotModel()
+        self.model = model or RobotModel(geometry=load_collision_model(scenario.geometry, scenario.tool))
         self.controller = PerformanceController(self.model, PerformanceControllerConfig(**scenario.controller))
         self.trajectory = trajectory_from_config(scenario.trajectory)
-        self.safety = SafetyStep(self.model, scenario.filter_config(mode=method))
+        self.safety = SafetyStep(
+            self.model, scenario.filter_config(mode=method), environment=Environment.from_config(scenario.environment)
+        )
+        # The simulated perception chain: frames at rate_hz (0: every step), delivered latency_s
+        # late, with Gaussian position noise; the filter sees the newest delivered frame,
+        # extrapolated and inflated over its reaction time (services.safety.separation).
+        perc = scenario.perception
+        self.perception_rate = float(perc.get("rate_hz", 0.0))
+        self.perception_latency = float(perc.get("latency_s", 0.0))
+        self.perception_noise = float(perc.get("noise_m", 0.0))
+        self.margin_policy = str(perc.get("margin", "reaction"))
+        self.ideal_perception = self.perception_rate == 0 and self.perception_latency == 0 and self.perception_noise == 0
+        self.separation = SeparationConfig()
+        self._rng = np.random.default_rng(scenario.seed if scenario.seed is not None else 0)
+        self._frames: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, positions, velocities)
+        self._next_frame_t = 0.0
+        self.last_margins = np.zeros(len(scenario.obstacles))
         self.arm = KinematicArm.for_model(self.model, scenario.q0)
         self.motions = scenario.make_motions()
         self.names = [o.name for o in scenario.obstacles]
@@ -102,10 +125,39 @@ class ClosedLoop:
             list(self.names),
         )
 
+    def perceived(self, truth: SphereObstacles, t: float, dt: float) -> SphereObstacles:
+        """What the filter sees at time ``t`` of the true obstacles (state at ``t + dt``)."""
+        if self.ideal_perception or len(truth) == 0:
+            return truth
+        period = 1.0 / self.perception_rate if self.perception_rate > 0 else dt
+        stamp = t + dt
+        if stamp + 1e-12 >= self._next_frame_t:  # a camera frame of the true state now
+            noise = self._rng.normal(0.0, self.perception_noise, truth.positions.shape) if self.perception_noise else 0.0
+            self._frames.append((stamp, truth.positions + noise, truth.velocities.copy()))
+            self._next_frame_t = stamp + period
+        delivered = [f for f in self._frames if f[0] + self.perception_latency <= t + 1e-12]
+        if not delivered:
+            return SphereObstacles(truth.positions, truth.velocities, truth.radii + 10.0, truth.priorities,
+                                   list(truth.names))  # nothing seen yet: keep well away
+        self._frames = [f for f in self._frames if f[0] >= delivered[-1][0]]  # drop what is superseded
+        t_s, pos, vel = delivered[-1]
+        reaction = (t + dt) - t_s  # age of the frame when this command has acted
+        speeds = self.separation.speeds(truth.names)
+        if self.margin_policy == "reaction":
+            pos, radii, margins = separate(pos, vel, truth.radii, reaction, speeds)
+        elif self.margin_policy == "legacy":
+            margins = np.where(reaction > LEGACY_SOFT_S, speeds * reaction, 0.0)
+            radii = truth.radii + margins
+        else:
+            radii, margins = truth.radii, np.zeros(len(truth))
+        self.last_margins = margins
+        return SphereObstacles(pos, vel, radii, truth.priorities, list(truth.names))
+
     def step(self) -> StepRecord:
         dt = self.scenario.dt
         t = self.t
-        obstacles = self.obstacles_at(t + dt, dt)  # the obstacles' state at the end of this step
+        truth = self.obstacles_at(t + dt, dt)  # the obstacles' state at the end of this step
+        obstacles = self.perceived(truth, t, dt)
         p_des, pdot_des = self.trajectory.sample(t)
         qdot_perf = self.controller.qdot_perf(self.arm.q, p_des, pdot_des, kin=self.kin)
         result = self.safety(self.arm.q, qdot_perf, obstacles, kin=self.kin, dq=self.arm.dq, dt=dt)
@@ -120,17 +172,30 @@ class ClosedLoop:
             p_des=np.asarray(p_des, dtype=float),
             qdot_perf=qdot_perf,
             qdot_safe=result.qdot,
-            obstacles=obstacles,
+            obstacles=truth,
             result=result,
         )
 
 
 def surface_distances(kin, obstacles: SphereObstacles) -> np.ndarray:
-    """Per obstacle: smallest centre distance minus both radii over the robot spheres (m)."""
+    """Per obstacle: smallest surface distance to the robot's barrier geometry (m)."""
     if len(obstacles) == 0:
         return np.zeros(0)
-    d = np.linalg.norm(kin.sphere_positions[None, :, :] - obstacles.positions[:, None, :], axis=2)
-    return (d - kin.sphere_radii[None, :] - obstacles.radii[:, None]).min(axis=1)
+    if kin.geometry is None:
+        d = np.linalg.norm(kin.sphere_positions[None, :, :] - obstacles.positions[:, None, :], axis=2)
+        return (d - kin.sphere_radii[None, :] - obstacles.radii[:, None]).min(axis=1)
+    return kin.geometry.surface_distance(obstacles.positions, obstacles.radii).min(axis=1)
+
+
+_REFERENCE_MODEL: RobotModel | None = None
+
+
+def reference_model() -> RobotModel:
+    """The FR3 with Franka's coarse capsules + hand (unmargined): the real robot's surface."""
+    global _REFERENCE_MODEL
+    if _REFERENCE_MODEL is None:
+        _REFERENCE_MODEL = RobotModel(geometry=CollisionModel("reference", reference_capsules()))
+    return _REFERENCE_MODEL
 
 
 def run_simulation(
@@ -150,7 +215,11 @@ def run_simulation(
     k = len(scenario.obstacles)
     eps = loop.safety.config.epsilon
     d_min = np.full(k, np.inf)
+    d_ref = np.full(k, np.inf)  # to Franka's coarse model of the real robot (+ hand)
     h_min = np.full(k, np.inf)
+    margin_max = np.zeros(k)
+    fr3 = loop.model.n == 7 and loop.model.model.name == "fr3"
+    ref = reference_model() if fr3 else None
     sq_err = 0.0
     levels = sorted(set(int(p) for p in loop.priorities))
     delta_max = {lv: 0.0 for lv in levels if lv > 0}
@@ -165,6 +234,9 @@ def run_simulation(
             d = surface_distances(loop.kin, rec.obstacles)
             d_min = np.minimum(d_min, d)
             h_min = np.minimum(h_min, d - eps)
+            margin_max = np.maximum(margin_max, loop.last_margins)
+            if ref is not None:
+                d_ref = np.minimum(d_ref, surface_distances(ref.compute(loop.arm.q), rec.obstacles))
         status[rec.result.status] += 1
         for lv, value in rec.result.deltas.items():
             if lv > 0:
@@ -185,7 +257,9 @@ def run_simulation(
                 "priority": o.priority,
                 "radius": o.radius,
                 "d_min": float(d_min[j]),
+                "d_min_reference": float(d_ref[j]),
                 "h_min": float(h_min[j]),
+                "margin_max": float(margin_max[j]),
                 "violated": bool(h_min[j] < -VIOLATION_TOLERANCE),
             }
             for j, o in enumerate(scenario.obstacles)
@@ -197,4 +271,5 @@ def run_simulation(
             "p99": float(np.percentile(solve_us, 99)) if steps else 0.0,
         },
         limit_hits=loop.arm.limit_hits,
+        extra={"geometry": loop.model.geometry.name, "perception": dict(scenario.perception)},
     )

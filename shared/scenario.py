@@ -9,8 +9,11 @@ A scenario is YAML or JSON (see the README for the format)::
       - {name: head, priority: 0, radius: 0.1,
          motion: {type: spring_damper, start: [0.7, 0.2, 0.5], k: 4.0, b: 0.1, vmax: 0.15}}
     safety: {gamma: 1.0, beta: {1: 500}, performance_weight: 200, delta_max: {}}
-    robot: {q0: [0, -0.3, 0, -2.2, 0, 2.0, 0.785]}      # optional
+    robot: {q0: [0, -0.3, 0, -2.2, 0, 2.0, 0.785],      # optional
+            geometry: fr3_hand, tool: []}               # barrier geometry (docs/geometry.md)
     controller: {gain: 2.0}                             # optional
+    environment: [{type: plane, name: table, normal: [0, 0, 1], point: [0, 0, 0]}]  # optional
+    perception: {rate_hz: 30, latency_s: 0.1, noise_m: 0.005}   # optional, default ideal
 
 Extra fields are allowed (kept in ``extra``). ``easy``, ``medium`` and ``hard`` are built in: the
 paper's Table 2, three spheres red/blue/green at priorities 0/1/2 chasing the end effector with
@@ -43,8 +46,15 @@ TABLE2: dict[str, dict[str, Any]] = {
 }
 #: The three spheres of Section 4.1. Their radii are not stated in the paper (our choice).
 TABLE2_SPHERES = (("red", 0, 0.10), ("blue", 1, 0.07), ("green", 2, 0.05))
-#: Section 4.1: gamma 1.0 for all, beta blue 500 / green 250, performance weight 200.
-TABLE2_SAFETY = {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0, "delta_max": {}}
+#: Section 4.1: gamma 1.0 for all, beta blue 500 / green 250, performance weight 200, no margin
+#: (services.safety.params.PAPER_SAFETY).
+TABLE2_SAFETY = {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0, "delta_max": {},
+                 "epsilon": 0.0}
+#: Barrier geometry of new scenarios / of the paper's built-in ones (shared.robot.geometry).
+SCENARIO_GEOMETRY = "fr3_hand"
+TABLE2_GEOMETRY = "paper"
+PERCEPTION_KEYS = {"rate_hz": 0.0, "latency_s": 0.0, "noise_m": 0.0, "margin": "reaction"}
+MARGIN_POLICIES = ("reaction", "legacy", "none")
 BUILTIN = tuple(TABLE2)
 
 
@@ -76,35 +86,26 @@ class Scenario:
     controller: dict[str, Any] = field(default_factory=dict)
     seed: int | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    geometry: str = SCENARIO_GEOMETRY
+    tool: list = field(default_factory=list)
+    environment: list = field(default_factory=list)
+    #: The simulated perception chain (``hcbf.sim``): frame rate (0 = every step), latency,
+    #: position noise (m, std), and the margin policy (reaction = wave 2's separation,
+    #: legacy = the old step at 0.1 s, none). Defaults: ideal.
+    perception: dict[str, Any] = field(default_factory=lambda: dict(PERCEPTION_KEYS))
 
     def make_motions(self) -> list:
         return [motion_from_config(o.motion, f"obstacles[{i}].motion") for i, o in enumerate(self.obstacles)]
 
     def filter_config(self, mode: str | None = None):
-        """The ``FilterConfig`` of this scenario (``mode`` overrides the scenario's)."""
-        from services.safety.filter import FilterConfig
+        """The ``FilterConfig`` of this scenario (``mode`` overrides the scenario's), built by the
+        one builder the safety service uses too (``services.safety.params``)."""
+        from services.safety.params import filter_config
 
-        s = dict(self.safety)
-        gamma = s.pop("gamma", 1.0)
-        kwargs: dict[str, Any] = {}
-        if isinstance(gamma, dict):
-            kwargs["gamma"] = {int(k): float(v) for k, v in gamma.items()}
-        else:
-            kwargs["gamma_default"] = float(gamma)
-        for key in ("beta", "delta_max"):
-            if key in s:
-                kwargs[key] = {int(k): float(v) for k, v in (s.pop(key) or {}).items()}
-        kwargs.update(s)
-        if mode is not None:
-            kwargs["mode"] = mode
         try:
-            cfg = FilterConfig(**kwargs)
-            cfg.validate()
-        except TypeError as exc:
-            raise ScenarioError("safety", str(exc)) from None
+            return filter_config(self.safety, mode=mode, where="safety")
         except ValueError as exc:
-            raise ScenarioError("safety", str(exc)) from None
-        return cfg
+            raise ScenarioError("safety", str(exc).removeprefix("safety: ")) from None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -114,9 +115,11 @@ class Scenario:
             "trajectory": self.trajectory,
             "obstacles": [o.__dict__ for o in self.obstacles],
             "safety": self.safety,
-            "robot": {"q0": [float(v) for v in self.q0]},
+            "robot": {"q0": [float(v) for v in self.q0], "geometry": self.geometry, "tool": self.tool},
             "controller": self.controller,
             "seed": self.seed,
+            "environment": self.environment,
+            "perception": self.perception,
         }
 
 
@@ -132,6 +135,26 @@ def _number(raw: dict, key: str, default: float | None, positive: bool = True) -
     if not np.isfinite(value) or (positive and value <= 0):
         raise ScenarioError(key, f"must be a finite number > 0, got {value}")
     return value
+
+
+def _perception(raw: Any) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise ScenarioError("perception", "must be a mapping {rate_hz, latency_s, noise_m, margin}")
+    unknown = sorted(set(raw) - set(PERCEPTION_KEYS))
+    if unknown:
+        raise ScenarioError("perception", f"unknown key(s) {unknown}; allowed: {sorted(PERCEPTION_KEYS)}")
+    out = dict(PERCEPTION_KEYS)
+    for key in ("rate_hz", "latency_s", "noise_m"):
+        if key in raw:
+            value = raw[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
+                raise ScenarioError(f"perception.{key}", f"must be a finite number >= 0, got {value!r}")
+            out[key] = float(value)
+    margin = raw.get("margin", "reaction")
+    if margin not in MARGIN_POLICIES:
+        raise ScenarioError("perception.margin", f"must be one of {', '.join(MARGIN_POLICIES)}, got {margin!r}")
+    out["margin"] = margin
+    return out
 
 
 def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
@@ -183,7 +206,27 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
     controller = raw.get("controller", {}) or {}
     if not isinstance(controller, dict):
         raise ScenarioError("controller", "must be a mapping")
-    known = {"duration", "dt", "trajectory", "obstacles", "safety", "robot", "controller", "name", "seed"}
+    geometry = robot.get("geometry", SCENARIO_GEOMETRY) if isinstance(robot, dict) else SCENARIO_GEOMETRY
+    tool = robot.get("tool", []) or [] if isinstance(robot, dict) else []
+    unknown_robot = sorted(set(robot) - {"q0", "geometry", "tool"}) if isinstance(robot, dict) else []
+    if unknown_robot:
+        raise ScenarioError("robot", f"unknown key(s) {unknown_robot}; allowed: geometry, q0, tool")
+    try:
+        from shared.robot.geometry import load_collision_model
+
+        load_collision_model(str(geometry), tool)
+    except ValueError as exc:
+        raise ScenarioError("robot.geometry", str(exc)) from None
+    environment = raw.get("environment", []) or []
+    try:
+        from services.safety.environment import Environment
+
+        Environment.from_config(environment, "environment")
+    except ValueError as exc:
+        raise ScenarioError("environment", str(exc)) from None
+    perception = _perception(raw.get("perception", {}) or {})
+    known = {"duration", "dt", "trajectory", "obstacles", "safety", "robot", "controller", "name", "seed",
+             "environment", "perception"}
     scenario = Scenario(
         name=str(raw.get("name", name)),
         duration=duration,
@@ -195,6 +238,10 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
         controller=controller,
         seed=raw.get("seed"),
         extra={k: v for k, v in raw.items() if k not in known},
+        geometry=str(geometry),
+        tool=list(tool),
+        environment=list(environment),
+        perception=perception,
     )
     scenario.filter_config()  # validates the safety section
     return scenario
@@ -243,6 +290,7 @@ def builtin_scenario(name: str, seed: int, duration: float = 20.0, dt: float = 0
         "trajectory": DEFAULT_TRAJECTORY,
         "obstacles": obstacles,
         "safety": copy.deepcopy(TABLE2_SAFETY),
+        "robot": {"q0": list(DEFAULT_Q0), "geometry": TABLE2_GEOMETRY},
     }
     return parse_scenario(raw, name)
 

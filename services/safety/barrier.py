@@ -13,6 +13,17 @@ row in ``qdot``::
 
 ``barrier_rows`` builds all rows at once, obstacle-major (the ``m`` rows of obstacle 0 first),
 vectorised with NumPy because this runs every control cycle.
+
+``geometry_rows`` is the same for any barrier geometry (``shared.robot.geometry``: spheres,
+capsules, boxes). For a primitive ``j`` the robot point is the *witness* ``w_ij``, the point of
+the primitive's core closest to the body part, and ``R_j`` its radius::
+
+    h_ij = ||w_ij - p_i|| - (R_j + R_i) - eps          (exact surface distance minus eps)
+    row  = A_ij J(w_ij),   J(w) = J_c - [w - c]_x J_w   (the material point at w)
+
+which is Eq. 11-13 with ``p_j`` replaced by ``w_ij`` (for a sphere ``w_ij = p_j``). A row whose
+Jacobian is zero (a primitive on the fixed base, or on the joint-1 axis) cannot be changed by any
+joint velocity: it is kept for ``h`` and reported, but never constrains the QP (``actuated``).
 """
 
 from __future__ import annotations
@@ -21,6 +32,8 @@ from dataclasses import dataclass, field
 from collections.abc import Sequence
 
 import numpy as np
+
+from shared.robot.geometry import GeometryState
 
 #: Largest priority level accepted (0 is the highest priority, e.g. the head).
 MAX_LEVEL = 15
@@ -116,6 +129,56 @@ class BarrierRows:
     distance: np.ndarray  # (k, m) centre distance
     normal: np.ndarray  # (k, m, 3) A_ij
     obstacle_of_row: np.ndarray  # (k*m,) obstacle index of each row
+    #: (rows,) False where the row's Jacobian is zero: no joint velocity can change it.
+    actuated: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.actuated is None:
+            self.actuated = np.ones(self.lower.shape[0], dtype=bool)
+
+
+#: A row whose Jacobian has a smaller 1-norm than this (m/rad) is unactuated.
+UNACTUATED_NORM = 1e-9
+
+
+def geometry_rows(
+    geometry: GeometryState,
+    obstacles: SphereObstacles,
+    gamma: np.ndarray,
+    epsilon: float = 0.0,
+) -> BarrierRows:
+    """Eq. 11-13 for every (obstacle i, primitive j) of any barrier geometry (see module doc)."""
+    P = obstacles.positions
+    k, m, n = len(obstacles), len(geometry), geometry.Jc.shape[2]
+    W = geometry.witness(P)  # (k, m, 3)
+    diff = W - P[:, None, :]
+    dist = np.sqrt((diff * diff).sum(axis=2))
+    if dist.min(initial=np.inf) > _MIN_DISTANCE:
+        normal = diff / dist[..., None]
+    else:
+        safe = dist > _MIN_DISTANCE
+        normal = np.where(safe[..., None], diff / np.where(safe, dist, 1.0)[..., None], (0.0, 0.0, 1.0))
+    if geometry.has_box:
+        inside = geometry.inside_box(P)
+        if inside.any():  # signed distance: the part is inside a box, the witness is on a face
+            dist = np.where(inside, -dist, dist)
+            normal = np.where(inside[..., None], -normal, normal)
+    h = dist - geometry.radius[None, :] - obstacles.radii[:, None] - epsilon
+    C = (normal[:, :, None, :] @ geometry.Jc[None]).reshape(k * m, n)
+    if not geometry.sphere_only:
+        # + ((w - c) x A)^T J_w: the witness is not the reference point of the primitive.
+        lever = np.cross(W - geometry.a[None], normal)  # (k, m, 3)
+        C = C + (lever[:, :, None, :] @ geometry.Jw[None]).reshape(k * m, n)
+    rhs = -gamma[:, None] * h + (normal * obstacles.velocities[:, None, :]).sum(axis=2)
+    return BarrierRows(
+        C=C,
+        lower=rhs.reshape(k * m),
+        h=h,
+        distance=dist,
+        normal=normal,
+        obstacle_of_row=np.repeat(np.arange(k), m),
+        actuated=np.abs(C).sum(axis=1) > UNACTUATED_NORM,
+    )
 
 
 def barrier_rows(
@@ -127,6 +190,8 @@ def barrier_rows(
     epsilon: float = 0.0,
 ) -> BarrierRows:
     """Eq. 11-13 for every (obstacle i, robot sphere j); ``gamma`` is per obstacle, shape (k,)."""
+    if len(sphere_radii) and not isinstance(sphere_positions, np.ndarray):
+        sphere_positions = np.asarray(sphere_positions, dtype=float)
     P = sphere_positions  # (m, 3)
     m, n = P.shape[0], sphere_jacobians.shape[2]
     k = len(obstacles)
@@ -148,4 +213,5 @@ def barrier_rows(
         distance=dist,
         normal=normal,
         obstacle_of_row=np.repeat(np.arange(k), m),
+        actuated=np.abs(C).sum(axis=1) > UNACTUATED_NORM,
     )

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
+from services.safety.environment import Environment
 from services.safety.filter import FilterConfig
+from services.safety.params import filter_config
+from services.safety.separation import SeparationConfig
 from services.safety.staleness import StalenessConfig
 from shared.config import BusConfig
+from shared.robot.geometry import DEFAULT_GEOMETRY, load_collision_model
 
 
 @dataclass
@@ -25,31 +30,11 @@ class FilterSection:
     epsilon: float = 0.02
     max_iter: int = 25
     max_iter_in: int = 20
+    environment_gamma: float = 1.0
 
     def to_filter_config(self) -> FilterConfig:
-        def levels(name: str, raw: dict) -> dict[int, float]:
-            out = {}
-            for key, value in raw.items():
-                try:
-                    out[int(key)] = float(value)
-                except (TypeError, ValueError):
-                    raise ValueError(f"{name}: level {key!r} -> {value!r} must be integer -> number") from None
-            return out
-
-        cfg = FilterConfig(
-            mode=self.mode,
-            gamma=levels("gamma_levels", self.gamma_levels),
-            gamma_default=self.gamma,
-            beta=levels("beta", self.beta),
-            beta_default=self.beta_default,
-            delta_max=levels("delta_max", self.delta_max),
-            performance_weight=self.performance_weight,
-            epsilon=self.epsilon,
-            max_iter=self.max_iter,
-            max_iter_in=self.max_iter_in,
-        )
-        cfg.validate()
-        return cfg
+        """Through the one builder shared with the simulation and the experiments."""
+        return filter_config(dataclasses.asdict(self), where="filter")
 
     def validate(self) -> None:
         self.to_filter_config()
@@ -69,9 +54,13 @@ class SafetyServiceConfig:
     #: One 4 ms cycle would make every fast approach look infeasible; 50 ms keeps the plan
     #: within what the bridge's rate limiter will actually deliver soon.
     accel_horizon_s: float = 0.05
-    #: Collision spheres per FR3 link (links 2-7) and optional radii {link: radius}.
-    spheres_per_link: int = 1
-    link_radii: dict = field(default_factory=dict)
+    separation: SeparationConfig = field(default_factory=SeparationConfig)
+    #: Barrier geometry: a preset (fr3_hand, fr3_flange, paper) or a collision-model YAML file
+    #: (docs/geometry.md), plus tool primitives in the flange frame (a gripper, a held part).
+    geometry: str = DEFAULT_GEOMETRY
+    tool: list = field(default_factory=list)
+    #: Static workspace obstacles (planes, boxes): never relaxed (services/safety/environment.py).
+    environment: list = field(default_factory=list)
 
     def validate(self) -> None:
         if not 1.0 <= self.rate_hz <= 2000.0:
@@ -80,5 +69,6 @@ class SafetyServiceConfig:
             raise ValueError(f"status_hz must be in (0, rate_hz], got {self.status_hz}")
         if not 0.0 <= self.accel_horizon_s <= 1.0:
             raise ValueError(f"accel_horizon_s must be in [0, 1], got {self.accel_horizon_s}")
-        if self.spheres_per_link < 1:
-            raise ValueError("spheres_per_link must be >= 1")
+        load_collision_model(self.geometry, self.tool)  # names the file, entry and reason
+        Environment.from_config(self.environment, "environment")
+        self.separation.validate()

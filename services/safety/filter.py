@@ -50,8 +50,13 @@ from services.safety.barrier import (
     FilterInputError,
     SphereObstacles,
     _finite_array,
-    barrier_rows,
+    geometry_rows,
 )
+from services.safety.environment import EnvironmentRows
+from shared.robot.geometry import GeometryState
+
+#: Level of the environment rows (static obstacles): above level 0, strict in every stage.
+ENVIRONMENT_LEVEL = -1
 
 Mode = Literal["hcbf", "cbf"]
 STATUSES = ("ok", "relaxed", "degraded", "infeasible")
@@ -74,8 +79,11 @@ class FilterConfig:
     delta_max: dict[int, float] = field(default_factory=dict)
     #: Weight of the performance term ||qdot - qdot_perf||^2.
     performance_weight: float = 200.0
-    #: Safety margin eps of Eq. 11 (m).
-    epsilon: float = 0.0
+    #: Safety margin eps of Eq. 11 (m). 0.02 for the services and new scenarios; the paper's
+    #: experiments set their own value (0) explicitly (``services.safety.params``).
+    epsilon: float = 0.02
+    #: CBF gain of the static-obstacle (environment) rows.
+    environment_gamma: float = 1.0
     #: Weight of relaxed level-0 rows in the fallbacks, and the factor between levels there.
     fallback_top_weight: float = 1.0e6
     fallback_level_ratio: float = 10.0
@@ -106,7 +114,7 @@ class FilterConfig:
                     raise ValueError(f"safety.{name}[{level}] must be finite and > 0, got {value}")
         if 0 in self.beta or 0 in self.delta_max:
             raise ValueError("safety.beta / safety.delta_max: level 0 is strict and takes no relaxation")
-        for name in ("gamma_default", "beta_default", "performance_weight", "fallback_top_weight"):
+        for name in ("gamma_default", "beta_default", "performance_weight", "fallback_top_weight", "environment_gamma"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"safety.{name} must be finite and > 0, got {value}")
@@ -144,6 +152,11 @@ class FilterResult:
     qp_us: float  # wall time inside ProxSuite
     attempts: list[str] = field(default_factory=list)  # stages tried, with their outcome
     imminent: int = -1  # obstacle index raised in the secondary stage, if any
+    #: Smallest barrier value per static obstacle (name -> h), empty without an environment.
+    environment_h: dict[str, float] = field(default_factory=dict)
+    #: Violated rows that no joint velocity can change (fixed base, joint-1 axis): reported,
+    #: never constraining the QP.
+    unactuated_violations: int = 0
 
     def min_h_per_obstacle(self) -> np.ndarray:
         return self.h.min(axis=1) if self.h.size else np.full(self.h.shape[0], np.inf)
@@ -187,16 +200,48 @@ class HierarchicalCBFFilter:
         qdot_lo: np.ndarray,
         qdot_hi: np.ndarray,
     ) -> FilterResult:
-        """Filter ``qdot_perf`` into a safe joint velocity for the current state."""
+        """Filter ``qdot_perf`` for a sphere-only robot model (the paper's form)."""
         t0 = time.perf_counter_ns()
         n = self.n
-        qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
         P = _finite_array("sphere_positions", sphere_positions, (None, 3))
         m = P.shape[0]
         Js = _finite_array("sphere_jacobians", sphere_jacobians, (m, 3, n))
         R = _finite_array("sphere_radii", sphere_radii, (m,))
         if m and R.min() < 0:
             raise FilterInputError("sphere_radii", "must be >= 0")
+        return self._solve(qdot_perf, GeometryState.spheres(P, Js, R), obstacles, qdot_lo, qdot_hi, None, t0)
+
+    def solve_geometry(
+        self,
+        qdot_perf: np.ndarray,
+        geometry: GeometryState,
+        obstacles: SphereObstacles,
+        qdot_lo: np.ndarray,
+        qdot_hi: np.ndarray,
+        environment: EnvironmentRows | None = None,
+    ) -> FilterResult:
+        """Filter ``qdot_perf`` for any barrier geometry, plus static-obstacle rows.
+
+        ``environment`` rows (``services.safety.environment``) are strict in every stage: a
+        cycle infeasible with them ends in the stop stage.
+        """
+        t0 = time.perf_counter_ns()
+        if not isinstance(geometry, GeometryState):
+            raise FilterInputError("geometry", "must be a GeometryState")
+        m, n = len(geometry), self.n
+        _finite_array("geometry.a", geometry.a, (m, 3))
+        _finite_array("geometry.b", geometry.b, (m, 3))
+        _finite_array("geometry.Jc", geometry.Jc, (m, 3, n))
+        if not geometry.sphere_only:
+            _finite_array("geometry.Jw", geometry.Jw, (m, 3, n))
+        R = _finite_array("geometry.radius", geometry.radius, (m,))
+        if m and R.min() < 0:
+            raise FilterInputError("geometry.radius", "must be >= 0")
+        return self._solve(qdot_perf, geometry, obstacles, qdot_lo, qdot_hi, environment, t0)
+
+    def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int) -> FilterResult:
+        n = self.n
+        qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
         lo = _finite_array("qdot_lo", qdot_lo, (n,))
         hi = _finite_array("qdot_hi", qdot_hi, (n,))
         if (lo > hi).any():
@@ -205,14 +250,35 @@ class HierarchicalCBFFilter:
             raise FilterInputError("obstacles", "must be a SphereObstacles")
 
         levels = obstacles.priorities
-        rows = barrier_rows(P, Js, R, obstacles, self._gamma_table[levels], self.config.epsilon)
+        rows = geometry_rows(geometry, obstacles, self._gamma_table[levels], self.config.epsilon)
         level_of_row = levels[rows.obstacle_of_row]
+        env_h: dict[str, float] = {}
+        if environment is not None and environment.lower.size:
+            # Static obstacles: appended after the body rows, level ENVIRONMENT_LEVEL (strict).
+            rows = BarrierRows(
+                C=np.vstack([rows.C, environment.C]),
+                lower=np.concatenate([rows.lower, environment.lower]),
+                h=rows.h,
+                distance=rows.distance,
+                normal=rows.normal,
+                obstacle_of_row=np.concatenate([rows.obstacle_of_row, np.full(environment.lower.size, -1)]),
+                actuated=np.concatenate([rows.actuated, environment.actuated]),
+            )
+            level_of_row = np.concatenate([level_of_row, np.full(environment.lower.size, ENVIRONMENT_LEVEL)])
+        unactuated = 0
+        if not rows.actuated.all():
+            # No joint velocity changes these rows: they never enter the QP (a violated one
+            # would only make every stage infeasible); counted so the status can say so.
+            fixed = ~rows.actuated
+            unactuated = int((rows.lower[fixed] > 0).sum())
+            rows.lower = np.where(fixed, -np.inf, rows.lower)
 
         # Fast path: the clipped performance command already satisfies every row.
         q_clip = np.clip(qdot_perf, lo, hi)
         working = rows.C @ q_clip < rows.lower
         if not working.any():
-            return self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"])
+            return self._finish(self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"]),
+                                environment, unactuated)
 
         attempts: list[str] = []
         iterations = 0
@@ -228,13 +294,22 @@ class HierarchicalCBFFilter:
                 status = self._status(problem.stage, rows, qdot)
                 res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
                 res.imminent = imminent
-                return res
+                return self._finish(res, environment, unactuated)
             attempts.append(f"{problem.stage}:not-solved")
         # Nothing solved: controlled stop (the admissible velocity closest to rest).
         qdot = np.clip(np.zeros(n), lo, hi)
         attempts.append("stop")
         res = self._result(qdot, "infeasible", "stop", rows, level_of_row, iterations, qp_ns, t0, attempts)
         res.imminent = imminent
+        return self._finish(res, environment, unactuated)
+
+    def _finish(self, res: FilterResult, environment: EnvironmentRows | None, unactuated: int) -> FilterResult:
+        res.unactuated_violations = unactuated
+        if environment is not None and environment.h.size:
+            res.environment_h = {
+                int(i): float(environment.h[environment.obstacle_of_row == i].min())
+                for i in np.unique(environment.obstacle_of_row).tolist()
+            }
         return res
 
     # -- stages ----------------------------------------------------------------------------
@@ -243,18 +318,20 @@ class HierarchicalCBFFilter:
         cfg = self.config
         present = np.unique(levels).tolist()
         inf = np.inf
+        env = level_of_row == ENVIRONMENT_LEVEL  # static obstacles: strict in every stage
+        body_level = np.where(env, 0, level_of_row)
         if cfg.mode == "cbf":
             yield _Problem("primary", np.full(level_of_row.shape, -1), np.zeros(0), np.zeros(0))
-            # Priority-blind best effort: one delta shared by every row.
+            # Priority-blind best effort: one delta shared by every body row.
             yield _Problem(
-                "last_resort", np.zeros(level_of_row.shape, dtype=int), np.array([cfg.fallback_top_weight]), np.array([inf])
+                "last_resort", np.where(env, -1, 0), np.array([cfg.fallback_top_weight]), np.array([inf])
             )
             return
 
         relaxed_levels = [lv for lv in present if lv > 0]
         lut = np.full(MAX_LEVEL + 1, -1)
         lut[relaxed_levels] = np.arange(len(relaxed_levels))
-        groups = lut[level_of_row]
+        groups = np.where(env, -1, lut[body_level])
         weights = self._beta_table[relaxed_levels]
         caps = self._cap_table[relaxed_levels]
         yield _Problem("primary", groups, weights, caps)
@@ -287,7 +364,7 @@ class HierarchicalCBFFilter:
         lut[present] = np.arange(len(present))
         yield _Problem(
             "last_resort",
-            lut[level_of_row],
+            np.where(env, -1, lut[body_level]),
             np.array(lr_weights),
             np.full(len(present), inf),
         )
@@ -473,10 +550,11 @@ class HierarchicalCBFFilter:
         attempts: list[str],
     ) -> FilterResult:
         deltas: dict[int, float] = {}
-        if rows.lower.size:
-            k = rows.h.shape[0]
-            per_obstacle = np.maximum(rows.lower - rows.C @ qdot, 0.0).reshape(k, -1).max(axis=1)
-            for lv, value in zip(level_of_row[:: rows.h.shape[1]].tolist(), per_obstacle.tolist()):
+        k, m = rows.h.shape
+        if k * m:
+            body = slice(0, k * m)
+            per_obstacle = np.maximum(rows.lower[body] - rows.C[body] @ qdot, 0.0).reshape(k, -1).max(axis=1)
+            for lv, value in zip(level_of_row[: k * m : m].tolist(), per_obstacle.tolist()):
                 deltas[lv] = max(deltas.get(lv, 0.0), value)
         return FilterResult(
             qdot=qdot,

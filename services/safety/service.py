@@ -26,10 +26,13 @@ import numpy as np
 
 from services.safety.barrier import SphereObstacles
 from services.safety.config import SafetyServiceConfig
+from services.safety.environment import Environment
+from services.safety.separation import separate
 from services.safety.staleness import assess
 from services.safety.step import SafetyStep
 from shared.bus import Bus
-from shared.robot.model import DEFAULT_LINK_RADII, RobotModel, fr3_link_spheres
+from shared.robot.geometry import load_collision_model
+from shared.robot.model import RobotModel
 from shared.service import Service
 from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, encode, make_header
 
@@ -44,9 +47,10 @@ class SafetyService(Service):
 
     def __init__(self, config: SafetyServiceConfig, stop_event=None) -> None:
         super().__init__(config, stop_event)
-        radii = {**DEFAULT_LINK_RADII, **{str(k): float(v) for k, v in config.link_radii.items()}}
-        self.model = RobotModel(spheres=fr3_link_spheres(radii, per_link=config.spheres_per_link))
-        self.step = SafetyStep(self.model, config.filter.to_filter_config())
+        self.model = RobotModel(geometry=load_collision_model(config.geometry, config.tool))
+        self.step = SafetyStep(
+            self.model, config.filter.to_filter_config(), environment=Environment.from_config(config.environment)
+        )
         self.mode = config.filter.mode
         self._status_every = max(1, int(round(config.rate_hz / config.status_hz)))
         self._last_result = None
@@ -106,10 +110,12 @@ class SafetyService(Service):
         if decision.stop_reason:
             return self._stop_command(decision.stop_reason, state, parts, perf, decision.stale, want_status)
         st: RobotState = state.message
+        margins = np.zeros(0)
         if msg is not None and msg.k:
-            obstacles = SphereObstacles(
-                msg.positions, msg.velocities, msg.radii + decision.radius_margin, msg.priorities, list(msg.names)
-            )
+            # Separation over the reaction time (services/safety/separation.py).
+            speeds = cfg.separation.speeds(msg.names)
+            positions, radii, margins = separate(msg.positions, msg.velocities, msg.radii, decision.reaction_s, speeds)
+            obstacles = SphereObstacles(positions, msg.velocities, radii, msg.priorities, list(msg.names))
         else:
             obstacles = SphereObstacles.empty()
         qdot_perf = np.zeros(self.model.n) if decision.zero_task else perf.message.qdot
@@ -155,6 +161,9 @@ class SafetyService(Service):
             stale=decision.stale,
             bad_messages=self.bad.snapshot(),
             stop_reason="",
+            stage=result.stage,
+            margins={n: float(v) for n, v in zip(msg.names, margins.tolist())} if msg is not None and msg.k else {},
+            environment_min_h={k: float(v) for k, v in result.environment_h.items()},
         )
         return command, status
 

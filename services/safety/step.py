@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.safety.barrier import SphereObstacles
+from services.safety.environment import Environment
 from services.safety.filter import FilterConfig, FilterResult, HierarchicalCBFFilter
 from shared.robot.model import Kinematics, RobotModel
 
@@ -38,10 +39,18 @@ def acceleration_window(
 class SafetyStep:
     """``qdot_safe = step(q, qdot_perf, obstacles)`` for a given robot model."""
 
-    def __init__(self, model: RobotModel, config: FilterConfig | None = None, gamma_q: float = 10.0) -> None:
+    def __init__(
+        self,
+        model: RobotModel,
+        config: FilterConfig | None = None,
+        gamma_q: float = 10.0,
+        environment: Environment | None = None,
+    ) -> None:
         self.model = model
         self.filter = HierarchicalCBFFilter(model.n, config)
         self.gamma_q = gamma_q
+        #: Static workspace obstacles (never relaxed); empty by default.
+        self.environment = environment or Environment()
 
     @property
     def config(self) -> FilterConfig:
@@ -64,6 +73,12 @@ class SafetyStep:
     ) -> FilterResult:
         kin = self.model.compute(q) if kin is None else kin
         lo, hi = self.bounds(kin.q, dq, dt)
-        return self.filter.solve(
-            qdot_perf, kin.sphere_positions, kin.sphere_jacobians, kin.sphere_radii, obstacles, lo, hi
-        )
+        env = None
+        if len(self.environment):
+            cfg = self.filter.config
+            env = self.environment.rows(kin.geometry, cfg.environment_gamma, cfg.epsilon)
+        result = self.filter.solve_geometry(qdot_perf, kin.geometry, obstacles, lo, hi, env)
+        if result.environment_h:
+            names = self.environment.names
+            result.environment_h = {names[i]: v for i, v in result.environment_h.items()}
+        return result

@@ -34,6 +34,12 @@ DH_FLANGE: tuple[float, float, float] = (0.0, 0.107, 0.0)
 JOINT_NAMES = tuple(f"fr3_joint{i}" for i in range(1, 8))
 LINK_NAMES = tuple(f"fr3_link{i}" for i in range(0, 8))
 FLANGE_FRAME = "fr3_flange"
+#: The Franka Hand at its standard mounting: the flange rotated -pi/4 about z (facts.md), and its
+#: tool centre point 0.1034 m along the hand's z.
+HAND_FRAME = "fr3_hand"
+HAND_TCP_FRAME = "fr3_hand_tcp"
+HAND_YAW = -math.pi / 4
+HAND_TCP_Z = 0.1034
 
 
 def dh_transform(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
@@ -78,7 +84,7 @@ def urdf() -> str:
         "     Inertias are nominal placeholders: this model is used for kinematics only. -->",
         '<robot name="fr3">',
     ]
-    for link in (*LINK_NAMES, FLANGE_FRAME):
+    for link in (*LINK_NAMES, FLANGE_FRAME, HAND_FRAME, HAND_TCP_FRAME):
         out.append(f'  <link name="{link}">')
         out.append("    <inertial><mass value=\"1.0\"/><origin xyz=\"0 0 0\"/>"
                    '<inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>')
@@ -96,6 +102,14 @@ def urdf() -> str:
     out.append('  <joint name="fr3_joint8" type="fixed">')
     out.append(f"    {_origin(*DH_FLANGE)}")
     out.append(f'    <parent link="{LINK_NAMES[-1]}"/><child link="{FLANGE_FRAME}"/>')
+    out.append("  </joint>")
+    out.append('  <joint name="fr3_hand_joint" type="fixed">')
+    out.append(f'    <origin xyz="0 0 0" rpy="0 0 {HAND_YAW:.17g}"/>')
+    out.append(f'    <parent link="{FLANGE_FRAME}"/><child link="{HAND_FRAME}"/>')
+    out.append("  </joint>")
+    out.append('  <joint name="fr3_hand_tcp_joint" type="fixed">')
+    out.append(f'    <origin xyz="0 0 {HAND_TCP_Z}" rpy="0 0 0"/>')
+    out.append(f'    <parent link="{HAND_FRAME}"/><child link="{HAND_TCP_FRAME}"/>')
     out.append("  </joint>")
     out.append("</robot>")
     return "\n".join(out) + "\n"

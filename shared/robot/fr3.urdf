@@ -30,6 +30,12 @@
   <link name="fr3_flange">
     <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
   </link>
+  <link name="fr3_hand">
+    <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>
+  <link name="fr3_hand_tcp">
+    <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>
   <joint name="fr3_joint1" type="revolute">
     <origin xyz="0 0 0.333" rpy="0 0 0"/>
     <parent link="fr3_link0"/><child link="fr3_link1"/>
@@ -75,5 +81,13 @@
   <joint name="fr3_joint8" type="fixed">
     <origin xyz="0 0 0.107" rpy="0 0 0"/>
     <parent link="fr3_link7"/><child link="fr3_flange"/>
+  </joint>
+  <joint name="fr3_hand_joint" type="fixed">
+    <origin xyz="0 0 0" rpy="0 0 -0.78539816339744828"/>
+    <parent link="fr3_flange"/><child link="fr3_hand"/>
+  </joint>
+  <joint name="fr3_hand_tcp_joint" type="fixed">
+    <origin xyz="0 0 0.1034" rpy="0 0 0"/>
+    <parent link="fr3_hand"/><child link="fr3_hand_tcp"/>
   </joint>
 </robot>

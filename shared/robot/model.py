@@ -21,6 +21,16 @@ import numpy as np
 import pinocchio as pin
 
 from shared.robot import dh, limits
+from shared.robot.geometry import (
+    BOX,
+    CAPSULE,
+    PAPER_GEOMETRY,
+    SPHERE,
+    CollisionModel,
+    GeometryState,
+    Primitive,
+    load_collision_model,
+)
 
 FR3_URDF = Path(__file__).with_name("fr3.urdf")
 
@@ -113,6 +123,9 @@ class Kinematics:
     sphere_positions: np.ndarray  # (m, 3)
     sphere_jacobians: np.ndarray  # (m, 3, n)
     sphere_radii: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    #: The barrier geometry at q (spheres, capsules, boxes); ``sphere_*`` above are its
+    #: reference points (exactly the spheres for a sphere-only model).
+    geometry: GeometryState | None = field(repr=False, default=None)
 
 
 class RobotModel:
@@ -125,7 +138,11 @@ class RobotModel:
         ee_frame: str = dh.FLANGE_FRAME,
         a_max: np.ndarray | float = 10.0,
         fr3_rate_limits: bool | None = None,
+        geometry: CollisionModel | str | None = None,
     ) -> None:
+        """``geometry``: a collision model or preset name (default: the paper's spheres, which
+        the paper's experiments use; the services pass ``shared.robot.geometry.DEFAULT_GEOMETRY``).
+        ``spheres`` (legacy) gives a sphere-only model directly; the two are exclusive."""
         self.urdf_path = Path(urdf_path)
         self.model = pin.buildModelFromUrdf(str(self.urdf_path))
         self.data = self.model.createData()
@@ -138,23 +155,53 @@ class RobotModel:
         self.a_max = np.broadcast_to(np.asarray(a_max, dtype=float), (self.n,)).copy()
         is_fr3 = self.model.name == "fr3"
         self.fr3_rate_limits = is_fr3 if fr3_rate_limits is None else fr3_rate_limits
-        if spheres is None:
-            spheres = fr3_link_spheres() if is_fr3 else []
-        self.spheres = list(spheres)
-        self.sphere_names = [s.name for s in self.spheres]
-        self.sphere_radii = np.array([s.radius for s in self.spheres], dtype=float)
+        if spheres is not None and geometry is not None:
+            raise ValueError("give either spheres or geometry, not both")
+        if spheres is None and geometry is None:
+            geometry = PAPER_GEOMETRY if is_fr3 else CollisionModel("none", [])
+        if spheres is not None:
+            geometry = CollisionModel(
+                "spheres",
+                [Primitive("sphere", s.link, s.name, s.radius, center=tuple(s.offset)) for s in spheres],
+            )
+        if isinstance(geometry, str):
+            geometry = load_collision_model(geometry)
+        self.geometry: CollisionModel = geometry
+        prims = geometry.primitives
+        self.spheres = [
+            SphereSpec(p.name, p.frame, p.center, p.radius) for p in prims if p.type == "sphere"
+        ]
+        self.sphere_names = [p.name for p in prims]
+        self.sphere_radii = np.array([p.radius for p in prims], dtype=float)
+        self.primitive_kinds = np.array(
+            [{"sphere": SPHERE, "capsule": CAPSULE, "box": BOX}[p.type] for p in prims], dtype=int
+        )
+        self.primitive_links = [p.link for p in prims]
 
-        # Points of interest: the spheres, then the end effector, each on a joint body.
+        # Points of interest: each primitive's reference point (sphere/box centre, capsule end
+        # a), then each primitive's second point (capsule end b; the reference point again
+        # otherwise), then the end effector; each rigidly on a joint body.
         if not self.model.existFrame(ee_frame):
             raise ValueError(f"end-effector frame {ee_frame!r} not in {self.urdf_path.name}")
         ee = self.model.frames[self.model.getFrameId(ee_frame)]
-        joints, offsets = [], []
-        for s in self.spheres:
-            if not self.model.existFrame(s.link):
-                raise ValueError(f"sphere {s.name!r}: link {s.link!r} not in the model")
-            frame = self.model.frames[self.model.getFrameId(s.link)]
+        joints, offsets, rotations = [], [], []
+        second = []
+        for p in prims:
+            if not self.model.existFrame(p.frame):
+                raise ValueError(f"primitive {p.name!r}: link {p.frame!r} not in the model")
+            frame = self.model.frames[self.model.getFrameId(p.frame)]
             joints.append(frame.parentJoint)
-            offsets.append(frame.placement.act(np.asarray(s.offset, dtype=float)))
+            ref = p.a if p.type == "capsule" else p.center
+            offsets.append(frame.placement.act(np.asarray(ref, dtype=float)))
+            second.append(frame.placement.act(np.asarray(p.b if p.type == "capsule" else ref, dtype=float)))
+            axes = np.asarray(p.axes, dtype=float) if p.type == "box" else np.eye(3)
+            rotations.append(axes @ frame.placement.rotation.T)  # rows: box axes in the body frame
+        self._m = len(prims)
+        self._half = np.array([p.half_extents if p.type == "box" else (0.0, 0.0, 0.0) for p in prims],
+                              dtype=float).reshape(-1, 3)
+        self._axes_body = np.array(rotations, dtype=float).reshape(-1, 3, 3)
+        joints = joints + joints
+        offsets = offsets + second
         joints.append(ee.parentJoint)
         offsets.append(ee.placement.translation.copy())
         self._point_joint = np.array(joints, dtype=int)
@@ -169,6 +216,8 @@ class RobotModel:
         self._joint_ids = sorted(set(int(j) for j in joints))
         self._point_body = np.array([self._joint_ids.index(j) for j in joints], dtype=int)
         self._skew = np.zeros((len(joints), 3, 3))
+        self._sphere_only = bool((self.primitive_kinds == SPHERE).all())
+        self._zero_jw = np.zeros((self._m, 3, self.n))
 
     # -- limits --------------------------------------------------------------------------
     def velocity_bounds(self, q: np.ndarray, gamma_q: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
@@ -205,14 +254,35 @@ class RobotModel:
         S[:, 1, 2] = -p[:, 0]
         S[:, 2, 0] = -p[:, 1]
         S[:, 2, 1] = p[:, 0]
-        Jp = (J[:3] - S @ J[3:]) * self._point_mask[:, None, :]  # (m+1, 3, n)
+        Jp = (J[:3] - S @ J[3:]) * self._point_mask[:, None, :]  # (2m+1, 3, n)
+        m = self._m
+        if self._sphere_only:
+            Jw = self._zero_jw
+            axes = None
+        else:
+            Jw = J[3:][None, :, :] * self._point_mask[:m, None, :]
+            R = H[:m, :3, :3]
+            axes = self._axes_body @ R.transpose(0, 2, 1)
+        geometry = GeometryState(
+            kind=self.primitive_kinds,
+            a=p[:m],
+            b=p[m : 2 * m],
+            radius=self.sphere_radii,
+            Jc=Jp[:m],
+            Jw=Jw,
+            axes=axes,
+            half=self._half,
+            names=self.sphere_names,
+            links=self.primitive_links,
+        )
         return Kinematics(
             q=q.copy(),
             ee_position=p[-1].copy(),
             ee_jacobian=Jp[-1].copy(),
-            sphere_positions=p[:-1],
-            sphere_jacobians=Jp[:-1],
+            sphere_positions=p[:m],
+            sphere_jacobians=Jp[:m],
             sphere_radii=self.sphere_radii.copy(),
+            geometry=geometry,
         )
 
     def frame_position(self, q: np.ndarray, frame: str) -> np.ndarray:

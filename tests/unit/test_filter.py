@@ -273,11 +273,11 @@ def test_delta_max_caps_the_relaxation(fr3, pose):
     ee = kin.sphere_positions[-1]
     qdot_perf = ee_velocity_command(kin, 0.5 * Y)  # pushes into the hand
     obs = obstacles([ee - 0.25 * Y, ee + 0.25 * Y], vel=[0.0 * Y, -0.2 * Y], prio=[0, 1])
-    free = SafetyStep(fr3, FilterConfig(beta={1: 50.0}))(q, qdot_perf, obs)
+    free = SafetyStep(fr3, FilterConfig(beta={1: 50.0}, epsilon=0.0))(q, qdot_perf, obs)
     assert free.status == "relaxed"
     used = []
     for cap in (0.3, 0.1, 0.02):
-        cfg = FilterConfig(beta={1: 50.0}, delta_max={1: cap})
+        cfg = FilterConfig(beta={1: 50.0}, delta_max={1: cap}, epsilon=0.0)
         res = SafetyStep(fr3, cfg)(q, qdot_perf, obs)
         assert res.stage == "primary" and res.status == "relaxed", res.attempts
         assert res.deltas[1] <= cap + TOL
@@ -376,8 +376,8 @@ def test_last_resort_protects_the_head_better_than_plain_cbf():
     obs = obstacles(
         [[0.2, 0.0, 0.0], [-0.2, 0.0, 0.0]], vel=[[-1.6, 0.0, 0.0], [0.6, 0.0, 0.0]], radii=[0.05, 0.05], prio=[0, 1]
     )
-    hc = robot.solve(HierarchicalCBFFilter(3), np.zeros(3), obs)
-    cb = robot.solve(HierarchicalCBFFilter(3, FilterConfig(mode="cbf")), np.zeros(3), obs)
+    hc = robot.solve(HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0)), np.zeros(3), obs)
+    cb = robot.solve(HierarchicalCBFFilter(3, FilterConfig(mode="cbf", epsilon=0.0)), np.zeros(3), obs)
     assert hc.status == cb.status == "infeasible"
     assert hc.stage == cb.stage == "last_resort"
     assert hc.qdot[0] == pytest.approx(-1.0, abs=1e-4)  # head first, up to the box
@@ -401,7 +401,7 @@ def test_secondary_keeps_most_imminent_head_strict_point_robot(order):
     pair = [a, b] if order == (0, 1) else [b, a]
     obs = obstacles([p for p, _ in pair], vel=[v for _, v in pair], radii=[0.05, 0.05], prio=[0, 0])
     ia = order.index(0)  # index of A
-    res = robot.solve(HierarchicalCBFFilter(3), np.array([0.5, 0.2, -0.1]), obs)
+    res = robot.solve(HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0)), np.array([0.5, 0.2, -0.1]), obs)
     assert res.status == "degraded" and res.stage == "secondary", res.attempts
     assert res.attempts == ["primary:not-solved", "secondary:solved"]
     assert res.imminent == ia

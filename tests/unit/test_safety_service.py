@@ -116,11 +116,17 @@ def test_stale_qdot_perf_is_zero_task_velocity(service):
 def test_stale_body_parts_inflate_then_stop(service):
     cfg = StalenessConfig()
     names = ["head", "left_hand"]
+    lat = cfg.command_latency_s
     soft = assess(cfg, 0.0, 0.0, 0.2, np.array([0.0, 0.05]), names, True)
     assert soft.stop_reason == "" and soft.stale["body_parts"]
-    np.testing.assert_allclose(soft.radius_margin, [1.6 * 0.2, 2.0 * 0.25])
+    np.testing.assert_allclose(soft.reaction_s, [0.2 + lat, 0.25 + lat])
     fresh = assess(cfg, 0.0, 0.0, 0.01, np.zeros(2), names, True)
-    np.testing.assert_allclose(fresh.radius_margin, 0.0)
+    np.testing.assert_allclose(fresh.reaction_s, 0.01 + lat)
+    assert not fresh.stale["body_parts"]
+    # Continuous in the age: no step anywhere below the hard limit.
+    ages = np.linspace(0.0, 0.49, 200)
+    t = [assess(cfg, 0.0, 0.0, a, np.zeros(2), names, True).reaction_s[0] for a in ages]
+    assert np.all(np.diff(t) > 0) and np.max(np.diff(t)) < 2 * (ages[1] - ages[0])
     hard = assess(cfg, 0.0, 0.0, 0.6, np.zeros(2), names, True)
     assert "body parts stale" in hard.stop_reason
     # A part predicted (not seen) for long enough also triggers the stop.

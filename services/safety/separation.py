@@ -1,0 +1,76 @@
+"""Separation that covers the whole reaction time (ISO 13855 / ISO/TS 15066 style).
+
+A body part measured at time ``t_s`` is used by a command that acts until ``t_a``; the reaction
+time ``T_r = t_a - t_s`` is the data's age on arrival at the filter plus the filter, the transport
+to the bridge and one bridge period. Meanwhile the person may have moved. For each part the
+filter therefore uses (wave 2 decision)::
+
+    p' = p + clip_norm(v, v_h) T_r            extrapolated with the tracked velocity
+    R' = R + v_h T_r                          inflated by the approach speed over T_r
+
+with the approach speed ``v_h`` of ISO 13855 (2.0 m/s hands and arms, 1.6 m/s otherwise,
+configurable per part). The margin grows continuously with age (no step at any age); beyond a
+maximum age the safety service stops instead. Braking is not part of the margin: the barrier
+accounts for what the robot does after the command. With ideal perception (``T_r = 0``) nothing
+changes, which keeps the paper's experiments exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: ISO 13855 approach speeds (m/s).
+BODY_APPROACH_SPEED = 1.6
+HAND_APPROACH_SPEED = 2.0
+#: Parts whose name contains one of these (case-insensitive) move like hands and arms.
+HAND_PARTS = ("hand", "wrist", "finger", "thumb", "forearm", "elbow", "arm")
+
+
+@dataclass
+class SeparationConfig:
+    body_speed: float = BODY_APPROACH_SPEED
+    hand_speed: float = HAND_APPROACH_SPEED
+    hand_parts: list[str] = field(default_factory=lambda: list(HAND_PARTS))
+    #: Per-part speed overrides {name: m/s}, checked before the name patterns.
+    part_speeds: dict = field(default_factory=dict)
+
+    def validate(self) -> None:
+        for name in ("body_speed", "hand_speed"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        for part, value in self.part_speeds.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+                raise ValueError(f"part_speeds[{part!r}] must be a finite number > 0, got {value!r}")
+
+    def speeds(self, names: list[str]) -> np.ndarray:
+        """Approach speed ``v_h`` of each named part (m/s)."""
+        patterns = [p.lower() for p in self.hand_parts]
+        out = np.empty(len(names))
+        for i, n in enumerate(names):
+            if n in self.part_speeds:
+                out[i] = float(self.part_speeds[n])
+            else:
+                out[i] = self.hand_speed if any(p in n.lower() for p in patterns) else self.body_speed
+        return out
+
+
+def separate(
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    radii: np.ndarray,
+    reaction_s: np.ndarray | float,
+    speeds: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(positions', radii', margins)`` for reaction times ``reaction_s`` (per part or one)."""
+    P = np.asarray(positions, dtype=float).reshape(-1, 3)
+    k = P.shape[0]
+    T = np.broadcast_to(np.maximum(np.asarray(reaction_s, dtype=float), 0.0), (k,))
+    vh = np.asarray(speeds, dtype=float).reshape(k)
+    V = np.asarray(velocities, dtype=float).reshape(k, 3)
+    norm = np.linalg.norm(V, axis=1)
+    scale = np.where(norm > vh, vh / np.where(norm > 0, norm, 1.0), 1.0)
+    margins = vh * T
+    return P + (V * scale[:, None]) * T[:, None], np.asarray(radii, dtype=float) + margins, margins
