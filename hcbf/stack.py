@@ -32,7 +32,7 @@ import numpy as np
 import yaml
 
 from hcbf.summary import sample_summary
-from shared.scenario import Scenario, load_scenario
+from shared.scenario import TABLE2, Scenario, load_scenario
 
 SERVICES = ("robot_bridge", "safety", "controller", "perception")  # start order
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,9 +60,16 @@ def service_configs(scenario: Scenario, scenario_spec: str, seed: int, endpoint:
     for key in ("performance_weight", "epsilon", "mode", "max_iter", "max_iter_in", "beta_default"):
         if key in s:
             filt[key] = s.pop(key)
+    safety: dict[str, Any] = {"bus": bus, "filter": filt}
+    if scenario_spec in TABLE2:
+        # A built-in (the paper's Table 2 people) drives the stack with the services' own
+        # geometry and margin (wave 2: fr3_hand, epsilon 0.02), not the paper's experiment values.
+        filt.pop("epsilon", None)
+    else:
+        safety.update(geometry=scenario.geometry, tool=scenario.tool, environment=scenario.environment)
     return {
         "robot_bridge": {"bus": bus, "q0": [float(v) for v in scenario.q0]},
-        "safety": {"bus": bus, "filter": filt},
+        "safety": safety,
         "controller": {"bus": bus, "trajectory": scenario.trajectory, **_controller_fields(scenario)},
         "perception": {"bus": bus, "source": "sim", "scenario": scenario_spec, "seed": int(seed)},
     }
@@ -240,10 +247,12 @@ class StackMonitor:
     non_finite_commands: int = 0
 
     def __post_init__(self) -> None:
-        from shared.robot.model import RobotModel
+        from hcbf.sim import reference_model
         from shared.wire import Keys
 
-        self.model = RobotModel()
+        # Distances to the real robot's surface (Franka's coarse FR3 + hand model), whatever
+        # barrier geometry the safety service uses.
+        self.model = reference_model()
         self._lock = threading.Lock()
         self._last_parts_stamp = 0
         keys = Keys(self.cell)
@@ -308,8 +317,7 @@ class StackMonitor:
         if state is None or not msg.k:
             return
         kin = self.model.compute(state.q)
-        d = np.linalg.norm(kin.sphere_positions[None] - msg.positions[:, None], axis=2)
-        surface = (d - kin.sphere_radii[None] - msg.radii[:, None]).min(axis=1)
+        surface = kin.geometry.surface_distance(msg.positions, msg.radii).min(axis=1)
         with self._lock:
             for name, prio, value in zip(msg.names, msg.priorities.tolist(), surface.tolist()):
                 self.d_min[name] = min(self.d_min.get(name, np.inf), value)

@@ -9,4 +9,4 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 bash scripts/setup-venv.sh
 mkdir -p out
-exec .venv/bin/hcbf up --scenario hard --duration 20 --json out/up.json "$@"
+exec .venv/bin/hcbf up --scenario hcbf/scenarios/demo.yaml --duration 20 --json out/up.json "$@"

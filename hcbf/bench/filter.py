@@ -116,9 +116,11 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         times[i] = (time.perf_counter_ns() - t0) / 1e3
         stages[result.stage] = stages.get(result.stage, 0) + 1
         by_stage.setdefault(result.stage, []).append(times[i])
-    m = len(case.model.spheres)
+    m = len(case.model.sphere_names)
     return {
         "name": case.name,
+        "geometry": case.model.geometry.name,
+        "primitives": m,
         "constraints": m * case.obstacles_per_state,
         "box": case.model.n,
         "n": case.model.n,
@@ -143,6 +145,9 @@ def run(samples: int = 2000, seed: int = 0, cases: list[str] | None = None) -> d
         Case("paper", paper, 3, False),
         Case("paper_active", paper, 3, True),
         Case("large", large, 3 * len(_BODY), False, people=True),
+        # The services' default geometry (12 capsules: Franka's coarse FR3 + hand model).
+        Case("fr3_hand", RobotModel(geometry="fr3_hand"), 3, False),
+        Case("fr3_hand_active", RobotModel(geometry="fr3_hand"), 3, True),
     ]
     selected = [c for c in all_cases if cases is None or c.name in cases]
     return {"machine": machine_info(), "cases": [run_case(c, samples, seed) for c in selected]}
