@@ -136,9 +136,8 @@ class ClosedLoop:
             self._frames.append((stamp, truth.positions + noise, truth.velocities.copy()))
             self._next_frame_t = stamp + period
         delivered = [f for f in self._frames if f[0] + self.perception_latency <= t + 1e-12]
-        if not delivered:
-            return SphereObstacles(truth.positions, truth.velocities, truth.radii + 10.0, truth.priorities,
-                                   list(truth.names))  # nothing seen yet: keep well away
+        if not delivered:  # the camera ran before the start: its first frame stands for then
+            delivered = self._frames[:1]
         self._frames = [f for f in self._frames if f[0] >= delivered[-1][0]]  # drop what is superseded
         t_s, pos, vel = delivered[-1]
         reaction = (t + dt) - t_s  # age of the frame when this command has acted
