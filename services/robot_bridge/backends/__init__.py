@@ -1,19 +1,20 @@
 """Robot backends of the bridge, by name: ``make_backend(name, config)``.
 
-=========  ===================================================================================
-``sim``    :class:`SimBackend`: kinematic FR3 under the velocity/acceleration limits (default)
-``fr3``    the real Franka Research 3 (pylibfranka or franky, 1 kHz). Not available yet: the
-           factory raises :class:`BackendUnavailable` explaining what it needs.
-=========  ===================================================================================
+===============  ==========================================================================
+``sim``          :class:`SimBackend`: kinematic FR3 under the velocity/acceleration limits
+``franky``       the FR3 through franky-control (asynchronous ``JointVelocityMotion``)
+``pylibfranka``  the FR3 through the official bindings (1 kHz readOnce/writeOnce)
+===============  ==========================================================================
 
-A factory takes the bridge configuration (``RobotBridgeConfig``: ``q0``, ``control_hz``...)
-and returns a :class:`Backend` that is not started yet. Adding a backend is one entry in
-``BACKENDS``; ``RobotBridgeConfig.validate`` checks names against it.
+A factory takes the bridge configuration (``RobotBridgeConfig``: ``q0``, ``robot_ip``...) and
+returns a :class:`Backend` that is not started yet; a vendor package that is not installed is
+a :class:`BackendUnavailable` naming the install command. ``fake_robot: true`` runs the
+franky/pylibfranka backend against the fake FCI (``services.robot_bridge.fakes``): a dry
+run of the real code path without a robot. Adding a backend is one entry in ``BACKENDS``.
 """
 
 from __future__ import annotations
 
-import importlib.util
 from collections.abc import Callable
 from typing import Any
 
@@ -29,31 +30,29 @@ __all__ = [
     "make_backend",
 ]
 
-#: Vendor Python packages (import name -> PyPI name) a real FR3 backend can be built on.
-FR3_VENDOR_MODULES: dict[str, str] = {"pylibfranka": "pylibfranka", "franky": "franky-control"}
-
 
 def _make_sim(config: Any) -> Backend:
     return SimBackend(config.q0, period_s=1.0 / float(config.control_hz))
 
 
-def _make_fr3(config: Any) -> Backend:
-    found = [name for name in FR3_VENDOR_MODULES if importlib.util.find_spec(name) is not None]
-    needs = " or ".join(f"{mod} (pip install {pkg})" for mod, pkg in FR3_VENDOR_MODULES.items())
-    if not found:
-        raise BackendUnavailable(
-            f"robot backend 'fr3' is not available on this machine: it needs {needs} and a "
-            "Franka Research 3 reachable on the network (FCI enabled); use backend 'sim' otherwise"
-        )
-    raise BackendUnavailable(
-        f"robot backend 'fr3' is not available on this machine: {', '.join(found)} is installed "
-        "but the FR3 backend is not implemented in this version (it needs a robot to be tested "
-        "against); use backend 'sim'"
-    )
+def _make_franky(config: Any) -> Backend:
+    from services.robot_bridge.backends.franky_backend import FrankyBackend
+
+    return FrankyBackend(config)
+
+
+def _make_pylibfranka(config: Any) -> Backend:
+    from services.robot_bridge.backends.pylibfranka_backend import PylibfrankaBackend
+
+    return PylibfrankaBackend(config)
 
 
 #: Backend name -> factory(config) -> Backend (not started).
-BACKENDS: dict[str, Callable[[Any], Backend]] = {"sim": _make_sim, "fr3": _make_fr3}
+BACKENDS: dict[str, Callable[[Any], Backend]] = {
+    "sim": _make_sim,
+    "franky": _make_franky,
+    "pylibfranka": _make_pylibfranka,
+}
 
 
 def make_backend(name: str, config: Any) -> Backend:

@@ -8,13 +8,14 @@ A backend is one arm under joint-velocity control. The bridge calls, in this ord
         backend.write(qdot)            # joint-velocity command for the next control period
     backend.stop()                     # once: bring the arm to rest and release it
 
-Contract for callers (the bridge's :class:`~services.robot_bridge.watchdog.RateLimiter`
+Contract for callers (the bridge's shaping stage, :mod:`services.robot_bridge.shaping`,
 guarantees it, so a backend may rely on it):
 
 * every command is finite, has one entry per joint, and respects the velocity limits
   ``|qdot_i| <= V_MAX_i``;
 * consecutive commands differ by at most ``A_MAX_i * period_s`` per joint (10 rad/s^2 on the
-  FR3: 0.01 rad/s per 1 ms period). libfranka aborts a motion whose command jumps
+  FR3: 0.01 rad/s per 1 ms period) and their differences by at most ``J_MAX_i * period_s^2``
+  (jerk 5000 rad/s^3). libfranka aborts a motion whose command jumps
   (``joint_motion_generator_velocity_discontinuity``,
   ``..._acceleration_discontinuity``), and a late or missing command raises
   ``communication_constraints_violation`` (facts.md);
@@ -30,8 +31,9 @@ Contract for implementations:
   real FR3 (1 kHz ``readOnce``/``writeOnce`` of pylibfranka) ``read`` blocks until the next
   control cycle, so the robot's clock paces the bridge; the simulated arm integrates in wall
   time and does not block;
-* hardware or communication problems raise :class:`BackendError` (the bridge reports mode
-  ``"fault"`` and keeps publishing the last known state); a backend that cannot exist on this
+* hardware or communication problems raise :class:`BackendError` (the bridge latches mode
+  ``"fault"``, publishes why and flags its state stale, and never calls ``write`` again until
+  an operator's recover request made ``recover`` succeed); a backend that cannot exist on this
   machine (missing vendor library, no robot) raises :class:`BackendUnavailable` from its
   factory, before anything connects.
 """
@@ -56,8 +58,12 @@ class BackendUnavailable(BackendError):
 class Backend(ABC):
     """One arm under joint-velocity control. See the module docstring for the contract."""
 
-    #: Short identifier reported in ``RobotState.backend`` ("sim", "fr3", ...).
+    #: Short identifier reported in ``RobotState.backend`` ("sim", "franky", "pylibfranka").
     name: str = "backend"
+    #: ``read`` blocks until the robot's next cycle (the robot's clock paces the bridge).
+    paces_loop: bool = False
+    #: Control periods that passed up to the last ``read`` (more than 1 after a late cycle).
+    elapsed_periods: int = 1
     #: Number of joints.
     n_joints: int = 7
 
@@ -78,6 +84,10 @@ class Backend(ABC):
     @abstractmethod
     def write(self, qdot: np.ndarray) -> None:
         """Joint-velocity command (rad/s) for the next control period; see the contract."""
+
+    def recover(self) -> None:
+        """Clear a robot fault and start a new motion from rest (operator request). Raises
+        :class:`BackendError` if the robot cannot be recovered."""
 
     @abstractmethod
     def stop(self) -> None:

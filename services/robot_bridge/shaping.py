@@ -1,0 +1,195 @@
+"""The one motion-shaping stage: target joint velocity -> 1 kHz jerk-limited command stream.
+
+Every backend (sim, franky, pylibfranka) receives exactly this stage's output, and this is the
+only place the bridge enforces the FR3's motion limits. Per joint and per period ``dt``:
+
+1. **Target.** The fresh ``qdot_safe`` (or zero when there is none, it is stale, or the bridge
+   is stopping), clipped to the configured velocity limit and to libfranka's
+   position-dependent limits (``shared.robot.limits``, ``rate_limiting.h``), both less
+   ``velocity_margin``. The position-dependent box is evaluated at the joint's *predicted stop
+   position* (``q + stop_distance(v, a)``, ``shared.robot.braking``), not at ``q``: a joint that
+   races towards a limit is asked to slow down while it can still do so within the limits, so
+   the shaped velocity stays inside the box that shrinks under it. Beyond a software joint
+   limit the box allows only motion back inside.
+2. **Profile.** ruckig's velocity interface (``ControlInterface.Velocity``) moves the current
+   ``(v, a)`` towards ``(target, 0)`` in minimum time under ``a_max`` and ``j_max``, one joint
+   independently of the others (``Synchronization.No``: each joint reaches its target, and
+   brakes, as fast as it can, which is what the per-joint braking model and the safety
+   filter's per-joint acceleration window assume). ruckig replans from the current state every
+   period, so a target that jumps, reverses or vanishes still gives a stream whose
+   acceleration never exceeds ``a_max`` and whose jerk never exceeds ``j_max``, starting and
+   ending at zero velocity and acceleration. A stop (target zero) is the minimum-time braking
+   profile of ``shared.robot.braking`` (the tests check ruckig and that model agree).
+
+Why ruckig: it is the jerk-limited online generator franky itself runs on the robot's 1 kHz
+loop, it is time-optimal and replans from any state, and one update of seven joints costs a
+few microseconds here (``hcbf bench bridge``). Should it ever return an error or a non-finite
+value, the stage falls back to the analytic braking profile towards zero (counted in
+``fallbacks``): never a jump, never a non-finite command.
+
+``position`` integrates the commanded velocity (libfranka's ``q_d``: the robot checks its
+velocity limits against it), starting from the measured position at :meth:`reset`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import ruckig
+
+from shared.robot import braking, limits
+
+__all__ = ["MotionShaper", "ShapedSample", "ShapingLimits"]
+
+
+@dataclass(frozen=True)
+class ShapingLimits:
+    """Per-joint limits of the shaped stream (rad/s, rad/s^2, rad/s^3)."""
+
+    v_max: np.ndarray
+    a_max: np.ndarray
+    j_max: np.ndarray
+    #: Subtracted from every velocity bound (constant and position-dependent) so float noise
+    #: and libfranka's own ``kLimitEps`` never make an exactly-at-the-limit command a reflex.
+    velocity_margin: float = 0.01
+    #: Apply libfranka's position-dependent velocity limits and the software joint limits.
+    position_limits: bool = True
+
+    @classmethod
+    def fr3(
+        cls,
+        max_acceleration: float = limits.A_MAX[0],
+        max_jerk: float = limits.J_MAX[0],
+        velocity_scale: float = 1.0,
+        velocity_margin: float = 0.01,
+    ) -> ShapingLimits:
+        """FR3 limits, optionally lower (never higher: ``ValueError`` naming the limit)."""
+        if not (np.isfinite(max_acceleration) and 0 < max_acceleration <= limits.A_MAX.min()):
+            raise ValueError(f"max_acceleration must be in (0, {limits.A_MAX.min():g}] rad/s^2, got {max_acceleration}")
+        if not (np.isfinite(max_jerk) and 0 < max_jerk <= limits.J_MAX.min()):
+            raise ValueError(f"max_jerk must be in (0, {limits.J_MAX.min():g}] rad/s^3, got {max_jerk}")
+        if not (np.isfinite(velocity_scale) and 0 < velocity_scale <= 1):
+            raise ValueError(f"velocity_scale must be in (0, 1], got {velocity_scale}")
+        return cls(
+            v_max=limits.V_MAX * velocity_scale,
+            a_max=np.full(limits.N_JOINTS, float(max_acceleration)),
+            j_max=np.full(limits.N_JOINTS, float(max_jerk)),
+            velocity_margin=float(velocity_margin),
+        )
+
+    def full_speed_stop_time(self) -> float:
+        """Seconds the fastest stop from the top speed of the fastest joint takes."""
+        return float(np.max(braking.stop_time(self.v_max, 0.0, self.a_max, self.j_max)))
+
+
+@dataclass(frozen=True)
+class ShapedSample:
+    """One period of the shaped stream (copies)."""
+
+    velocity: np.ndarray  # the command for this period (rad/s)
+    acceleration: np.ndarray  # rad/s^2
+    position: np.ndarray  # integrated command position, libfranka's q_d (rad)
+    target: np.ndarray  # the (clipped) target it moves towards
+
+
+class MotionShaper:
+    """Jerk-limited velocity stream at ``1 / dt`` towards the latest target (module docstring)."""
+
+    def __init__(self, shaping: ShapingLimits, dt: float = limits.CONTROL_PERIOD) -> None:
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        self.limits = shaping
+        self.n = int(np.shape(shaping.v_max)[0])
+        self.dt = float(dt)
+        n = self.n
+        self._v_max = np.asarray(shaping.v_max, dtype=float)
+        self._a_max = np.asarray(shaping.a_max, dtype=float)
+        self._j_max = np.asarray(shaping.j_max, dtype=float)
+        self._otg = ruckig.Ruckig(n, self.dt)
+        self._inp = ruckig.InputParameter(n)
+        self._out = ruckig.OutputParameter(n)
+        self._inp.control_interface = ruckig.ControlInterface.Velocity
+        self._inp.synchronization = ruckig.Synchronization.No
+        self._inp.max_velocity = (self._v_max + 1.0).tolist()  # unused by the velocity interface
+        self._inp.max_acceleration = self._a_max.tolist()
+        self._inp.max_jerk = self._j_max.tolist()
+        self._inp.target_acceleration = [0.0] * n
+        self.velocity = np.zeros(n)
+        self.acceleration = np.zeros(n)
+        self.position = np.zeros(n)
+        self._zero = np.zeros(n)
+        #: Periods in which ruckig failed and the analytic braking profile was used instead.
+        self.fallbacks = 0
+        self.steps = 0
+
+    def reset(self, q: np.ndarray, velocity: np.ndarray | None = None, acceleration: np.ndarray | None = None) -> None:
+        """Restart from the measured position ``q`` (at rest unless ``velocity`` is given)."""
+        q = np.array(q, dtype=float)
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"reset position must be {self.n} finite angles, got {q!r}")
+        self.position = q
+        self.velocity = self._zero.copy() if velocity is None else np.clip(np.array(velocity, float), -self._v_max, self._v_max)
+        self.acceleration = (
+            self._zero.copy() if acceleration is None else np.clip(np.array(acceleration, float), -self._a_max, self._a_max)
+        )
+        if not (np.all(np.isfinite(self.velocity)) and np.all(np.isfinite(self.acceleration))):
+            raise ValueError("reset velocity/acceleration must be finite")
+
+    # -- queries ---------------------------------------------------------------------------
+    @property
+    def at_rest(self) -> bool:
+        return not (np.any(self.velocity) or np.any(self.acceleration))
+
+    def time_to_rest(self) -> float:
+        """Seconds of the fastest stop from the current state (slowest joint)."""
+        return float(np.max(braking.stop_time(self.velocity, self.acceleration, self._a_max, self._j_max)))
+
+    def target_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The velocity box a target is clipped to this period (see the module docstring)."""
+        margin = self.limits.velocity_margin
+        hi = np.maximum(0.0, self._v_max - margin)
+        lo = -hi
+        if self.limits.position_limits:
+            q_stop = self.position + braking.stop_distance(self.velocity, self.acceleration, self._a_max, self._j_max)
+            rl_lo, rl_hi = limits.position_dependent_velocity_limits(q_stop)
+            hi = np.minimum(hi, np.maximum(0.0, rl_hi - margin))
+            lo = np.maximum(lo, np.minimum(0.0, rl_lo + margin))
+            hi = np.where(q_stop >= limits.Q_MAX, 0.0, hi)
+            lo = np.where(q_stop <= limits.Q_MIN, 0.0, lo)
+        return lo, hi
+
+    # -- the period ------------------------------------------------------------------------
+    def step(self, target: np.ndarray | None) -> ShapedSample:
+        """Advance one period towards ``target`` (``None``, wrong shape or non-finite: zero)."""
+        t = self._zero if target is None else np.asarray(target, dtype=float)
+        if t.shape != (self.n,) or not np.all(np.isfinite(t)):
+            t = self._zero
+        lo, hi = self.target_bounds()
+        t = np.clip(t, lo, hi)
+        inp = self._inp
+        inp.current_position = self.position.tolist()
+        inp.current_velocity = self.velocity.tolist()
+        inp.current_acceleration = self.acceleration.tolist()
+        inp.target_velocity = t.tolist()
+        try:
+            result = self._otg.update(inp, self._out)
+            ok = result in (ruckig.Result.Working, ruckig.Result.Finished)
+            v = np.array(self._out.new_velocity)
+            a = np.array(self._out.new_acceleration)
+        except Exception:  # ruckig raises for invalid input; never let that stop the stream
+            ok = False
+        if not ok or not (np.all(np.isfinite(v)) and np.all(np.isfinite(a))):
+            self.fallbacks += 1
+            t = self._zero
+            profile = braking.stop_profile(self.velocity, self.acceleration, self._a_max, self._j_max)
+            _, v, a = profile.evaluate(self.dt)
+        # Snap exact arrival (ruckig leaves ~1e-16 residues): "at rest" means exactly zero.
+        arrived = (np.abs(v - t) < 1e-12) & (np.abs(a) < 1e-9)
+        v = np.where(arrived, t, v)
+        a = np.where(arrived, 0.0, a)
+        # Integrate the command as the robot does (q_d += dq_c dt: velocities are held per period).
+        self.position = self.position + v * self.dt
+        self.velocity, self.acceleration = v, a
+        self.steps += 1
+        return ShapedSample(v.copy(), a.copy(), self.position.copy(), t.copy())
