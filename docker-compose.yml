@@ -162,7 +162,9 @@ services:
     environment:
       HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/127.0.0.1:7447}"]'
       HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
-      HCBF_BACKEND: fr3
+      # franky (default) or pylibfranka; the image needs the matching extra (docs/deploy.md).
+      HCBF_BACKEND: ${HCBF_FR3_BACKEND:-franky}
+      HCBF_ROBOT_IP: ${HCBF_ROBOT_IP:-172.16.0.2}
     healthcheck:
       test: ["CMD", "hcbf", "health", "--service", "robot_bridge", "--connect", "${HCBF_ROUTER:-tcp/127.0.0.1:7447}"]
       <<: *healthcheck-timing

@@ -191,10 +191,13 @@ class RobotBridgeService(Service):
         start = next_ns = time.monotonic_ns()
         deadline = start + int(budget_s * 1e9)
         at_rest = True
+        was_at_rest = False
         while not self.robot_fault:
             now = time.monotonic_ns()
             self._publish(self.step(now))
-            at_rest = self.shaper.at_rest and bool(np.all(np.abs(self.dq) < REST_TOLERANCE))
+            # At rest: the zero command was written in an earlier period and the arm reads still.
+            at_rest = was_at_rest and self.shaper.at_rest and bool(np.all(np.abs(self.dq) < REST_TOLERANCE))
+            was_at_rest = self.shaper.at_rest
             if at_rest or now >= deadline:
                 break
             next_ns += period_ns

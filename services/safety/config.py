@@ -64,11 +64,15 @@ class SafetyServiceConfig:
     status_hz: float = 20.0
     filter: FilterSection = field(default_factory=FilterSection)
     staleness: StalenessConfig = field(default_factory=StalenessConfig)
-    #: The joint box is intersected with the velocities reachable from the measured ``dq``
-    #: within this horizon at the acceleration limit (``dq +- a_max * horizon``; 0 disables).
-    #: One 4 ms cycle would make every fast approach look infeasible; 50 ms keeps the plan
-    #: within what the bridge's rate limiter will actually deliver soon.
-    accel_horizon_s: float = 0.05
+    #: The joint box is intersected with the velocities the bridge's jerk-limited shaping stage
+    #: can reach from the measured ``dq`` and settle at within this horizon
+    #: (``dq +- settle_reach(horizon, shaping_max_acceleration, shaping_max_jerk)``,
+    #: ``shared.robot.braking``), so the filter never plans a change the bridge cannot deliver
+    #: before the next plan replaces it. ``None``: one safety period (``1 / rate_hz``); 0 disables.
+    accel_horizon_s: float | None = None
+    #: The bridge's shaping limits (``robot_bridge`` ``max_acceleration`` / ``max_jerk``).
+    shaping_max_acceleration: float = 9.9
+    shaping_max_jerk: float = 4950.0
     #: Collision spheres per FR3 link (links 2-7) and optional radii {link: radius}.
     spheres_per_link: int = 1
     link_radii: dict = field(default_factory=dict)
@@ -78,7 +82,14 @@ class SafetyServiceConfig:
             raise ValueError(f"rate_hz must be in [1, 2000], got {self.rate_hz}")
         if not 0.0 < self.status_hz <= self.rate_hz:
             raise ValueError(f"status_hz must be in (0, rate_hz], got {self.status_hz}")
-        if not 0.0 <= self.accel_horizon_s <= 1.0:
-            raise ValueError(f"accel_horizon_s must be in [0, 1], got {self.accel_horizon_s}")
+        if self.accel_horizon_s is not None and not 0.0 <= self.accel_horizon_s <= 1.0:
+            raise ValueError(f"accel_horizon_s must be in [0, 1] (or null: one safety period), got {self.accel_horizon_s}")
+        if not (0.0 < self.shaping_max_acceleration <= 10.0 and 0.0 < self.shaping_max_jerk <= 5000.0):
+            raise ValueError("shaping_max_acceleration must be in (0, 10] and shaping_max_jerk in (0, 5000]")
+
+    @property
+    def accel_window_s(self) -> float:
+        """The horizon the acceleration window uses (s; 0 = no window)."""
+        return 1.0 / self.rate_hz if self.accel_horizon_s is None else float(self.accel_horizon_s)
         if self.spheres_per_link < 1:
             raise ValueError("spheres_per_link must be >= 1")

@@ -28,6 +28,7 @@ from services.safety.barrier import SphereObstacles
 from services.safety.config import SafetyServiceConfig
 from services.safety.staleness import assess
 from services.safety.step import SafetyStep
+from shared.robot.braking import settle_reach
 from shared.bus import Bus
 from shared.robot.model import DEFAULT_LINK_RADII, RobotModel, fr3_link_spheres
 from shared.service import Service
@@ -49,6 +50,10 @@ class SafetyService(Service):
         self.step = SafetyStep(self.model, config.filter.to_filter_config())
         self.mode = config.filter.mode
         self._status_every = max(1, int(round(config.rate_hz / config.status_hz)))
+        # SafetyStep's window is dq +- a_max * dt: choose dt so that it is the jerk-limited reach.
+        horizon = config.accel_window_s
+        reach = float(settle_reach(horizon, config.shaping_max_acceleration, config.shaping_max_jerk))
+        self._window_dt = reach / float(np.min(self.model.a_max)) if horizon > 0 else 0.0
         self._last_result = None
         self._last_stop_reason = ""
         self.commands = 0
@@ -90,6 +95,13 @@ class SafetyService(Service):
         Returns ``(command, status)``; ``status`` is None unless ``want_status`` (it is only
         published at ``status_hz``, and its sequence numbers count published messages)."""
         cfg = self.config
+        # A state the bridge flags stale (not a measurement) or in mode fault (the robot is not
+        # following commands) is treated as missing: stop. Mode "stopped" is a valid state (the
+        # arm at rest, ready to follow): treating it as missing would never start the arm.
+        if state is not None and (state.message.stale or state.message.mode == "fault"):
+            why = state.message.fault or "state stale"
+            reason = f"robot {'fault' if state.message.mode == 'fault' else 'state stale'} ({why[:120]})"
+            return self._stop_command(reason, state, parts, perf, {"robot_state": True}, want_status)
         state_age = self._age(state, now_ns, wall_ns)
         perf_age = self._age(perf, now_ns, wall_ns)
         parts_age = self._age(parts, now_ns, wall_ns)
@@ -116,8 +128,8 @@ class SafetyService(Service):
         try:
             if st.q.shape != (self.model.n,) or qdot_perf.shape != (self.model.n,):
                 raise ValueError(f"expected {self.model.n} joints, got q {st.q.shape}, qdot_perf {qdot_perf.shape}")
-            horizon = cfg.accel_horizon_s
-            result = self.step(st.q, qdot_perf, obstacles, dq=st.dq if horizon > 0 else None, dt=horizon or None)
+            window = self._window_dt
+            result = self.step(st.q, qdot_perf, obstacles, dq=st.dq if window > 0 else None, dt=window or None)
         except Exception as exc:  # never crash, never send something unfiltered
             self.tick_errors += 1
             if self.tick_errors <= 3:

@@ -254,7 +254,8 @@ def test_robot_bridge_variants():
     svcs = services()
     assert environment(svcs["robot_bridge"])["HCBF_BACKEND"] == "sim"
     fr3 = svcs["robot_bridge_fr3"]
-    assert environment(fr3)["HCBF_BACKEND"] == "fr3"
+    assert environment(fr3)["HCBF_BACKEND"] in ("franky", "pylibfranka")
+    assert environment(fr3)["HCBF_ROBOT_IP"]
     assert fr3["network_mode"] == "host"
     assert "SYS_NICE" in fr3["cap_add"]
     assert fr3["ulimits"]["rtprio"] == 99

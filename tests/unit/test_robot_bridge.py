@@ -56,13 +56,25 @@ def sim(clock: FakeClock, **kw) -> SimBackend:
     return SimBackend(Q0, 1e-3, clock=clock, **kw)
 
 
-def safe_cmd(qdot, seq: int = 0, source: str = "safety", stamp_ns: int | None = None, parts_ns: int = 0):
+_SEQ = [1000]
+#: The wall clock of the bridge under test (fixtures point it at the bridge's fake clock).
+_WALL_NOW = [time.time_ns]
+
+
+def safe_cmd(qdot, seq: int | None = None, source: str = "safety", stamp_ns: int | None = None, parts_ns: int = 0,
+             state_ns: int | None = None):
+    """A qdot_safe as the safety service sends it; ``state_ns`` defaults to "computed from a
+    state of right now" (the tests' bridges have their wall clock at time.time_ns())."""
+    if seq is None:
+        _SEQ[0] += 1
+        seq = _SEQ[0]
     return JointVelocityCommand(
         header=make_header(seq, stamp_ns=stamp_ns),
         qdot=np.asarray(qdot, dtype=float),
         source=source,
         status="ok" if source == "safety" else "",
         body_parts_stamp_ns=parts_ns,
+        state_stamp_ns=_WALL_NOW[0]() - 2 * MS if state_ns is None else state_ns,
     )
 
 
@@ -187,16 +199,8 @@ def test_make_backend_unknown_name_names_the_option():
     with pytest.raises(ValueError) as info:
         make_backend("franka", RobotBridgeConfig())
     text = str(info.value)
-    assert "'franka'" in text and "'backend'" in text and "'sim'" in text and "'fr3'" in text
-
-
-def test_make_backend_fr3_is_a_clear_placeholder():
-    assert "fr3" in BACKENDS
-    with pytest.raises(BackendUnavailable) as info:
-        make_backend("fr3", RobotBridgeConfig(backend="fr3"))
-    text = str(info.value)
-    assert "not available on this machine" in text
-    assert "pylibfranka" in text and "franky" in text and "robot" in text.lower()
+    assert "'franka'" in text and "'backend'" in text and "'sim'" in text and "'franky'" in text
+    assert "'pylibfranka'" in text and "fr3" not in BACKENDS
 
 
 # ---- RobotBridgeConfig -------------------------------------------------------------------------
@@ -235,10 +239,36 @@ def test_config_errors_name_the_field(override, field):
     assert field in str(info.value)
 
 
-def test_config_fr3_needs_1khz():
+@pytest.mark.parametrize("backend", ["franky", "pylibfranka"])
+def test_config_real_backends_need_1khz_and_an_address(backend):
     with pytest.raises(ConfigError) as info:
-        load_config(RobotBridgeConfig, overrides=["backend=fr3", "control_hz=500"], env={})
+        load_config(RobotBridgeConfig, overrides=[f"backend={backend}", "control_hz=500", "robot_ip=10.0.0.2"], env={})
     assert info.value.field == "control_hz"
+    with pytest.raises(ConfigError) as info:
+        load_config(RobotBridgeConfig, overrides=[f"backend={backend}"], env={})
+    assert info.value.field == "robot_ip" and "robot_ip" in str(info.value)
+    load_config(RobotBridgeConfig, overrides=[f"backend={backend}", "fake_robot=true"], env={})
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("max_acceleration=10.5", "max_acceleration"),
+        ("max_jerk=6000", "max_jerk"),
+        ("velocity_scale=1.2", "velocity_scale"),
+        ("relative_dynamics_factor=1.0", "relative_dynamics_factor"),  # looser than 9.9 / 10
+        ("realtime=sometimes", "realtime"),
+        ("max_state_age_s=0", "max_state_age_s"),
+        ("collision.upper_torque=[1, 2]", "collision"),
+    ],
+)
+def test_config_limits_above_the_fr3_and_bad_vendor_settings_name_the_field(override, field):
+    with pytest.raises(ConfigError) as info:
+        load_config(RobotBridgeConfig, overrides=[override], env={})
+    assert info.value.field == field
+
+
+def test_config_state_every():
     cfg = load_config(RobotBridgeConfig, overrides=["control_hz=500", "state_hz=100"], env={})
     assert cfg.state_every == 5
 
@@ -251,8 +281,12 @@ def bridge():
     clock = FakeClock()
     service = RobotBridgeService(RobotBridgeConfig(), backend=sim(clock), model=MODEL)
     service.clock = clock  # for the tests
+    service.wall_offset_ns = time.time_ns() - clock.now
+    _WALL_NOW[0] = lambda: service.wall_ns(clock.now)
+    service.gate.token_changed(True)  # one safety service alive
     service.start_robot()
-    return service
+    yield service
+    _WALL_NOW[0] = time.time_ns
 
 
 def periods(service, n: int, command: Inbound | None = None, refresh: bool = False):
@@ -261,8 +295,10 @@ def periods(service, n: int, command: Inbound | None = None, refresh: bool = Fal
     states = []
     for k in range(n):
         cmd = command
-        if refresh and command is not None:  # a new message every period
-            cmd = Inbound(command.message, clock.now)
+        if refresh and command is not None:  # a new message every period, from a fresh state
+            m = command.message
+            cmd = Inbound(safe_cmd(m.qdot, stamp_ns=m.header.stamp_ns, parts_ns=m.body_parts_stamp_ns,
+                                   state_ns=service.wall_ns(clock.now) - 5 * MS), clock.now)
         elif k > 0:
             cmd = None
         state = service.step(clock.now, cmd)
@@ -290,6 +326,8 @@ def test_bridge_rejects_a_command_delivered_late(bridge):
     late = safe_cmd(np.full(7, 0.3), stamp_ns=time.time_ns() - int(1e9))
     assert not bridge.offer(late, bridge.clock.now)
     assert bridge.bad.count("qdot_safe") == 1
+    future = safe_cmd(np.full(7, 0.3), stamp_ns=time.time_ns() + int(1e9))
+    assert not bridge.offer(future, bridge.clock.now)
     fresh = safe_cmd(np.full(7, 0.3), stamp_ns=time.time_ns())
     assert bridge.offer(fresh, bridge.clock.now)
 
@@ -303,7 +341,7 @@ def test_bridge_follows_qdot_safe_within_the_limits_and_copies_the_stamps(bridge
     assert last.mode == "moving"
     np.testing.assert_allclose(last.dq, qdot)
     assert last.q[0] > Q0[0] + 0.05 and last.q[2] < Q0[2]
-    assert last.last_command_stamp_ns == msg.header.stamp_ns
+    assert last.last_command_stamp_ns == msg.header.stamp_ns and last.fault == "" and not last.stale
     assert last.last_body_parts_stamp_ns == msg.body_parts_stamp_ns
     assert last.command_age_s < 0.002
     np.testing.assert_allclose(last.ee_position, MODEL.compute(last.q).ee_position)
@@ -321,7 +359,8 @@ def test_bridge_stops_by_itself_when_qdot_safe_goes_stale(bridge):
     stopped = next(s for s in states if s.mode == "stopped" and not np.any(s.dq))
     # decelerating from max |dq| = 1 rad/s at 10 rad/s^2 takes 0.1 s, after the 50 ms timeout
     rest_s = stopped.command_age_s
-    assert rest_s <= 0.05 + 1.0 / 10.0 + 2 * 0.004 + 1e-9  # + state period + arm lag
+    # the fastest jerk-limited stop from 1 rad/s at 9.9 rad/s^2, 4950 rad/s^3 takes 0.103 s
+    assert rest_s <= 0.05 + 1.0 / 9.9 + 9.9 / 4950 + 2 * 0.004 + 1e-9  # + state period + arm lag
     modes = [s.mode for s in states]
     assert modes[0] == "moving" and "stopping" in modes and modes[-1] == "stopped"
     assert states[-1].command_age_s == pytest.approx((bridge.clock.now - t_last) / 1e9, abs=0.005)
@@ -337,6 +376,7 @@ def test_bridge_ignores_commands_from_other_sources_and_bad_shapes(bridge, caplo
     nan.qdot[0] = np.nan  # cannot come off the wire (decode rejects it), but never trust it
     assert not bridge.offer(nan, now)
     assert bridge.bad.counts["qdot_safe"] == 3
+    assert bridge.mode == "stopped"
     assert "qdot_safe from a non-safety source" in caplog.text
     states = periods(bridge, 100)
     assert all(not np.any(s.dq) and s.mode == "stopped" for s in states)
@@ -344,44 +384,101 @@ def test_bridge_ignores_commands_from_other_sources_and_bad_shapes(bridge, caplo
     assert states[-1].command_age_s == NEVER_COMMANDED_AGE_S
 
 
-def test_bridge_reports_a_backend_fault_and_recovers():
+def test_bridge_latches_a_backend_fault_until_an_operator_recovers():
     class Flaky(SimBackend):
         fail = False
+        recovered = 0
 
         def read(self):
             if self.fail:
                 raise BackendError("communication_constraints_violation")
             return super().read()
 
+        def recover(self):
+            self.recovered += 1
+
     clock = FakeClock()
     backend = Flaky(Q0, 1e-3, clock=clock)
     service = RobotBridgeService(RobotBridgeConfig(state_hz=1000.0), backend=backend, model=MODEL)
     service.clock = clock
+    service.wall_offset_ns = time.time_ns() - clock.now
+    _WALL_NOW[0] = lambda: service.wall_ns(clock.now)
+    service.gate.token_changed(True)
     service.start_robot()
-    periods(service, 20, Inbound(safe_cmd(np.full(7, 0.1)), clock.now), refresh=True)
+    cmd = Inbound(safe_cmd(np.full(7, 0.1)), clock.now)
+    periods(service, 20, cmd, refresh=True)
     backend.fail = True
     states = periods(service, 3)
-    assert all(s.mode == "fault" for s in states) and service.faults == 3
+    assert all(s.mode == "fault" and s.stale and "communication_constraints_violation" in s.fault for s in states)
+    assert service.faults == 1
     backend.fail = False
-    # the command is still fresh: motion resumes from the measured velocity (no jump)
-    assert periods(service, 1)[0].mode == "moving"
-    np.testing.assert_allclose(backend.command, 0.1)
-    assert backend.violations == {}
-    # after an aborted motion (the arm braked to rest meanwhile) the ramp restarts from zero
-    backend.fail = True
-    periods(service, 2)
-    backend.arm.dq[:] = 0.0
-    backend._command[:] = 0.0
-    backend.fail = False
+    # the backend reads again, commands keep coming: the fault stays latched, nothing moves
+    states = periods(service, 30, cmd, refresh=True)
+    assert all(s.mode == "fault" for s in states) and backend.recovered == 0
+    # a recover request in mode fault clears it; the arm waits for a new command
+    service.request_recover("operator checked the arm")
+    state = periods(service, 1)[0]
+    assert state.mode == "stopped" and state.fault == "" and not state.stale and backend.recovered == 1
+    periods(service, 20, cmd, refresh=True)
+    assert service.mode == "moving"
+    # a recover request outside mode fault does nothing
+    service.request_recover("again")
     periods(service, 1)
-    np.testing.assert_allclose(backend.command, 0.01)
-    assert backend.violations == {}
+    assert backend.recovered == 1 and service.mode == "moving"
+
+
+def test_interleaved_sequences_latch_a_fault_and_brake(bridge):
+    assert bridge.offer(safe_cmd(np.full(7, 0.2), seq=100), bridge.clock.now)
+    periods(bridge, 30, Inbound(safe_cmd(np.full(7, 0.2), seq=101), bridge.clock.now))
+    assert not bridge.offer(safe_cmd(np.full(7, 0.2), seq=5), bridge.clock.now)  # a second publisher
+    states = periods(bridge, 200)
+    assert all(s.mode == "fault" and "second publisher" in s.fault for s in states)
+    assert not np.any(states[-1].dq) and bridge.backend.violations == {}
+    # a safety restart (token gone and back) may restart its sequence: allowed after recovery
+    bridge.gate.token_changed(False)
+    bridge.gate.token_changed(True)
+    bridge.request_recover("restarted safety")
+    periods(bridge, 1)
+    assert bridge.mode == "stopped"
+    assert bridge.offer(safe_cmd(np.full(7, 0.2), seq=0), bridge.clock.now)
+
+
+def test_commands_need_exactly_one_safety_token(bridge):
+    bridge.gate.token_changed(False)
+    assert not bridge.offer(safe_cmd(np.full(7, 0.2)), bridge.clock.now)
+    bridge.gate.token_changed(True)
+    bridge.gate.token_changed(True)
+    assert not bridge.offer(safe_cmd(np.full(7, 0.2)), bridge.clock.now)
+    bridge.gate.token_changed(False)
+    assert bridge.offer(safe_cmd(np.full(7, 0.2)), bridge.clock.now)
+    assert bridge.gate.rejected["token"] == 2
+
+
+def test_a_command_from_an_old_state_is_not_applied(bridge):
+    """Age at the point of use, on the bridge's own clock: 60 ms old state -> brake."""
+    old = safe_cmd(np.full(7, 0.3), state_ns=bridge.wall_ns(bridge.clock.now) - 60 * MS)
+    states = periods(bridge, 40, Inbound(old, bridge.clock.now))
+    assert all(not np.any(s.dq) and s.mode == "stopped" for s in states)
+    assert bridge.watchdog.state_too_old > 0
+    # a future state stamp cannot be ours: rejected outright
+    assert not bridge.offer(safe_cmd(np.full(7, 0.3), state_ns=bridge.wall_ns(bridge.clock.now) + 10**9), bridge.clock.now)
+
+
+def test_clock_offset_is_measured_and_published(bridge):
+    now = bridge.clock.now
+    wall = bridge.wall_ns(now)
+    # safety clock 30 ms ahead; state stamped 4 ms before the command arrives
+    m = safe_cmd(np.zeros(7), stamp_ns=wall + 30 * MS - 2 * MS, state_ns=wall - 4 * MS)
+    assert bridge.offer(m, now)
+    state = bridge.state(now)
+    assert state.clock_offset_s == pytest.approx(0.030, abs=0.0025)
 
 
 def test_bridge_teardown_ramps_down_before_stopping_the_backend():
     # Real clock: teardown paces its ramp in wall time.
     backend = SimBackend(Q0, 1e-3)
     service = RobotBridgeService(RobotBridgeConfig(), backend=backend, model=MODEL)
+    service.gate.token_changed(True)
     service.start_robot()
     qdot = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
     deadline = time.monotonic() + 2.0
@@ -397,15 +494,16 @@ def test_bridge_teardown_ramps_down_before_stopping_the_backend():
     assert not backend.running
     assert backend.stopped_while_moving == 0  # the bridge brought it to rest itself
     assert not np.any(arm.dq) and backend.violations == {}
-    assert 0.09 <= elapsed < 1.0  # 1 rad/s at 10 rad/s^2 = 0.1 s of ramp
+    assert 0.09 <= elapsed < 1.0  # 1 rad/s at 9.9 rad/s^2 = 0.1 s of ramp
     assert service.mode == "stopped"
     service.teardown()  # idempotent
 
 
 def test_bridge_main_reports_an_unavailable_backend(capsys):
     rc = RobotBridgeService.main(["--set", "backend=fr3", "--set", "bus.connect=[tcp/127.0.0.1:9]"])
-    assert rc == 1
-    assert "not available on this machine" in capsys.readouterr().err
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "backend" in err and "'franky'" in err and "'pylibfranka'" in err
 
 
 def test_bridge_main_rejects_a_bad_config(capsys):

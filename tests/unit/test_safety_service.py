@@ -48,7 +48,9 @@ def _perf(wall_ns: int, qdot) -> JointVelocityCommand:
 
 @pytest.fixture()
 def service() -> SafetyService:
-    return SafetyService(SafetyServiceConfig())
+    # A 50 ms acceleration window: these tests are about the filter and the staleness policy;
+    # the default window (one safety period) has its own test below.
+    return SafetyService(SafetyServiceConfig(accel_horizon_s=0.05))
 
 
 def _run(service, state=None, parts=None, perf=None, age_s=0.0):
@@ -175,3 +177,36 @@ def test_status_is_built_only_when_due_and_its_seq_counts_published_messages(ser
     # The stop path follows the same rule.
     cmd, status = service.cycle(mono, now, None, *inputs[1:], want_status=False)
     assert cmd.status == "stop" and status is None
+
+
+def test_acceleration_window_is_what_the_shaping_stage_delivers_in_one_safety_period():
+    service = SafetyService(SafetyServiceConfig())
+    """At rest, one 4 ms cycle of the jerk-limited bridge reaches 9.9 * (0.004 - 9.9 / 4950)."""
+    from shared.robot.braking import settle_reach
+
+    now = time.time_ns()
+    cmd, _ = _run(service, _state(now), _parts(now, [[2.0, 2.0, 1.0]]), _perf(now, np.full(7, 1.0)))
+    reach = float(settle_reach(0.004, 9.9, 4950.0))
+    assert reach == pytest.approx(0.0198)
+    np.testing.assert_allclose(cmd.qdot, reach, rtol=1e-3)
+
+
+@pytest.mark.parametrize("mode,stale", [("fault", False), ("moving", True), ("stopped", True)])
+def test_a_faulted_or_stale_robot_state_counts_as_missing(service, mode, stale):
+    now = time.time_ns()
+    st = _state(now)
+    st.mode, st.stale, st.fault = mode, stale, "reflex: joint_motion_generator_velocity_discontinuity" if mode == "fault" else ""
+    cmd, status = _run(service, st, _parts(now, [[2.0, 2.0, 1.0]]), _perf(now, np.full(7, 0.01)))
+    assert cmd.status == "stop" and not np.any(cmd.qdot)
+    assert status.stop_reason.startswith("robot fault" if mode == "fault" else "robot state stale")
+    assert status.stale["robot_state"]
+
+
+def test_a_stopped_robot_at_rest_is_commanded(service):
+    """Mode stopped (at rest before the first command) is a valid state, not a deadlock."""
+    now = time.time_ns()
+    st = _state(now)
+    st.mode = "stopped"
+    cmd, _ = _run(service, st, _parts(now, [[2.0, 2.0, 1.0]]), _perf(now, np.full(7, 0.01)))
+    assert cmd.status == "ok"
+    np.testing.assert_allclose(cmd.qdot, 0.01)
