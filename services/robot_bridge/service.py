@@ -204,6 +204,10 @@ class RobotBridgeService(Service):
             delay = next_ns - time.monotonic_ns()
             if delay > 0 and not self.backend.paces_loop:
                 time.sleep(delay / 1e9)
+        if not self.robot_fault:  # one more period so the state read reflects the zero command
+            if not self.backend.paces_loop:
+                time.sleep(self.backend.period_s)
+            self.step(time.monotonic_ns())
         self._publish(self.state(time.monotonic_ns()))
         ramp_s = (time.monotonic_ns() - start) / 1e9
         try:

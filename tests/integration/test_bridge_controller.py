@@ -156,9 +156,12 @@ def client(endpoint: str) -> Bus:
 
 
 def command(qdot, seq: int, source: str = "safety", parts_ns: int = 0) -> JointVelocityCommand:
+    # state_stamp_ns: "computed from a state of 2 ms ago" on this host's clock, which is the
+    # bridge's (it rejects commands from states older than 50 ms when it applies them).
     return JointVelocityCommand(
         header=make_header(seq), qdot=np.asarray(qdot, dtype=float), source=source,
         status="ok" if source == "safety" else "", body_parts_stamp_ns=parts_ns,
+        state_stamp_ns=time.time_ns() - 2_000_000,
     )
 
 
@@ -180,6 +183,10 @@ def stream(pub, qdot, duration_s: float, hz: float = 100.0, source: str = "safet
 def start_bridge_and_wait(endpoint: str, bus: Bus, *sets: str):
     """(process, state recorder) once the bridge publishes its state."""
     states = Recorder(bus, KEYS.robot_state, RobotState)
+    # The bridge takes qdot_safe only while exactly one safety liveliness token is alive: this
+    # test session stands in for the safety service.
+    if not getattr(bus, "_safety_token", None):
+        bus._safety_token = bus.declare_liveliness(KEYS.liveliness("safety"))
     proc = ServiceProcess("robot_bridge", endpoint, *sets)
     if not states.wait_first(20.0):
         proc.close()
@@ -312,7 +319,7 @@ def test_only_safety_commands_on_qdot_safe_move_the_robot(router):
 
             # still alive and listening: a proper command moves it
             t1 = time.monotonic_ns()
-            stream(safe_pub, np.array([0.2, 0, 0, 0, 0, 0, 0]), 0.3)
+            stream(safe_pub, np.array([0.2, 0, 0, 0, 0, 0, 0]), 0.3, seq0=1000)  # seq advances past the bad ones
             assert any(s.mode == "moving" and s.q[0] > Q0[0] for s in states.since(t1)), proc.output
 
             rc, _ = proc.terminate()
