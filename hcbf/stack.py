@@ -44,9 +44,40 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def service_configs(scenario: Scenario, scenario_spec: str, seed: int, endpoint: str, cell: str) -> dict[str, dict]:
+def default_state_dir() -> Path:
+    """Where ``hcbf up`` keeps state between runs (certificates): ``$XDG_STATE_HOME/hcbf``."""
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return Path(base) / "hcbf"
+
+
+def ensure_certs(certs: str | Path, cell: str) -> tuple[Path, bool]:
+    """``certs`` with a CA and every identity; created on first use. Returns (dir, created).
+
+    An existing directory is checked, never silently replaced: a missing or broken file is a
+    ``CertError`` naming it (fix it, or ``hcbf certs init --force``).
+    """
+    from shared.security.certs import check_identity, init_certs, revoked
+    from shared.security.identities import IDENTITIES
+
+    d = Path(certs).expanduser().resolve()
+    created = False
+    if not (d / "ca.pem").exists():
+        init_certs(d, cell=cell)
+        created = True
+    gone = revoked(d)
+    for identity in IDENTITIES:
+        if identity not in gone:
+            check_identity(d, identity)
+    return d, created
+
+
+def service_configs(
+    scenario: Scenario, scenario_spec: str, seed: int, endpoint: str, cell: str, certs: str = ""
+) -> dict[str, dict]:
     """The config file content of each service for ``scenario``."""
-    bus = {"connect": [endpoint], "cell": cell}
+    bus: dict[str, Any] = {"connect": [endpoint], "cell": cell}
+    if certs:
+        bus["certs"] = str(certs)
     s = dict(scenario.safety)
     gamma = s.pop("gamma", 1.0)
     filt: dict[str, Any] = {}
@@ -131,13 +162,30 @@ class Stack:
         workdir: str | Path | None = None,
         overrides: dict[str, list[str]] | None = None,
         services: tuple[str, ...] = SERVICES,
+        certs: str | Path | None = None,
+        insecure: bool = False,
+        listen: str | None = None,
     ) -> None:
         self.scenario_spec = str(Path(scenario).resolve()) if Path(scenario).is_file() else scenario
         self.scenario = load_scenario(self.scenario_spec, seed)
         self.seed = seed
         self.cell = cell
-        self.port = port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.secure = not insecure
+        self.certs_created = False
+        self.certs: Path | None = None
+        if self.secure:
+            self.certs, self.certs_created = ensure_certs(certs or default_state_dir() / "certs", cell)
+        elif certs:
+            raise ValueError("--certs and --insecure contradict each other")
+        proto = "tls" if self.secure else "tcp"
+        if listen:
+            if listen.partition("/")[0] != proto:
+                raise ValueError(f"--listen {listen}: a {'secure' if self.secure else 'insecure'} stack listens on {proto}/...")
+            self.endpoint = listen
+            self.port = int(listen.rsplit(":", 1)[1]) if ":" in listen else 0
+        else:
+            self.port = port or free_port()
+            self.endpoint = f"{proto}/127.0.0.1:{self.port}"
         self._tmp = None
         if workdir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="hcbf-up-")
@@ -150,12 +198,13 @@ class Stack:
         # The services' config comes from files only, not from this shell's HCBF_* variables.
         for key in [k for k in self.env if k.upper().startswith("HCBF_")]:
             del self.env[key]
-        self.router = ServiceProcess(
-            "router",
-            [sys.executable, "-m", "hcbf.cli", "router", "--listen", self.endpoint],
-            self.workdir / "router.log",
+        router_argv = [sys.executable, "-m", "hcbf.cli", "router", "--listen", self.endpoint]
+        if self.secure:
+            router_argv += ["--certs", str(self.certs), "--cell", cell, "--bridge-backend", self.bridge_backend]
+        self.router = ServiceProcess("router", router_argv, self.workdir / "router.log")
+        configs = service_configs(
+            self.scenario, self.scenario_spec, seed, self.endpoint, cell, str(self.certs) if self.secure else ""
         )
-        configs = service_configs(self.scenario, self.scenario_spec, seed, self.endpoint, cell)
         self.processes: dict[str, ServiceProcess] = {}
         for name in services:
             path = self.workdir / f"{name}.yaml"
@@ -216,10 +265,21 @@ class Stack:
             if self._tmp is not None:
                 self._tmp.cleanup()
 
-    def bus_config(self):
+    @property
+    def bridge_backend(self) -> str:
+        """The bridge's backend (``--set backend=...`` override, else ``sim``): decides the ACL."""
+        for item in self.overrides.get("robot_bridge", []):
+            key, _, value = item.partition("=")
+            if key.strip() == "backend":
+                return value.strip()
+        return "sim"
+
+    def bus_config(self, identity: str = "monitor"):
+        """A client config for this stack's router, as ``identity`` (certificates when secure)."""
         from shared.config import BusConfig
 
-        return BusConfig(connect=[self.endpoint], cell=self.cell, connect_timeout_ms=10000)
+        return BusConfig(connect=[self.endpoint], cell=self.cell, connect_timeout_ms=10000,
+                         certs=str(self.certs) if self.secure else "", identity=identity if self.secure else "")
 
 
 @dataclass

@@ -99,9 +99,60 @@ def _common(cfg: zenoh.Config, lease_ms: int, reconnect_max_ms: int) -> None:
     )
 
 
-def zenoh_config(bus: BusConfig) -> zenoh.Config:
-    """The ``zenoh.Config`` for a client or peer described by ``bus``."""
-    cfg = zenoh.Config()
+def _base(path: str) -> zenoh.Config:
+    """An empty config, or the JSON5 file ``path`` (``BusConfig.zenoh_config``)."""
+    if not path:
+        return zenoh.Config()
+    if not os.path.isfile(path):
+        raise BusError(f"zenoh config file {path}: not found")
+    try:
+        return zenoh.Config.from_file(path)
+    except zenoh.ZError as exc:
+        raise BusError(f"zenoh config file {path}: {exc}") from exc
+
+
+def _tls(cfg: zenoh.Config, certs: str, identity: str, *, listen: bool, connect: bool) -> None:
+    """mTLS with ``identity``'s certificate; raises ``BusError`` naming a bad file."""
+    from shared.security.certs import CertError, check_identity, expiry_warnings
+
+    try:
+        files = check_identity(certs, identity)
+        for line in expiry_warnings(files):
+            log.warning("%s", line)
+    except CertError as exc:
+        raise BusError(f"certificate problem for identity {identity!r}: {exc}") from exc
+    _insert(cfg, "transport/link/tls/root_ca_certificate", str(files.ca))
+    _insert(cfg, "transport/link/tls/enable_mtls", True)
+    # A certificate that expires while connected closes the link (the peer must rotate).
+    _insert(cfg, "transport/link/tls/close_link_on_expiration", True)
+    if listen:
+        _insert(cfg, "transport/link/tls/listen_certificate", str(files.cert))
+        _insert(cfg, "transport/link/tls/listen_private_key", str(files.key))
+    if connect:
+        _insert(cfg, "transport/link/tls/connect_certificate", str(files.cert))
+        _insert(cfg, "transport/link/tls/connect_private_key", str(files.key))
+
+
+def _qos(cfg: zenoh.Config, bus: BusConfig) -> None:
+    # Zenoh's qos/publication overrides the QoS of matching publishers from configuration.
+    root = f"hcbf/{bus.cell}/"
+    rules = []
+    express = set(bus.express)
+    for key in bus.realtime:
+        rules.append({"key_exprs": [root + key], "config": {"priority": "real_time", "express": key in express}})
+    for key in sorted(express - set(bus.realtime)):
+        rules.append({"key_exprs": [root + key], "config": {"express": True}})
+    if rules:
+        cfg.insert_json5("qos/publication", json.dumps(rules))
+
+
+def zenoh_config(bus: BusConfig, identity: str = "") -> zenoh.Config:
+    """The ``zenoh.Config`` for a client or peer described by ``bus``.
+
+    ``identity`` is the program's own identity, used when ``bus.identity`` is empty; with
+    ``bus.certs`` set one of them is required (the certificate the session presents).
+    """
+    cfg = _base(bus.zenoh_config)
     _insert(cfg, "mode", bus.mode)
     _insert(cfg, "connect/endpoints", list(bus.connect))
     _insert(cfg, "listen/endpoints", list(bus.listen))
@@ -112,6 +163,12 @@ def zenoh_config(bus: BusConfig) -> zenoh.Config:
         # Peers learn about each other through the router (gossip), never by multicast.
         _insert(cfg, "scouting/gossip/enabled", True)
     _common(cfg, bus.lease_ms, bus.reconnect_max_ms)
+    if bus.certs:
+        who = bus.identity or identity
+        if not who:
+            raise BusError("certs is set but no identity: set bus.identity (e.g. monitor)")
+        _tls(cfg, bus.certs, who, listen=bool(bus.listen), connect=bool(bus.connect))
+    _qos(cfg, bus)
     return cfg
 
 
@@ -120,11 +177,29 @@ def router_config(
     connect: Sequence[str] = (),
     lease_ms: int = 1000,
     reconnect_max_ms: int = 1000,
+    *,
+    certs: str = "",
+    access_control: dict | None = None,
+    base: str = "",
 ) -> zenoh.Config:
-    """The ``zenoh.Config`` for a Python router listening on ``listen``."""
+    """The ``zenoh.Config`` for a Python router listening on ``listen``.
+
+    With ``certs`` it listens on TLS only, requires client certificates of the same CA (mTLS)
+    and, with ``access_control`` (``shared.security.acl.access_control``), enforces that ACL.
+    The admin space is on (read only) so that ``operator`` -- the only identity the ACL lets
+    query ``@/**`` -- can inspect the router.
+    """
     if not listen:
         raise ValueError("a router needs at least one listen endpoint")
-    cfg = zenoh.Config()
+    for endpoint in [*listen, *connect]:
+        secure = endpoint.partition("/")[0] in ("tls", "quic")
+        if certs and not secure:
+            raise BusError(f"router endpoint {endpoint!r} is not TLS but certificates are given")
+        if not certs and secure:
+            raise BusError(f"router endpoint {endpoint!r} needs certificates (--certs DIR)")
+    if access_control is not None and not certs:
+        raise BusError("an access control list needs certificates: identities are certificate names")
+    cfg = _base(base)
     _insert(cfg, "mode", "router")
     _insert(cfg, "listen/endpoints", list(listen))
     _insert(cfg, "listen/exit_on_failure", True)  # port taken -> fail loudly
@@ -132,6 +207,11 @@ def router_config(
     _insert(cfg, "connect/timeout_ms", 0)  # other routers: keep trying in the background
     _insert(cfg, "connect/exit_on_failure", False)
     _common(cfg, lease_ms, reconnect_max_ms)
+    if certs:
+        _tls(cfg, certs, "router", listen=True, connect=True)
+    if access_control is not None:
+        cfg.insert_json5("access_control", json.dumps(access_control))
+        _insert(cfg, "adminspace", {"enabled": True, "permissions": {"read": True, "write": False}})
     return cfg
 
 
@@ -453,6 +533,7 @@ class Bus:
         *,
         stop_event: threading.Event | None = None,
         zconfig: zenoh.Config | None = None,
+        identity: str = "",
     ):
         self.config = config if config is not None else BusConfig()
         if zconfig is None:
@@ -461,7 +542,10 @@ class Bus:
         self._entities: list[_Entity] = []
         self._closed = False
         what = f"{self.config.mode} -> {', '.join(self.config.connect) or '(no endpoints)'}"
-        zcfg = zconfig if zconfig is not None else zenoh_config(self.config)
+        self.identity = self.config.identity or identity
+        if self.config.certs:
+            what += f" as {self.identity or '?'} (mTLS, {self.config.certs})"
+        zcfg = zconfig if zconfig is not None else zenoh_config(self.config, identity)
         _install_process_hooks()
         self._session = _open_session(zcfg, stop_event, what)
         _OPEN.add(self)
@@ -718,13 +802,18 @@ def run_router(
     lease_ms: int = 1000,
     rest_port: int | None = None,
     rest_host: str = "127.0.0.1",
+    certs: str = "",
+    access_control: dict | None = None,
+    base: str = "",
 ) -> None:
     """Run a Zenoh router (a Python session in ``router`` mode) until ``stop_event`` is set.
 
     ``ready_callback(listen)`` is called once the router accepts connections. Raises
     :class:`BusError` if it cannot listen (e.g. the port is taken).
     """
-    cfg = router_config(list(listen), list(connect), lease_ms=lease_ms)
+    cfg = router_config(
+        list(listen), list(connect), lease_ms=lease_ms, certs=certs, access_control=access_control, base=base
+    )
     session = _open_session(cfg, None, f"router on {', '.join(listen)}")
     server = None
     try:

@@ -97,6 +97,23 @@ class BusConfig:
     #: Upper bound of the back-off between reconnection attempts after a router is lost
     #: (Zenoh's ``connect/retry/period_max_ms``, default 4000).
     reconnect_max_ms: int = 1000
+    #: Certificate directory (``hcbf certs init``): TLS with mutual authentication, the
+    #: session's identity proven by ``<certs>/<identity>.pem``. Empty: plain TCP (insecure).
+    certs: str = ""
+    #: The certificate (common name) this session uses; empty = the program's own identity
+    #: (the service name, ``monitor`` for observers...). See ``shared.security.identities``.
+    identity: str = ""
+    #: A Zenoh JSON5 config file loaded first; the keys above are applied on top of it. Use it
+    #: for anything else Zenoh offers (buffers, QoS overrides, TLS options...).
+    zenoh_config: str = ""
+    #: Keys (relative to ``hcbf/<cell>/``) published with Zenoh's ``real_time`` priority.
+    realtime: list[str] = field(default_factory=lambda: ["safety/qdot_safe", "robot/state"])
+    #: Keys (relative to ``hcbf/<cell>/``) sent express (no batching, see ``docs/wire.md``).
+    express: list[str] = field(default_factory=lambda: ["safety/qdot_safe"])
+
+    @property
+    def secure(self) -> bool:
+        return bool(self.certs)
 
     def validate(self) -> None:
         if self.mode == "client" and not self.connect:
@@ -126,6 +143,29 @@ class BusConfig:
             raise ConfigError(
                 "reconnect_max_ms", f"must be within [10, 600000] ms, got {self.reconnect_max_ms}"
             )
+        # Nothing half-secured: with certificates every link is TLS, without them none is.
+        secure_protos = ("tls", "quic")
+        for name in ("connect", "listen"):
+            for endpoint in getattr(self, name):
+                proto = endpoint.partition("/")[0]
+                if self.certs and proto not in secure_protos:
+                    raise ConfigError(
+                        name, f"endpoint {endpoint!r} is not TLS but certs is set: use tls/<host>:<port>"
+                    )
+                if not self.certs and proto in secure_protos:
+                    raise ConfigError(
+                        "certs", f"endpoint {endpoint!r} needs certificates: set certs to a directory "
+                        "made by `hcbf certs init`"
+                    )
+        if self.identity:
+            from shared.security.identities import IDENTITIES
+
+            if self.identity not in IDENTITIES:
+                raise ConfigError("identity", f"unknown identity {self.identity!r}; one of {', '.join(IDENTITIES)}")
+        for name in ("realtime", "express"):
+            for key in getattr(self, name):
+                if not key or key.startswith("/") or "**" in key:
+                    raise ConfigError(name, f"{key!r} must be a key relative to hcbf/<cell>/, e.g. safety/qdot_safe")
 
 
 # --------------------------------------------------------------------------------------------

@@ -132,6 +132,8 @@ class Service:
 
     name: ClassVar[str] = "service"
     config_class: ClassVar[type] = object
+    #: Certificate identity of this service (default: its name), see shared.security.identities.
+    identity: ClassVar[str] = ""
 
     def __init__(self, config: Any, stop_event: threading.Event | None = None) -> None:
         self.config = config
@@ -230,7 +232,7 @@ class Service:
             print(f"hcbf {cls.name}: {exc}", file=sys.stderr)
             return 2
         try:
-            with Bus(config.bus, stop_event=stop) as bus:
+            with Bus(config.bus, stop_event=stop, identity=cls.identity or cls.name) as bus:
                 log.info("%s: connected (cell %s, %s)", cls.name, config.bus.cell, ", ".join(config.bus.connect))
                 service.run(bus)
         except BusError as exc:

@@ -17,6 +17,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's; 0 = until Ctrl-C)")
     p.add_argument("--json", dest="json_out", default=None, help="write the run summary here")
     p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--listen", metavar="ENDPOINT", default=None,
+                   help="router endpoint, e.g. tls/127.0.0.1:7447 (overrides --port)")
+    p.add_argument("--certs", metavar="DIR", default=None,
+                   help="certificate directory, created on first run (default: $XDG_STATE_HOME/hcbf/certs)")
+    p.add_argument("--insecure", action="store_true",
+                   help="plain TCP, no certificates, no access control (anyone on the router can drive the arm)")
     p.add_argument("--cell", default="up")
     p.add_argument("--logs", default=None, help="keep service configs and logs in this folder")
     p.set_defaults(func=run)
@@ -27,12 +33,16 @@ def run(args: argparse.Namespace) -> int:
     from hcbf.stack import Stack, StackMonitor
     from shared.bus import Bus
     from shared.scenario import ScenarioError
+    from shared.security.certs import CertError
 
     try:
-        stack = Stack(args.scenario, seed=args.seed, cell=args.cell, port=args.port, workdir=args.logs)
-    except ScenarioError as exc:
-        print(f"hcbf up: {exc}", file=sys.stderr)
+        stack = Stack(args.scenario, seed=args.seed, cell=args.cell, port=args.port, workdir=args.logs,
+                      certs=args.certs, insecure=args.insecure, listen=args.listen)
+    except (ScenarioError, ValueError) as exc:  # CertError is a ValueError naming the file
+        what = "certificates" if isinstance(exc, CertError) else "bad argument"
+        print(f"hcbf up: {exc}" if isinstance(exc, ScenarioError) else f"hcbf up: {what}: {exc}", file=sys.stderr)
         return 2
+    tag = "" if stack.secure else "INSECURE | "
     duration = stack.scenario.duration if args.duration is None else args.duration
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -40,6 +50,11 @@ def run(args: argparse.Namespace) -> int:
     tty = sys.stdout.isatty()
     print(f"hcbf up: router {stack.endpoint}, cell {stack.cell}, scenario {stack.scenario.name} (seed {args.seed}), "
           f"{'until Ctrl-C' if duration == 0 else f'{duration:.0f} s'}; logs in {stack.workdir}")
+    if stack.secure:
+        made = "created" if stack.certs_created else "using"
+        print(f"hcbf up: mTLS + ACL; {made} certificates in {stack.certs}")
+    else:
+        print("hcbf up: INSECURE: plain TCP, no certificates, no access control (--insecure)")
     summary: dict = {}
     with stack:
         with Bus(stack.bus_config(), stop_event=stop) as bus:
@@ -60,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                 if now >= next_print:
                     rates = monitor.rates(last_counts, now - last_t)
                     last_counts, last_t = dict(monitor.counts), now
-                    line = f"t={now - t0:5.1f}s | {monitor.status_line(rates)}"
+                    line = f"{tag}t={now - t0:5.1f}s | {monitor.status_line(rates)}"
                     print(("\r" + line[:200].ljust(200)) if tty else line, end="" if tty else "\n", flush=True)
                     next_print = now + (0.5 if tty else 2.0)
                 stop.wait(0.05)
@@ -68,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
             monitor.close()
             summary = {
                 "scenario": stack.scenario.name,
+                "router": stack.endpoint,
+                "certs": str(stack.certs) if stack.secure else None,
+                "secure": stack.secure,
                 "seed": args.seed,
                 "duration_s": elapsed,
                 "obstacles": [
@@ -85,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         print()
     summary["services"] = {name: {"exit_code": code} for name, code in codes.items()}
     lat = summary["latency_ms"]
-    print(f"hcbf up: {summary['commands']} commands, latency median {lat['median']:.2f} ms p99 {lat['p99']:.2f} ms; "
+    print(f"hcbf up: {tag}{summary['commands']} commands, latency median {lat['median']:.2f} ms p99 {lat['p99']:.2f} ms; "
           + ", ".join(f"{o['name']} d_min {o['d_min']:.3f} m" for o in summary["obstacles"])
           + "; exit codes " + ", ".join(f"{n} {c['exit_code']}" for n, c in summary["services"].items()))
     if args.json_out:

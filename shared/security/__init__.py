@@ -1,0 +1,1 @@
+"""Security of the bus: certificates (``certs``), identities, the router ACL (``acl``)."""

@@ -1,0 +1,159 @@
+"""The router's access control, generated per cell from ONE table (``grants``).
+
+Default deny. Each identity (certificate common name) gets exactly the capabilities below;
+``access_control(cell, bridge_backend)`` turns them into Zenoh's ``access_control`` section
+(rules x subjects x policies), ``markdown_table`` into the table of docs/wire.md.
+
+A capability maps to Zenoh ACL messages on both flows of the router, because the router
+checks a message when it enters (ingress, from the sender) and when it leaves (egress, to the
+receiver)::
+
+    put        ingress put                         + egress declare_subscriber (matching)
+    subscribe  ingress declare_subscriber          + egress put
+    query      ingress query                       + egress reply
+    token      ingress liveliness_token
+    watch      ingress declare_liveliness_subscriber, liveliness_query
+               + egress liveliness_token, reply
+
+so a perception client's put on ``qdot_safe`` is dropped at the router's ingress, and a
+subscriber never sees it. The admin space (``@/**``) is only queryable by ``operator``.
+
+Replay: it re-sends a recording, so on a cell whose robot bridge backend is not ``sim`` it
+may put nothing that feeds the control path (``qdot_safe``, ``qdot_perf``, ``body_parts``,
+``robot_state``): a replayed command or person would reach a real arm. Anything but ``sim``
+is treated as real.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from shared.security.identities import IDENTITIES, ROUTER
+from shared.wire.keys import Keys
+
+__all__ = ["ADMIN_SPACE", "CAPABILITIES", "Grant", "access_control", "grants", "markdown_table"]
+
+ADMIN_SPACE = "@/**"
+
+CAPABILITIES: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
+    "put": (("ingress", ("put",)), ("egress", ("declare_subscriber",))),
+    "subscribe": (("ingress", ("declare_subscriber",)), ("egress", ("put",))),
+    "query": (("ingress", ("query",)), ("egress", ("reply",))),
+    "token": (("ingress", ("liveliness_token",)),),
+    "watch": (
+        ("ingress", ("declare_liveliness_subscriber", "liveliness_query")),
+        ("egress", ("liveliness_token", "reply")),
+    ),
+}
+
+
+@dataclass
+class Grant:
+    """What one identity may do in one cell: key expressions per capability."""
+
+    identity: str
+    put: list[str] = field(default_factory=list)
+    subscribe: list[str] = field(default_factory=list)
+    query: list[str] = field(default_factory=list)
+    token: list[str] = field(default_factory=list)
+    watch: list[str] = field(default_factory=list)
+
+    def of(self, capability: str) -> list[str]:
+        return getattr(self, capability)
+
+
+def is_sim(bridge_backend: str) -> bool:
+    return bridge_backend == "sim"
+
+
+def grants(cell: str, bridge_backend: str = "sim") -> dict[str, Grant]:
+    """THE table: every identity's capabilities in ``cell``."""
+    k = Keys(cell)
+    alive = k.liveliness_all
+    control_path = [k.qdot_safe, k.qdot_perf, k.body_parts, k.robot_state]
+    replay_puts = [k.perception_status, k.safety_status]
+    if is_sim(bridge_backend):
+        replay_puts = control_path + replay_puts
+    table = [
+        Grant("perception", put=[k.body_parts, k.perception_status], subscribe=[k.robot_state],
+              token=[k.liveliness("perception")]),
+        Grant("controller", put=[k.qdot_perf], subscribe=[k.robot_state],
+              token=[k.liveliness("controller")]),
+        Grant("safety", put=[k.qdot_safe, k.safety_status],
+              subscribe=[k.body_parts, k.qdot_perf, k.robot_state],
+              token=[k.liveliness("safety")], watch=[alive]),
+        Grant("robot_bridge", put=[k.robot_state], subscribe=[k.qdot_safe, k.robot_recover],
+              token=[k.liveliness("robot_bridge")], watch=[alive]),
+        Grant("monitor", subscribe=[k.all], query=[k.all], watch=[alive]),
+        Grant("recorder", subscribe=[k.all], query=[k.all], watch=[alive]),
+        Grant("replay", put=replay_puts, watch=[alive]),
+        Grant("operator", put=[k.robot_recover], subscribe=[k.all], query=[k.all, ADMIN_SPACE],
+              watch=[alive]),
+        # Router-to-router links (one router per host) carry everything of the cell.
+        Grant(ROUTER, put=[k.all], subscribe=[k.all], query=[k.all], token=[alive], watch=[alive]),
+    ]
+    out = {g.identity: g for g in table}
+    missing = set(IDENTITIES) - set(out)
+    if missing:  # a new identity must get its rule here (secure by default)
+        raise AssertionError(f"identities without an ACL grant: {sorted(missing)}")
+    return out
+
+
+def access_control(cell: str, bridge_backend: str = "sim", revoked: Iterable[str] = ()) -> dict:
+    """Zenoh's ``access_control`` config section for ``cell`` (default deny).
+
+    ``revoked`` identities (``hcbf certs revoke``) get no subject at all: denied everything.
+    """
+    rules: list[dict] = []
+    subjects: list[dict] = []
+    policies: list[dict] = []
+    gone = set(revoked)
+    for identity, grant in grants(cell, bridge_backend).items():
+        if identity in gone:
+            continue
+        # The subject id is the identity: Zenoh's denial log lines name it ("<zid> on <id>").
+        subjects.append({"id": identity, "cert_common_names": [identity]})
+        rule_ids = []
+        for capability, flows in CAPABILITIES.items():
+            key_exprs = grant.of(capability)
+            if not key_exprs:
+                continue
+            for flow, messages in flows:
+                rid = f"{identity}.{capability}.{flow}"
+                rules.append({
+                    "id": rid,
+                    "permission": "allow",
+                    "flows": [flow],
+                    "messages": list(messages),
+                    "key_exprs": list(key_exprs),
+                })
+                rule_ids.append(rid)
+        policies.append({"id": identity, "rules": rule_ids, "subjects": [identity]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _cell_relative(key: str, cell: str) -> str:
+    root = Keys(cell).root + "/"
+    return "`" + (key[len(root):] if key.startswith(root) else key) + "`"
+
+
+def markdown_table(cell: str = "<cell>", bridge_backend: str = "sim") -> str:
+    """The ACL as a markdown table (keys relative to ``hcbf/<cell>/``), for docs/wire.md."""
+    name = "CELL" if cell == "<cell>" else cell
+    rows = ["| identity | put | subscribe | query | liveliness token | liveliness watch |",
+            "|---|---|---|---|---|---|"]
+
+    def cells(keys: Iterable[str]) -> str:
+        return ", ".join(_cell_relative(x, name) for x in keys) or "-"
+
+    for identity, g in grants(name, bridge_backend).items():
+        rows.append(f"| `{identity}` | {cells(g.put)} | {cells(g.subscribe)} | {cells(g.query)} "
+                    f"| {cells(g.token)} | {cells(g.watch)} |")
+    return "\n".join(rows)
