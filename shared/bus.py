@@ -49,6 +49,7 @@ from shared.config import BusConfig
 __all__ = [
     "Bus",
     "BusError",
+    "Gate",
     "LatestValue",
     "LivelinessWatch",
     "Publisher",
@@ -276,6 +277,51 @@ class Publisher(_Entity):
         return bool(zpub is not None and zpub.matching_status)
 
 
+class Gate:
+    """Size and rate bound checked in the subscriber callback before the payload is copied.
+
+    ``limit`` is a ``shared.wire.limits.Limit`` (or anything with ``max_bytes``,
+    ``max_rate_hz``, ``burst``). Dropped samples are counted (``oversize``, ``rate_limited``)
+    and reported to ``on_drop(reason, size)``; callbacks of one subscriber run one at a time,
+    so the bucket needs no lock.
+    """
+
+    def __init__(self, limit: Any, on_drop: Callable[[str, int], Any] | None = None) -> None:
+        self.max_bytes = int(limit.max_bytes)
+        self.rate = float(limit.max_rate_hz)
+        self.burst = float(limit.burst)
+        self.on_drop = on_drop
+        self.oversize = 0
+        self.rate_limited = 0
+        self._tokens = self.burst
+        self._last_ns = time.monotonic_ns()
+
+    def admit(self, size: int, now_ns: int) -> bool:
+        if size > self.max_bytes:
+            self.oversize += 1
+            self._drop("oversize", size)
+            return False
+        self._tokens = min(self.burst, self._tokens + (now_ns - self._last_ns) * 1e-9 * self.rate)
+        self._last_ns = now_ns
+        if self._tokens < 1.0:
+            self.rate_limited += 1
+            self._drop("rate", size)
+            return False
+        self._tokens -= 1.0
+        return True
+
+    def _drop(self, reason: str, size: int) -> None:
+        if self.on_drop is not None:
+            try:
+                self.on_drop(reason, size)
+            except Exception:
+                log.exception("on_drop callback failed")
+
+    @property
+    def dropped(self) -> int:
+        return self.oversize + self.rate_limited
+
+
 class LatestValue(_Entity):
     """Keeps only the newest sample of a key expression (thread-safe).
 
@@ -291,14 +337,17 @@ class LatestValue(_Entity):
     thread is ended by ``close()`` (see the module notes on exit hangs).
     """
 
-    def __init__(self, key: str):
+    def __init__(self, key: str, gate: Gate | None = None):
         self.key = key
+        self.gate = gate
         self._cond = threading.Condition(threading.Lock())
         self._last: Received | None = None
         self._count = 0
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         rec_ns = time.monotonic_ns()
+        if self.gate is not None and not self.gate.admit(len(sample.payload), rec_ns):
+            return
         payload = sample.payload.to_bytes()
         key = str(sample.key_expr)
         with self._cond:
@@ -353,13 +402,16 @@ class LatestValue(_Entity):
 class Subscription(_Entity):
     """A subscriber calling ``callback(Received)`` for every sample."""
 
-    def __init__(self, key: str, callback: Callable[[Received], Any]):
+    def __init__(self, key: str, callback: Callable[[Received], Any], gate: Gate | None = None):
         self.key = key
         self._callback = callback
+        self.gate = gate
         self._count = 0
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         rec_ns = time.monotonic_ns()
+        if self.gate is not None and not self.gate.admit(len(sample.payload), rec_ns):
+            return
         self._count += 1  # callbacks of one subscriber run one at a time
         try:
             self._callback(
@@ -631,15 +683,15 @@ class Bus:
         if not self._closed:
             self._session.put(key, payload)
 
-    def latest(self, key: str) -> LatestValue:
-        """Subscribe to ``key`` keeping only the newest sample."""
-        lv = LatestValue(key)
+    def latest(self, key: str, gate: Gate | None = None) -> LatestValue:
+        """Subscribe to ``key`` keeping only the newest sample (``gate``: size/rate bound)."""
+        lv = LatestValue(key, gate)
         return self._register(lv, lambda: self._session.declare_subscriber(key, lv._on_sample))
 
-    def subscribe(self, key: str, callback: Callable[[Received], Any]) -> Subscription:
+    def subscribe(self, key: str, callback: Callable[[Received], Any], gate: Gate | None = None) -> Subscription:
         """Call ``callback(Received)`` for every sample on ``key`` (on a zenoh thread;
-        exceptions are logged, not raised)."""
-        sub = Subscription(key, callback)
+        exceptions are logged, not raised). ``gate`` drops oversize / flooding samples first."""
+        sub = Subscription(key, callback, gate)
         return self._register(sub, lambda: self._session.declare_subscriber(key, sub._on_sample))
 
     def declare_liveliness(self, key: str) -> Token:

@@ -35,9 +35,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
 
-from shared.bus import Bus, BusError, LatestValue, install_signal_handlers
+from shared.bus import Bus, BusError, Gate, Received, install_signal_handlers
 from shared.config import ConfigError, add_config_arguments, config_from_args, dump_config
 from shared.wire import Keys, WireError, decode
+from shared.wire.limits import limit_for
 
 M = TypeVar("M")
 log = logging.getLogger("hcbf")
@@ -92,31 +93,63 @@ class Inbound(Generic[M]):
 
 
 class Inbox(Generic[M]):
-    """Newest valid message of one key: decode on demand, keep the last good one."""
+    """Newest valid message of one key, bounded and decoded on the subscriber's thread.
 
-    def __init__(self, bus: Bus, key: str, message_type: type[M], name: str, bad: BadMessages) -> None:
+    Every sample passes the key's :class:`~shared.bus.Gate` first (size cap and flood rate
+    limit of its message type, ``shared.wire.limits``: checked before the payload is even
+    copied), then is decoded and validated in the zenoh callback -- never on the service's
+    control thread, which only swaps in the newest good message. Rejected and dropped samples
+    are counted in ``bad`` (dropped ones as ``<name>.dropped``).
+    """
+
+    def __init__(
+        self, bus: Bus, key: str, message_type: type[M], name: str, bad: BadMessages, limit: Any = None
+    ) -> None:
         self.key = key
         self.name = name
         self.message_type = message_type
         self._bad = bad
-        self._latest: LatestValue = bus.latest(key)
+        self._cond = threading.Condition(threading.Lock())
+        self._count = 0  # admitted samples (valid or not)
         self._seen = 0
         self._good: Inbound[M] | None = None
+        self.gate = Gate(limit if limit is not None else limit_for(message_type), self._on_drop)
+        self._sub = bus.subscribe(key, self._on_sample, gate=self.gate)
+
+    def _on_drop(self, reason: str, size: int) -> None:
+        what = "oversize message dropped unread" if reason == "oversize" else "flood: message dropped (rate limit)"
+        self._bad.record(f"{self.name}.dropped", ValueError(f"{size} B on {self.key}"), what=what)
+
+    def _on_sample(self, rec: Received) -> None:
+        try:
+            good: Inbound[M] | None = Inbound(decode(rec.payload, self.message_type), rec.recv_ns)
+        except WireError as exc:
+            self._bad.record(self.name, exc)
+            good = None
+        with self._cond:
+            self._count += 1
+            if good is not None:
+                self._good = good
+            self._cond.notify_all()
+
+    @property
+    def dropped(self) -> int:
+        return self.gate.dropped
 
     def poll(self) -> Inbound[M] | None:
-        """Decode the newest sample if it is new; returns the newest *valid* message."""
-        sample = self._latest.get()
-        if sample is not None and sample.seq != self._seen:
-            self._seen = sample.seq
-            try:
-                self._good = Inbound(decode(sample.payload, self.message_type), sample.recv_ns)
-            except WireError as exc:
-                self._bad.record(self.name, exc)
+        """The newest *valid* message (no decoding here)."""
+        self._seen = self._count
         return self._good
 
     def wait(self, timeout: float) -> Inbound[M] | None:
         """Block until a new sample arrives (or ``timeout``), then ``poll``."""
-        self._latest.wait(timeout, newer_than=self._seen)
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._count <= self._seen:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or self._sub.closed:
+                    break
+                self._cond.wait(remaining)
         return self.poll()
 
     def age_s(self, now_ns: int | None = None) -> float:

@@ -29,12 +29,43 @@ def free_port() -> int:
     return _free_port()
 
 
+@pytest.fixture(scope="session", autouse=True)
+def state_dir(tmp_path_factory: pytest.TempPathFactory):
+    """One state directory for the whole session: ``hcbf up`` / ``Stack`` create their
+    certificates there once (``$XDG_STATE_HOME/hcbf/certs``), never in the real home."""
+    import os
+
+    path = tmp_path_factory.mktemp("state")
+    old = os.environ.get("XDG_STATE_HOME")
+    os.environ["XDG_STATE_HOME"] = str(path)
+    try:
+        yield path
+    finally:
+        if old is None:
+            os.environ.pop("XDG_STATE_HOME", None)
+        else:
+            os.environ["XDG_STATE_HOME"] = old
+
+
+@pytest.fixture(scope="session")
+def cell_certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A certificate directory (CA + every identity) created once per test session."""
+    from shared.security.certs import init_certs
+
+    path = tmp_path_factory.mktemp("certs") / "certs"
+    init_certs(path, cell="test")
+    return path
+
+
 class RouterProcess:
-    """``python -m hcbf.cli router`` on ``tcp/127.0.0.1:<port>``; restartable on the same port."""
+    """``python -m hcbf.cli router`` on ``tcp/127.0.0.1:<port>``; restartable on the same port.
+
+    With ``--certs DIR`` among the extra arguments it listens on ``tls/`` (mTLS + ACL)."""
 
     def __init__(self, port: int, *extra_args: str):
         self.port = port
-        self.endpoint = f"tcp/{LOOPBACK}:{port}"
+        proto = "tls" if "--certs" in extra_args else "tcp"
+        self.endpoint = f"{proto}/{LOOPBACK}:{port}"
         self.extra_args = list(extra_args)
         self.proc: subprocess.Popen[str] | None = None
         self.output: list[str] = []

@@ -186,16 +186,31 @@ def _bad_payloads(keys: Keys) -> list[tuple[str, bytes]]:
     return payloads
 
 
+def _owner_bus(stack: Stack, key: str, _cache: dict = {}) -> Bus:
+    """A bus with the identity allowed to put ``key`` (one per identity and stack)."""
+    from shared.security.acl import grants
+
+    owner = next(i for i, g in grants(stack.cell).items() if key in g.put and i not in ("replay", "router"))
+    cache_key = (id(stack), owner)
+    bus = _cache.get(cache_key)
+    if bus is None or bus.closed:
+        bus = _cache[cache_key] = Bus(stack.bus_config(identity=owner))
+    return bus
+
+
 def test_bad_payloads_on_every_key(far_stack):
     stack, watch = far_stack
     watch.wait_for(lambda: watch.status() is not None and watch.status().status == "ok", 30, "status ok")
     payloads = _bad_payloads(watch.keys)
     stop = threading.Event()
+    # Secure stack: the ACL drops puts by anyone but a key's owner, so the garbage comes from
+    # each key's own identity (a compromised service): the decoders must still survive it.
+    owners = {key: _owner_bus(stack, key) for key in {k for k, _ in payloads}}
 
     def flood():
         while not stop.is_set():
             for key, payload in payloads:
-                watch.bus.put(key, payload)
+                owners[key].put(key, payload)
             time.sleep(0.01)
 
     thread = threading.Thread(target=flood, daemon=True)
@@ -205,6 +220,9 @@ def test_bad_payloads_on_every_key(far_stack):
     finally:
         stop.set()
         thread.join(5)
+        for bus in set(owners.values()):
+            if bus is not watch.bus:
+                bus.close()
     assert all(p.alive for p in stack.processes.values()), {n: p.tail() for n, p in stack.processes.items() if not p.alive}
     status = watch.wait_for(lambda: (s := watch.status()) is not None and sum(s.bad_messages.values()) > 0 and s,
                             5, "safety to count bad messages")
