@@ -108,8 +108,10 @@ class BusConfig:
     zenoh_config: str = ""
     #: Keys (relative to ``hcbf/<cell>/``) published with Zenoh's ``real_time`` priority.
     realtime: list[str] = field(default_factory=lambda: ["safety/qdot_safe", "robot/state"])
-    #: Keys (relative to ``hcbf/<cell>/``) sent express (no batching, see ``docs/wire.md``).
-    express: list[str] = field(default_factory=lambda: ["safety/qdot_safe"])
+    #: Keys (relative to ``hcbf/<cell>/``) sent express (no batching). Off by default: measured
+    #: under a 2 kHz body-part flood, express qdot_safe lost commands (DROP + one message per
+    #: batch fills the 2-batch queue); without it none were lost (tests/integration/test_security.py).
+    express: list[str] = field(default_factory=list)
 
     @property
     def secure(self) -> bool:

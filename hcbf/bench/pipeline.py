@@ -16,8 +16,9 @@ from hcbf.stack import Stack, StackMonitor
 from shared.bus import Bus
 
 
-def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: float = 3.0) -> dict:
-    with Stack(scenario, seed=seed, cell="bench") as stack:
+def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: float = 3.0,
+        secure: bool = True) -> dict:
+    with Stack(scenario, seed=seed, cell="bench", insecure=not secure) as stack:
         with Bus(stack.bus_config()) as bus:
             monitor = StackMonitor(bus, stack.cell)
             time.sleep(warmup)
@@ -33,6 +34,7 @@ def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: f
     return {
         "machine": machine_info(),
         "scenario": scenario,
+        "secure": secure,
         "duration_s": elapsed,
         "latency_ms": latency,
         "rates_hz": rates,

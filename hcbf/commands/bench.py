@@ -23,6 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     pl.add_argument("--scenario", default="hard")
     pl.add_argument("--seed", type=int, default=0)
     pl.add_argument("--json", dest="json_out", default=None)
+    pl.add_argument("--insecure", action="store_true", help="plain TCP instead of mTLS + ACL (to compare)")
     pl.set_defaults(func=_pipeline)
     pe = bsub.add_parser("perception", help="rgbd pipeline stages (pose, deprojection, tracking) on 640x480 input")
     pe.add_argument("--frames", type=int, default=300)
@@ -48,7 +49,7 @@ def _filter(args: argparse.Namespace) -> int:
 def _pipeline(args: argparse.Namespace) -> int:
     from hcbf.bench.pipeline import run
 
-    return _emit(run(duration=args.duration, scenario=args.scenario, seed=args.seed), args.json_out)
+    return _emit(run(duration=args.duration, scenario=args.scenario, seed=args.seed, secure=not args.insecure), args.json_out)
 
 
 def _perception(args: argparse.Namespace) -> int:

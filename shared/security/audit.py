@@ -92,6 +92,15 @@ class LineParser:
         return Denial(self.identities.get(zid, "?"), m.group("action"), m.group("key"), zid)
 
 
+def acl_message(action: str) -> str:
+    """Zenoh's log wording ("Declare/Undeclare Subscriber", "Liveliness Token") as the ACL
+    config's message name (``declare_subscriber``, ``liveliness_token``)."""
+    s = action.lower().replace("declare/undeclare ", "declare ")
+    if "liveliness token" in s:
+        return "liveliness_token"
+    return s.strip().replace(" ", "_")
+
+
 class AclAudit:
     """Capture Zenoh's ACL decisions in this process and log each denial (see module doc)."""
 
@@ -145,7 +154,7 @@ class AclAudit:
             self._last_log[triple] = (now, n)
         more = f" ({since} since the last report, {n} in all)" if last else ""
         log.warning("ACL denied: identity=%s action=%s key=%s zid=%s%s",
-                    denial.identity, denial.action.replace(" ", "_").lower(), denial.key, denial.zid, more)
+                    denial.identity, acl_message(denial.action), denial.key, denial.zid, more)
         if self.on_denial is not None:
             self.on_denial(denial)
 
