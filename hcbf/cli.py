@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "report": "hcbf.commands.record",
     "calibrate": "hcbf.commands.calibrate",
     "robot": "hcbf.commands.robot",
+    "certs": "hcbf.commands.certs",
 }
 
 
