@@ -76,7 +76,7 @@ def test_sim_recording_has_the_entities_and_one_sample_per_step(tmp_path, strict
 
     # the FR3 from the project's URDF, its frames attached to the scene, link axes
     assert "/world/robot/urdf/fr3" in static
-    assert static["/tf_static"] == 8  # 7 revolute joints + the fixed flange
+    assert static["/tf_static"] == 10  # 7 revolute joints + the fixed flange, hand and hand TCP
     assert "/world/robot/base" in static and "/world" in static
     for i in range(8):
         assert f"/world/robot/frames/fr3_link{i}" in static

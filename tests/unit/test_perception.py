@@ -370,10 +370,13 @@ class FakeLatest:
     def __init__(self) -> None:
         self.sample: Received | None = None
         self.n = 0
+        self.callbacks: list = []
 
     def set(self, payload: bytes, recv_ns: int = 0) -> None:
         self.n += 1
         self.sample = Received("k", payload, recv_ns, self.n)
+        for cb in self.callbacks:  # what a subscription (Inbox) sees
+            cb(self.sample)
 
     def get(self) -> Received | None:
         return self.sample
@@ -398,6 +401,10 @@ class FakeBus:
 
     def publisher(self, key: str, **_kw) -> FakePublisher:
         return self.pubs.setdefault(key, FakePublisher())
+
+    def subscribe(self, key: str, callback, gate=None):
+        self.latest(key).callbacks.append(callback)
+        return None
 
 
 class ScriptedSource(BodyPartSource):
