@@ -217,7 +217,7 @@ def _capture(args: argparse.Namespace) -> int:
     except SourceError as exc:
         return _fail(str(exc))
     try:
-        with Bus(cfg.bus) as bus:
+        with Bus(cfg.bus, identity="monitor") as bus:
             latest = bus.latest(Keys(cfg.bus.cell).robot_state)
             if latest.wait(timeout=args.timeout) is None:
                 return _fail(f"no robot state on {Keys(cfg.bus.cell).robot_state} within {args.timeout:g} s "

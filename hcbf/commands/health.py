@@ -66,6 +66,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="router endpoint (repeatable; default: HCBF_BUS__CONNECT or tcp/127.0.0.1:7447)",
     )
+    p.add_argument("--certs", metavar="DIR", default=None,
+                   help="certificate directory (identity monitor; default HCBF_BUS__CERTS)")
     p.add_argument(
         "--timeout",
         type=float,
@@ -98,7 +100,10 @@ def probe_config(args: argparse.Namespace, env: Mapping[str, str] | None = None)
         connect=list(args.connect) if args.connect else list(bus.connect),
         cell=args.cell if args.cell is not None else bus.cell,
         connect_timeout_ms=max(1, int(args.timeout * 1000)),
+        certs=getattr(args, "certs", None) or bus.certs,
     )
+    if bus.certs and not bus.identity:
+        bus = dataclasses.replace(bus, identity="monitor")
     bus.validate()
     return bus
 

@@ -47,6 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true",
                    help="replay streams even if a live service of the target cell publishes them too")
     p.add_argument("--wait", type=float, default=10.0, metavar="S", help="wait this long for the router")
+    p.add_argument("--certs", metavar="DIR", default=None,
+                   help="certificate directory (identity replay; default HCBF_BUS__CERTS)")
     p.add_argument("--json", dest="json_out", default=None, help="write the replay statistics here")
     p.set_defaults(func=run_replay)
 
@@ -63,6 +65,8 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cell", default=None, help="cell to record (default HCBF_BUS__CELL or cell0)")
     p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default HCBF_BUS__CONNECT)")
     p.add_argument("--wait", type=float, default=10.0, metavar="S", help="wait this long for the router")
+    p.add_argument("--certs", metavar="DIR", default=None,
+                   help="certificate directory (identity recorder; default HCBF_BUS__CERTS)")
 
 
 @dataclass
@@ -85,6 +89,10 @@ def _bus_config(args: argparse.Namespace, cell: str | None = None):
         bus.connect = [args.connect]
     if cell:
         bus.cell = cell
+    if getattr(args, "certs", None):
+        bus.certs = args.certs
+    if bus.certs and not bus.identity:
+        bus.identity = "replay" if args.command == "replay" else "recorder"
     bus.connect_timeout_ms = int(max(0.0, args.wait) * 1000)
     bus.validate()
     return bus
