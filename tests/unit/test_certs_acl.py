@@ -77,3 +77,18 @@ def test_acl_table():
     assert "perception" not in {s["id"] for s in acl["subjects"]}
     admin = [r for r in acl["rules"] if "@/**" in r["key_exprs"]]
     assert admin and all(r["id"].startswith("operator.") for r in admin)
+
+
+def test_committed_zenohd_config_is_the_generated_one():
+    """deploy/zenoh-router.json5 (for the eclipse/zenoh image) = `hcbf router --print-config`."""
+    import json
+    from pathlib import Path
+
+    import zenoh
+
+    from hcbf.commands.router import zenohd_config
+
+    path = Path(__file__).resolve().parents[2] / "deploy" / "zenoh-router.json5"
+    committed = json.loads(path.read_text())
+    assert committed == zenohd_config(["tls/0.0.0.0:7447"], "/run/secrets", "cell0", "sim")
+    zenoh.Config.from_file(str(path))  # Zenoh accepts every key
