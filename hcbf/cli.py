@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "replay": "hcbf.commands.record",
     "report": "hcbf.commands.record",
     "calibrate": "hcbf.commands.calibrate",
+    "robot": "hcbf.commands.robot",
 }
 
 

@@ -1,4 +1,4 @@
-"""``hcbf bench filter|pipeline|perception``: benchmarks that print (and optionally write) JSON."""
+"""``hcbf bench filter|pipeline|perception|bridge``: benchmarks that print (and optionally write) JSON."""
 
 from __future__ import annotations
 
@@ -30,6 +30,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     pe.add_argument("--height", type=int, default=480)
     pe.add_argument("--json", dest="json_out", default=None)
     pe.set_defaults(func=_perception)
+    br = bsub.add_parser("bridge", help="shaping stage + each backend's fake on adversarial qdot_safe streams at 1 kHz")
+    br.add_argument("--backend", action="append", default=None, help="only this backend (repeatable)")
+    br.add_argument("--loop-s", type=float, default=2.0, help="seconds of wall-time loop per backend (jitter)")
+    br.add_argument("--json", dest="json_out", default=None)
+    br.set_defaults(func=_bridge)
 
 
 def _emit(result: dict, path: str | None) -> int:
@@ -37,6 +42,12 @@ def _emit(result: dict, path: str | None) -> int:
         write_json_atomic(path, result)
     print(json.dumps(result, indent=2))
     return 0
+
+
+def _bridge(args: argparse.Namespace) -> int:
+    from hcbf.bench.bridge import BACKENDS, run
+
+    return _emit(run(tuple(args.backend or BACKENDS), args.loop_s), args.json_out)
 
 
 def _filter(args: argparse.Namespace) -> int:

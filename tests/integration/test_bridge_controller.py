@@ -437,3 +437,27 @@ def test_a_second_bridge_in_the_same_cell_refuses_to_start(router):
             assert rc == 1, second.output
             assert "already alive" in second.output
         assert first.running
+
+
+def test_hcbf_robot_recover_clears_a_latched_fault(router):
+    """Interleaved sequences latch a fault; ``hcbf robot recover`` clears it; then new commands move."""
+    import subprocess
+    import sys
+
+    with client(router.endpoint) as bus:
+        proc, states = start_bridge_and_wait(router.endpoint, bus)
+        try:
+            pub = bus.publisher(KEYS.qdot_safe)
+            stream(pub, np.full(7, 0.1), 0.1, seq0=100)
+            stream(pub, np.full(7, 0.1), 0.05, seq0=0)  # a second publisher's numbers
+            assert wait_until(lambda: states.last.mode == "fault", 3.0), proc.output
+            assert "second publisher" in states.last.fault
+            out = subprocess.run(
+                [sys.executable, "-m", "hcbf.cli", "robot", "recover", "--cell", CELL, "--connect", router.endpoint],
+                capture_output=True, text=True, timeout=30,
+            )
+            assert out.returncode == 0, out.stderr + proc.output
+            assert wait_until(lambda: states.last.mode == "stopped" and states.last.fault == "", 3.0)
+            proc.terminate()
+        finally:
+            proc.close()

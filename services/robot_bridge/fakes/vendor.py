@@ -43,7 +43,7 @@ class RobotClock:
         """Wall-time mode: block until ``cycle`` has begun."""
         if self.manual:
             return
-        delay = self._t0 + cycle * DELTA_T - time.monotonic()
+        delay = self._t0 + (cycle + 0.02) * DELTA_T - time.monotonic()  # just past the boundary
         if delay > 0:
             time.sleep(delay)
 

@@ -1,0 +1,77 @@
+"""The shaping stage: adversarial targets never break the limits libfranka checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.robot_bridge.fakes.fci import FciArm
+from services.robot_bridge.shaping import MotionShaper, ShapingLimits
+from shared.robot import braking, limits
+
+Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+LIM = ShapingLimits.fr3(9.9, 4950.0)
+
+
+def run(targets, q0=Q0):
+    """Shape ``targets`` (one per 1 ms, None = stop) through the fake FCI; returns arm, shaper."""
+    shaper = MotionShaper(LIM)
+    shaper.reset(q0)
+    arm = FciArm(q0)
+    arm.start_motion()
+    for t in targets:
+        s = shaper.step(t)
+        assert np.all(np.isfinite(s.velocity))
+        assert arm.cycle(s.velocity) == "", arm.error
+    return arm, shaper
+
+
+segment = st.tuples(
+    st.integers(1, 300),
+    st.one_of(
+        st.none(),
+        st.lists(st.floats(-6.0, 6.0), min_size=7, max_size=7),
+        st.just([np.nan] * 7),
+        st.sampled_from([list(limits.V_MAX), list(-limits.V_MAX)]),
+    ),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(segment, min_size=1, max_size=8))
+def test_any_target_sequence_gives_no_reflex_and_ends_at_rest(segments):
+    targets = [None if t is None else np.array(t) for n, t in segments for _ in range(n)]
+    stop_periods = int(np.ceil(LIM.full_speed_stop_time() / 1e-3)) + 2
+    arm, shaper = run(targets + [None] * stop_periods)
+    assert shaper.at_rest and arm.finish_motion() == ""
+    assert np.all(arm.max_abs_acc <= 9.9 + 1e-9) and np.all(arm.max_abs_jerk <= 4950.0 + 1e-6)
+
+
+def test_reversals_at_full_speed_and_near_the_joint_limits():
+    fwd, back = limits.V_MAX.copy(), -limits.V_MAX.copy()
+    targets = ([fwd] * 700 + [back] * 700) * 3
+    near = np.array([2.6, 1.7, 2.8, -0.3, 2.7, 4.4, 2.9])  # each joint close to its upper limit
+    arm, shaper = run(targets + [None] * 600, q0=near)
+    assert shaper.at_rest
+    assert np.all(arm.q_d <= limits.Q_MAX) and np.all(arm.q_d >= limits.Q_MIN)
+
+
+def test_stop_from_full_speed_takes_the_minimum_time():
+    shaper = MotionShaper(LIM)
+    shaper.reset(np.zeros(7), velocity=np.full(7, 1.0))
+    shaper.limits = ShapingLimits(LIM.v_max, LIM.a_max, LIM.j_max, position_limits=False)
+    expected = float(braking.stop_time(1.0, 0.0, 9.9, 4950.0))
+    n = 0
+    while not shaper.at_rest:
+        shaper.step(None)
+        n += 1
+    assert n * 1e-3 == pytest.approx(expected, abs=1.5e-3)
+
+
+def test_limits_are_never_above_the_fr3():
+    with pytest.raises(ValueError, match="max_acceleration"):
+        ShapingLimits.fr3(max_acceleration=11.0)
+    with pytest.raises(ValueError, match="max_jerk"):
+        ShapingLimits.fr3(max_jerk=5001.0)
