@@ -37,8 +37,9 @@ def run_backend(backend: str, loop_s: float = 2.0) -> dict:
         "sequences": len(results),
         "limit_acc": cfg.max_acceleration,
         "limit_jerk": cfg.max_jerk,
-        "max_abs_acc": float(acc.max()),
-        "max_abs_jerk": float(jerk.max()),
+        # Rounded to 1e-6: finite differences of a stream exactly at the limit carry ~1e-14 noise.
+        "max_abs_acc": round(float(acc.max()), 6),
+        "max_abs_jerk": round(float(jerk.max()), 6),
         "per_joint": {"max_abs_acc": acc.round(4).tolist(), "max_abs_jerk": jerk.round(2).tolist()},
         "reflex_errors": int(sum(r.reflex_errors for r in results.values())),
         "reflexes": sorted({e for r in results.values() for e in r.errors}),

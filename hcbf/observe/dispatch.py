@@ -77,7 +77,9 @@ class WireLogger:
         self.handled[name] += 1
         lg = self.logger
         if isinstance(msg, RobotState):
-            lg.robot_state(wall_ns, msg.q, ee=msg.ee_position, mode=msg.mode)
+            # The monitor shows a latched fault and why (and a state the bridge flags stale).
+            mode = f"{msg.mode}: {msg.fault}" if msg.fault else msg.mode
+            lg.robot_state(wall_ns, msg.q, ee=msg.ee_position, mode=f"{mode} (stale)" if msg.stale else mode)
         elif isinstance(msg, BodyParts):
             lg.body_parts(
                 wall_ns,
