@@ -1,4 +1,4 @@
-"""``hcbf robot geometry|coverage``: see and check the barrier geometry (docs/geometry.md).
+"""``hcbf robot geometry|coverage|recover``: the robot's barrier geometry and the operator's recover.
 
 ::
 
@@ -7,7 +7,8 @@
 
 ``geometry`` prints (or writes) the primitives in the base frame at ``q``; ``coverage`` samples
 configurations and points on Franka's coarse collision model of the FR3 + hand and reports how
-much of it lies outside the barrier geometry (target: nothing, max gap <= 0).
+much of it lies outside the barrier geometry (target: nothing, max gap <= 0). ``recover``
+(``hcbf.commands.robot_recover``) clears a latched bridge fault.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def _coverage(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("robot", help="the robot's barrier geometry: show it, check it covers the FR3",
+    p = sub.add_parser("robot", help="barrier geometry (geometry, coverage) and operator recovery (recover)",
                        description=__doc__.splitlines()[0],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     rsub = p.add_subparsers(dest="robot_command", metavar="ACTION")
@@ -115,3 +116,6 @@ def register(sub) -> None:
     c.add_argument("--seed", type=int, default=0, help="random seed")
     c.add_argument("--json", default=None, help="write the report here instead of stdout")
     c.set_defaults(func=_coverage)
+    from hcbf.commands.robot_recover import add_recover
+
+    add_recover(rsub)
