@@ -301,8 +301,9 @@ class Gate:
             self.oversize += 1
             self._drop("oversize", size)
             return False
-        self._tokens = min(self.burst, self._tokens + (now_ns - self._last_ns) * 1e-9 * self.rate)
-        self._last_ns = now_ns
+        elapsed = max(0, now_ns - self._last_ns)  # never negative (a caller's other clock)
+        self._tokens = min(self.burst, self._tokens + elapsed * 1e-9 * self.rate)
+        self._last_ns = max(self._last_ns, now_ns)
         if self._tokens < 1.0:
             self.rate_limited += 1
             self._drop("rate", size)

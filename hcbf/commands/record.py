@@ -93,6 +93,10 @@ def _bus_config(args: argparse.Namespace, cell: str | None = None):
         bus.certs = args.certs
     if bus.certs and not bus.identity:
         bus.identity = "replay" if args.command == "replay" else "recorder"
+    if args.command == "replay":
+        # One priority for every key: a real_time robot_state would overtake the other keys
+        # and the replay would no longer keep the recorded order.
+        bus.realtime, bus.express = [], []
     bus.connect_timeout_ms = int(max(0.0, args.wait) * 1000)
     bus.validate()
     return bus

@@ -8,7 +8,7 @@ A capability maps to Zenoh ACL messages on both flows of the router, because the
 checks a message when it enters (ingress, from the sender) and when it leaves (egress, to the
 receiver)::
 
-    put        ingress put                         + egress declare_subscriber (matching)
+    put        ingress put                         + egress declare_subscriber on hcbf/<cell>/**
     subscribe  ingress declare_subscriber          + egress put
     query      ingress query                       + egress reply
     token      ingress liveliness_token
@@ -121,12 +121,18 @@ def access_control(cell: str, bridge_backend: str = "sim", revoked: Iterable[str
                 continue
             for flow, messages in flows:
                 rid = f"{identity}.{capability}.{flow}"
+                exprs = list(key_exprs)
+                if capability == "put" and flow == "egress":
+                    # A publisher must learn of wildcard subscribers too (a recorder's
+                    # hcbf/<cell>/**): Zenoh checks that the declared expression is inside the
+                    # rule's, and a client sends nothing for which it knows no subscriber.
+                    exprs = [Keys(cell).all]
                 rules.append({
                     "id": rid,
                     "permission": "allow",
                     "flows": [flow],
                     "messages": list(messages),
-                    "key_exprs": list(key_exprs),
+                    "key_exprs": exprs,
                 })
                 rule_ids.append(rid)
         policies.append({"id": identity, "rules": rule_ids, "subjects": [identity]})

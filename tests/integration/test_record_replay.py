@@ -72,7 +72,7 @@ def test_record_a_stack_run_and_replay_it_into_a_fresh_router(tmp_path, router_f
     cell = "rr"
     out = tmp_path / "run.hcbfrec"
     with Stack("hard", cell=cell, workdir=tmp_path / "stack") as stack:
-        with _bus(stack.endpoint, cell) as bus:
+        with Bus(stack.bus_config()) as bus:  # secure stack: a monitor certificate
             safe = bus.latest(Keys(cell).qdot_safe)
             parts = bus.latest(Keys(cell).body_parts)
             deadline = time.monotonic() + 60
@@ -81,7 +81,7 @@ def test_record_a_stack_run_and_replay_it_into_a_fresh_router(tmp_path, router_f
             assert safe.count >= 5, "the stack never published qdot_safe"
         proc = subprocess.run(
             [sys.executable, "-m", "hcbf.cli", "record", "--out", str(out), "--cell", cell, "--connect",
-             stack.endpoint, "--duration", "3", "--quiet"],
+             stack.endpoint, "--certs", str(stack.certs), "--duration", "3", "--quiet"],
             cwd=REPO, capture_output=True, text=True, timeout=60,
         )
         assert proc.returncode == 0, proc.stderr

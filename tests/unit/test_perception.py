@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import json
 import threading
 
@@ -367,13 +369,22 @@ def test_make_source(tmp_path):
 
 
 class FakeLatest:
+    """A subscription: ``set`` delivers a sample like the zenoh callback would."""
+
     def __init__(self) -> None:
         self.sample: Received | None = None
         self.n = 0
+        self.callback = None
+        self.gate = None
+        self.closed = False
 
     def set(self, payload: bytes, recv_ns: int = 0) -> None:
+        if self.gate is not None and not self.gate.admit(len(payload), time.monotonic_ns()):
+            return
         self.n += 1
         self.sample = Received("k", payload, recv_ns, self.n)
+        if self.callback is not None:
+            self.callback(self.sample)
 
     def get(self) -> Received | None:
         return self.sample
@@ -395,6 +406,11 @@ class FakeBus:
 
     def latest(self, key: str) -> FakeLatest:
         return self.latests.setdefault(key, FakeLatest())
+
+    def subscribe(self, key: str, callback, gate=None) -> FakeLatest:
+        sub = self.latests.setdefault(key, FakeLatest())
+        sub.callback, sub.gate = callback, gate
+        return sub
 
     def publisher(self, key: str, **_kw) -> FakePublisher:
         return self.pubs.setdefault(key, FakePublisher())

@@ -47,7 +47,7 @@ def test_message_types() -> None:
     assert k.message_type_for(k.robot_state) is RobotState
     assert k.message_type_for(k.safety_status) is SafetyStatus
     assert k.message_type_for(k.perception_status) is PerceptionStatus
-    assert len(k.message_types) == 6
+    assert len(k.message_types) == 7  # v2 added robot_recover
     for bad in (k.liveliness("safety"), Keys("other").robot_state, "hcbf/lab-2_B/robot", k.all):
         with pytest.raises(KeyError):
             k.message_type_for(bad)
