@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import json
 import threading
 
@@ -367,16 +369,22 @@ def test_make_source(tmp_path):
 
 
 class FakeLatest:
+    """A subscription: ``set`` delivers a sample like the zenoh callback would."""
+
     def __init__(self) -> None:
         self.sample: Received | None = None
         self.n = 0
-        self.callbacks: list = []
+        self.callback = None
+        self.gate = None
+        self.closed = False
 
     def set(self, payload: bytes, recv_ns: int = 0) -> None:
+        if self.gate is not None and not self.gate.admit(len(payload), time.monotonic_ns()):
+            return
         self.n += 1
         self.sample = Received("k", payload, recv_ns, self.n)
-        for cb in self.callbacks:  # what a subscription (Inbox) sees
-            cb(self.sample)
+        if self.callback is not None:
+            self.callback(self.sample)
 
     def get(self) -> Received | None:
         return self.sample
@@ -399,12 +407,13 @@ class FakeBus:
     def latest(self, key: str) -> FakeLatest:
         return self.latests.setdefault(key, FakeLatest())
 
+    def subscribe(self, key: str, callback, gate=None) -> FakeLatest:
+        sub = self.latests.setdefault(key, FakeLatest())
+        sub.callback, sub.gate = callback, gate
+        return sub
+
     def publisher(self, key: str, **_kw) -> FakePublisher:
         return self.pubs.setdefault(key, FakePublisher())
-
-    def subscribe(self, key: str, callback, gate=None):
-        self.latest(key).callbacks.append(callback)
-        return None
 
 
 class ScriptedSource(BodyPartSource):
