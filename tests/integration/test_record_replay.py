@@ -68,7 +68,6 @@ def _timing_errors_ms(recorded_ns: list[int], received_ns: list[int]) -> np.ndar
     return np.abs(err - np.median(err))
 
 
-@pytest.mark.xfail(reason="record/replay against the secure-by-default stack need the session certificates (merge follow-up)", strict=False)
 def test_record_a_stack_run_and_replay_it_into_a_fresh_router(tmp_path, router_factory):
     cell = "rr"
     out = tmp_path / "run.hcbfrec"
