@@ -54,8 +54,9 @@ class StepRecord:
     p_des: np.ndarray
     qdot_perf: np.ndarray
     qdot_safe: np.ndarray
-    obstacles: SphereObstacles
+    obstacles: SphereObstacles  # the true obstacles (what the metrics measure)
     result: FilterResult
+    margins: np.ndarray = field(default_factory=lambda: np.zeros(0))  # separation margin per obstacle
 
 
 @dataclass
@@ -104,6 +105,7 @@ class ClosedLoop:
         self._rng = np.random.default_rng(scenario.seed if scenario.seed is not None else 0)
         self._frames: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, positions, velocities)
         self._next_frame_t = 0.0
+        self._seen_now: SphereObstacles | None = None
         self.last_margins = np.zeros(len(scenario.obstacles))
         self.arm = KinematicArm.for_model(self.model, scenario.q0)
         self.motions = scenario.make_motions()
@@ -126,15 +128,21 @@ class ClosedLoop:
         )
 
     def perceived(self, truth: SphereObstacles, t: float, dt: float) -> SphereObstacles:
-        """What the filter sees at time ``t`` of the true obstacles (state at ``t + dt``)."""
+        """What the filter sees at time ``t`` of the true obstacles (``truth``: the state at ``t + dt``).
+
+        Ideal perception is the paper's set-up: the filter knows the obstacles' state at the end
+        of the step. Otherwise the camera sees the state at ``t`` (the previous step's end) at
+        ``rate_hz``; a frame reaches the filter ``latency_s`` after it was taken.
+        """
         if self.ideal_perception or len(truth) == 0:
             return truth
         period = 1.0 / self.perception_rate if self.perception_rate > 0 else dt
-        stamp = t + dt
-        if stamp + 1e-12 >= self._next_frame_t:  # a camera frame of the true state now
-            noise = self._rng.normal(0.0, self.perception_noise, truth.positions.shape) if self.perception_noise else 0.0
-            self._frames.append((stamp, truth.positions + noise, truth.velocities.copy()))
-            self._next_frame_t = stamp + period
+        now = self._seen_now if self._seen_now is not None else truth  # the state at t
+        self._seen_now = truth
+        if t + 1e-12 >= self._next_frame_t:  # a camera frame of the true state now
+            noise = self._rng.normal(0.0, self.perception_noise, now.positions.shape) if self.perception_noise else 0.0
+            self._frames.append((t, now.positions + noise, now.velocities.copy()))
+            self._next_frame_t = t + period
         delivered = [f for f in self._frames if f[0] + self.perception_latency <= t + 1e-12]
         if not delivered:  # the camera ran before the start: its first frame stands for then
             delivered = self._frames[:1]
@@ -173,6 +181,7 @@ class ClosedLoop:
             qdot_safe=result.qdot,
             obstacles=truth,
             result=result,
+            margins=self.last_margins.copy(),
         )
 
 

@@ -35,10 +35,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.rerun_out:
         from hcbf.observe.sim import SimRerunRecorder
+        from shared.robot.geometry import load_collision_model
         from shared.robot.model import RobotModel
 
-        model = RobotModel()
-        with SimRerunRecorder(args.rerun_out, model=model, mode=args.method) as recorder:
+        model = RobotModel(geometry=load_collision_model(scenario.geometry, scenario.tool))
+        eps = scenario.filter_config().epsilon
+        with SimRerunRecorder(args.rerun_out, model=model, mode=args.method, epsilon=eps) as recorder:
             result = run_simulation(
                 scenario, args.method, seed=args.seed, duration=args.duration, on_step=recorder, model=model
             ).to_dict()

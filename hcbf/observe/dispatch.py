@@ -115,6 +115,7 @@ class WireLogger:
                 bad_messages=msg.bad_messages,
                 stop_reason=msg.stop_reason,
                 mode=msg.mode,
+                margins=msg.margins,
             )
         elif isinstance(msg, PerceptionStatus):
             lg.perception_status(

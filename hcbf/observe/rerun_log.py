@@ -16,8 +16,11 @@ entity                                 contents
 ``world/robot/frames/<link>``          axes of each URDF link frame (static, moved by the above)
 ``world/robot/links``                  the arm as a line strip base -> joints -> flange
 ``world/robot/ee``                     end effector; ``world/robot/target``: controller's p_des
-``world/robot/spheres``                collision spheres, coloured by their smallest barrier
+``world/robot/spheres``                barrier spheres, coloured by their smallest barrier
                                        value h: green >= ``h_safe``, yellow, red at h <= 0
+``world/robot/capsules``, ``.../boxes``  barrier capsules and boxes (``fr3_hand``), same colours
+``world/person/margins``               each body part inflated by the separation margin the
+                                       filter used (``SafetyStatus.margins``), wireframe
 ``world/person/parts``                 body-part spheres, coloured by priority level
 ``world/person/velocity``              body-part velocity arrows (1 s of motion)
 ``world/person/keypoints``             raw skeleton keypoints; ``world/person/skeleton`` lines
@@ -199,6 +202,33 @@ class _Parts:
     priorities: np.ndarray
 
 
+def _z_to(axis: np.ndarray) -> np.ndarray:
+    """Quaternions (x, y, z, w) rotating +z onto each row of ``axis`` (rerun's capsule axis)."""
+    u = axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+    z = np.array([0.0, 0.0, 1.0])
+    cross = np.cross(np.broadcast_to(z, u.shape), u)
+    w = 1.0 + u[:, 2]
+    q = np.column_stack([cross, w])
+    flip = w < 1e-9  # axis = -z: half a turn about x
+    q[flip] = (1.0, 0.0, 0.0, 0.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _rows_to_quat(axes: np.ndarray) -> np.ndarray:
+    """Quaternions (x, y, z, w) of rotations whose columns are the box axes (given as rows)."""
+    import pinocchio as pin
+
+    out = []
+    for rows in axes:
+        R = rows.T
+        if np.linalg.det(R) < 0:
+            R = R.copy()
+            R[:, 2] *= -1  # the box is symmetric: a right-handed frame with the same faces
+        q = pin.Quaternion(R)
+        out.append([q.x, q.y, q.z, q.w])
+    return np.array(out, dtype=float)
+
+
 class _SceneColumns:
     """Frames of one 3D entity, buffered and sent as columns (one ``send_columns`` per flush).
 
@@ -273,6 +303,9 @@ class CellLogger:
             "world/robot/ee": _SceneColumns(rr.Points3D),
             "world/robot/target": _SceneColumns(rr.Points3D),
             "world/robot/spheres": _SceneColumns(rr.Ellipsoids3D),
+            "world/robot/capsules": _SceneColumns(rr.Capsules3D),
+            "world/robot/boxes": _SceneColumns(rr.Boxes3D),
+            "world/person/margins": _SceneColumns(rr.Ellipsoids3D),
             "world/person/parts": _SceneColumns(rr.Ellipsoids3D),
             "world/person/velocity": _SceneColumns(rr.Arrows3D),
             "world/person/keypoints": _SceneColumns(rr.Points3D),
@@ -284,6 +317,7 @@ class CellLogger:
         self._parts: _Parts | None = None
         self._p_des: np.ndarray | None = None
         self._had_keypoints = False
+        self._margins: dict[str, float] = {}  # body part -> separation margin used by the filter
         self._last_text: dict[str, str] = {}
         self.samples = 0  # time-series samples buffered so far
         self._pending = 0
@@ -481,36 +515,55 @@ class CellLogger:
         scene["world/robot/ee"].add(t_ns, 1, positions=ee_pos.reshape(1, 3))
         m = len(kin.sphere_positions)
         if m:
-            labels = [f"{n} h={v:.2f}" if math.isfinite(v) else n for n, v in zip(self.model.sphere_names, h)]
-            scene["world/robot/spheres"].add(
-                t_ns,
-                m,
-                centers=kin.sphere_positions.copy(),
-                half_sizes=np.repeat(kin.sphere_radii[:, None], 3, axis=1),
-                colors=h_colors(h, self.h_safe),
-                labels=labels,
-            )
+            labels = np.array([f"{n} h={v:.2f}" if math.isfinite(v) else n for n, v in zip(self.model.sphere_names, h)])
+            colors = h_colors(h, self.h_safe)
+            g = kin.geometry
+            kind = g.kind if g is not None else np.zeros(m, dtype=int)
+            sph, cap, box = kind == 0, kind == 1, kind == 2
+            if sph.any() or not (cap.any() or box.any()):
+                scene["world/robot/spheres"].add(
+                    t_ns, int(sph.sum()), centers=kin.sphere_positions[sph].copy(),
+                    half_sizes=np.repeat(kin.sphere_radii[sph, None], 3, axis=1), colors=colors[sph],
+                    labels=list(labels[sph]),
+                )
+            if cap.any():
+                axis = g.b[cap] - g.a[cap]
+                scene["world/robot/capsules"].add(
+                    t_ns, int(cap.sum()), translations=g.a[cap].copy(), quaternions=_z_to(axis),
+                    lengths=np.linalg.norm(axis, axis=1), radii=g.radius[cap], colors=colors[cap],
+                    labels=list(labels[cap]),
+                )
+            if box.any():
+                scene["world/robot/boxes"].add(
+                    t_ns, int(box.sum()), centers=g.a[box].copy(), half_sizes=g.half[box].copy(),
+                    quaternions=_rows_to_quat(g.axes[box]), colors=colors[box], labels=list(labels[box]),
+                )
         self._pending += 1
 
-    def sphere_h(self) -> np.ndarray:
-        """Smallest barrier value per robot sphere against the newest body parts (inf if none)."""
-        kin, parts = self._kin, self._parts
-        if kin is None:
-            return np.zeros(0)
-        m = len(kin.sphere_positions)
-        if parts is None or len(parts.names) == 0:
-            return np.full(m, np.inf)
-        d = np.linalg.norm(kin.sphere_positions[None, :, :] - parts.positions[:, None, :], axis=2)
-        h = d - kin.sphere_radii[None, :] - parts.radii[:, None] - self.epsilon
-        return h.min(axis=0)
-
-    def part_distances(self) -> np.ndarray:
-        """Smallest surface distance per body part to any robot sphere (empty if unknown)."""
+    def _surface(self) -> np.ndarray | None:
+        """(parts, primitives) surface distance between body parts and the barrier geometry."""
         kin, parts = self._kin, self._parts
         if kin is None or parts is None or not len(parts.names) or not len(kin.sphere_positions):
-            return np.zeros(0)
+            return None
+        if kin.geometry is not None:
+            return kin.geometry.surface_distance(parts.positions, parts.radii)
         d = np.linalg.norm(kin.sphere_positions[None, :, :] - parts.positions[:, None, :], axis=2)
-        return (d - kin.sphere_radii[None, :] - parts.radii[:, None]).min(axis=1)
+        return d - kin.sphere_radii[None, :] - parts.radii[:, None]
+
+    def sphere_h(self) -> np.ndarray:
+        """Smallest barrier value per robot primitive against the newest body parts (inf if none)."""
+        kin = self._kin
+        if kin is None:
+            return np.zeros(0)
+        d = self._surface()
+        if d is None:
+            return np.full(len(kin.sphere_positions), np.inf)
+        return (d - self.epsilon).min(axis=0)
+
+    def part_distances(self) -> np.ndarray:
+        """Smallest surface distance per body part to the barrier geometry (empty if unknown)."""
+        d = self._surface()
+        return np.zeros(0) if d is None else d.min(axis=1)
 
     # ----------------------------------------------------------------------- person
     def body_parts(
@@ -550,6 +603,13 @@ class CellLogger:
             labels=[f"{n} (p{p})" for n, p in zip(names, prio.tolist())],
         )
         scene["world/person/velocity"].add(t_ns, k, origins=positions.copy(), vectors=velocities.copy(), colors=colors)
+        margin = np.array([self._margins.get(n, 0.0) for n in names], dtype=float)
+        shown = margin > 0
+        scene["world/person/margins"].add(
+            t_ns, int(shown.sum()), centers=positions[shown].copy(),
+            half_sizes=np.repeat((radii + margin)[shown, None], 3, axis=1), colors=colors[shown],
+            labels=[f"{n} +{v * 100:.0f} cm" for n, v in zip(np.array(names)[shown], margin[shown])],
+        )
         groups = list(track_ids) if track_ids is not None else None
         if keypoints is not None and keypoint_names and len(keypoint_names):
             kp = np.asarray(keypoints, dtype=float).reshape(-1, 3)
@@ -596,8 +656,13 @@ class CellLogger:
         bad_messages: Mapping[str, int] | None = None,
         stop_reason: str = "",
         mode: str = "",
+        margins: Mapping[str, float] | None = None,
     ) -> None:
         self.scalar("timeseries/safety/status", t_ns, STATUS_CODES.get(status, -1))
+        if margins is not None:
+            self._margins = dict(margins)
+            for name, value in margins.items():
+                self.scalar(f"timeseries/margin/{_part(name)}", t_ns, value, name=f"margin {name} (m)")
         for level, value in sorted((deltas or {}).items()):
             self.scalar(f"timeseries/delta/level{int(level)}", t_ns, value, name=f"delta level {int(level)}",
                         color=priority_color(int(level)))

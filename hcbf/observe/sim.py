@@ -40,7 +40,7 @@ class SimRerunRecorder:
         self.mode = mode
         self.stream = open_stream(save=self.path, recording_id=recording_id or f"hcbf-sim-{self.path.stem}")
         # A model of its own: the logger's kinematics must not disturb the loop's Pinocchio data.
-        own = RobotModel(model.urdf_path, spheres=model.spheres) if model is not None else RobotModel()
+        own = RobotModel(model.urdf_path, geometry=model.geometry) if model is not None else RobotModel()
         self.logger = CellLogger(self.stream, model=own, time_kind="duration", scene_hz=scene_hz, epsilon=epsilon)
         self.steps = 0
         self._closed = False
@@ -63,6 +63,7 @@ class SimRerunRecorder:
             solve_us=result.solve_us,
             iterations=result.iterations,
             mode=self.mode,
+            margins={n: float(v) for n, v in zip(obs.names, np.asarray(rec.margins).tolist())},
         )
         self.steps += 1
         if lg.pending() > 20000:

@@ -33,7 +33,9 @@ class MonitorConfig:
     stats_interval_s: float = 1.0
     #: Barrier margin of Eq. 11 (as the safety filter's ``epsilon``) for the sphere colours,
     #: and the h at which a sphere is fully green.
-    epsilon: float = 0.0
+    epsilon: float = 0.02
+    #: Barrier geometry to draw (the safety service's: preset or collision-model file).
+    geometry: str = "fr3_hand"
     h_safe: float = 0.25
     #: Lower the monitor's CPU priority, applied before the bus and rerun start their threads
     #: (which inherit it): ``sched_idle`` (Linux SCHED_IDLE: runs only on CPU time nobody else

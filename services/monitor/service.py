@@ -329,9 +329,11 @@ class MonitorService(Service):
             spawn_port=config.spawn_port,
             recording_id=f"hcbf-monitor-{config.bus.cell}-{time.time_ns()}",
         )
+        from shared.robot.model import RobotModel
+
         self.logger = CellLogger(
-            self.stream, time_kind="timestamp", scene_hz=config.scene_hz, epsilon=config.epsilon,
-            h_safe=config.h_safe,
+            self.stream, model=RobotModel(geometry=config.geometry), time_kind="timestamp",
+            scene_hz=config.scene_hz, epsilon=config.epsilon, h_safe=config.h_safe,
         )
         self.pipeline = MonitorPipeline(
             self.keys,

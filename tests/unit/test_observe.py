@@ -203,3 +203,35 @@ def test_keypoints_and_skeleton_from_a_camera_like_source(tmp_path, strict_rerun
                 lengths[ch.entity_path] = [len(v or []) for v in batch.column(name).to_pylist()]
     assert lengths["/world/person/keypoints"] == [4, 0]
     assert lengths["/world/person/skeleton"][0] == 3  # neck-shoulder-elbow-wrist
+
+
+def test_capsule_geometry_and_margins_are_drawn(tmp_path, capsys, strict_rerun):
+    """A fr3_hand scenario with perception latency: capsules (not spheres), the margin per part."""
+    scen = tmp_path / "late.yaml"
+    scen.write_text(
+        "duration: 0.3\ndt: 0.01\nrobot: {geometry: fr3_hand}\n"
+        "perception: {rate_hz: 30, latency_s: 0.05}\n"
+        "obstacles: [{name: hand, priority: 1, radius: 0.05,"
+        " motion: {type: linear, start: [0.8, 0.0, 0.5], velocity: [-0.5, 0.0, 0.0]}}]\n"
+    )
+    out = tmp_path / "late.rrd"
+    assert cli.main(["sim", "--scenario", str(scen), "--rerun", str(out)]) == 0
+    temporal, static, values = read_rrd(out)
+    assert "/world/robot/capsules" in temporal and "/world/robot/spheres" not in temporal
+    assert "/world/person/margins" in temporal
+    margins = [v for _, v in values["/timeseries/margin/hand"]]
+    # 2.0 m/s (a hand) times the reaction time: at least one dt, at most 1/30 + latency + dt
+    assert min(margins) >= 2.0 * 0.01 - 1e-9 and max(margins) <= 2.0 * (1 / 30 + 0.05 + 0.01) + 1e-9
+
+
+def test_rerun_capsule_quaternions_map_z_onto_the_axis() -> None:
+    from hcbf.observe.rerun_log import _z_to
+
+    rng = np.random.default_rng(0)
+    axes = np.vstack([rng.normal(size=(20, 3)), [[0, 0, -1.0], [0, 0, 2.0]]])
+    for axis, (x, y, z, w) in zip(axes, _z_to(axes)):
+        # rotate +z by the quaternion
+        v = np.array([0.0, 0.0, 1.0])
+        u = np.array([x, y, z])
+        rotated = v + 2 * np.cross(u, np.cross(u, v) + w * v)
+        np.testing.assert_allclose(rotated, axis / np.linalg.norm(axis), atol=1e-12)
