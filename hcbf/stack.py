@@ -305,14 +305,20 @@ class StackMonitor:
     last_distance: dict[str, float] = field(default_factory=dict)
     bad: int = 0
     non_finite_commands: int = 0
+    #: Distances against this barrier geometry (preset or file); "" = the real robot's surface
+    #: (Franka's coarse FR3 + hand model), whatever geometry the safety service uses.
+    geometry: str = ""
 
     def __post_init__(self) -> None:
         from hcbf.sim import reference_model
         from shared.wire import Keys
 
-        # Distances to the real robot's surface (Franka's coarse FR3 + hand model), whatever
-        # barrier geometry the safety service uses.
-        self.model = reference_model()
+        if self.geometry:
+            from shared.robot.model import RobotModel
+
+            self.model = RobotModel(geometry=self.geometry)
+        else:
+            self.model = reference_model()
         self._lock = threading.Lock()
         self._last_parts_stamp = 0
         keys = Keys(self.cell)

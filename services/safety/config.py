@@ -52,9 +52,14 @@ class SafetyServiceConfig:
     #: The joint box is intersected with the velocities the bridge's jerk-limited shaping stage
     #: can reach from the measured ``dq`` and settle at within this horizon
     #: (``dq +- settle_reach(horizon, shaping_max_acceleration, shaping_max_jerk)``,
-    #: ``shared.robot.braking``), so the filter never plans a change the bridge cannot deliver
-    #: before the next plan replaces it. ``None``: one safety period (``1 / rate_hz``); 0 disables.
-    accel_horizon_s: float | None = None
+    #: ``shared.robot.braking``). ``None``: one safety period (``1 / rate_hz``), the exact
+    #: one-cycle reach; 0 disables. Default 50 ms: the filter re-plans every period and the
+    #: stage moves monotonically towards the planned velocity, so a plan 50 ms ahead is executed
+    #: in part, in the right direction. Measured on ``hard`` seed 0 in the stack (paper set-up,
+    #: loaded 2-core machine): one period made the strict level infeasible so often that red
+    #: ended at -0.107 m; 50 ms gave -0.036..+0.028 m over 3 runs. Revisit with an acceleration-
+    #: aware barrier (issue 12).
+    accel_horizon_s: float | None = 0.05
     #: The bridge's shaping limits (``robot_bridge`` ``max_acceleration`` / ``max_jerk``).
     shaping_max_acceleration: float = 9.9
     shaping_max_jerk: float = 4950.0

@@ -1,14 +1,13 @@
 """The distributed stack gives the same qualitative Table 3 result as the in-process runs.
 
-A short ``hard`` run (seed 1) of the four services through a loopback router, watched by the
-read-only ``StackMonitor``, against ``hcbf.sim.run_simulation`` of the same scenario with the
-services' geometry and margin (``fr3_hand``, epsilon 0.02: what ``hcbf up`` runs): in both, the
-spheres reach the arm and red (priority 0) keeps clear of the real robot's surface. Numbers differ
-(real time, 1 kHz bridge, message passing), so only the qualitative outcome is compared.
-
-Seed 1, not 0: with ``fr3_hand`` the Table 2 spheres (placed clear of the paper's spheres, and
-chasing the flange, which lies inside the hand capsule) start overlapping the hand on seed 0 and
-pin the arm against its base (docs/geometry.md); that is the scenario, not a stack defect.
+A short ``hard`` run (seed 0) of the four services through a loopback router, watched by the
+read-only ``StackMonitor``, against ``hcbf.sim.run_simulation`` of the same scenario: in both,
+the spheres reach the arm and red (priority 0) is never violated. Both run the paper's set-up
+(``paper`` spheres, epsilon 0: the safety service is told so with overrides), because that is
+what Table 3 claims; with the services' ``fr3_hand`` default the Table 2 spheres, placed clear of
+the paper's spheres and chasing the flange inside the hand capsule, start overlapping the hand on
+some seeds (docs/geometry.md). Numbers differ (real time, 1 kHz bridge, message passing), so only
+the qualitative outcome is compared.
 """
 
 from __future__ import annotations
@@ -22,16 +21,16 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(180
 DURATION = 12.0
 
 
-def test_stack_and_in_process_agree_on_hard_seed1(tmp_path):
+def test_stack_and_in_process_agree_on_hard_seed0(tmp_path):
     from hcbf.sim import VIOLATION_TOLERANCE, run_simulation
     from hcbf.stack import Stack, StackMonitor
     from shared.bus import Bus
-    from shared.robot.model import RobotModel
     from shared.scenario import builtin_scenario
 
-    with Stack("hard", seed=1, cell="evalstack", workdir=tmp_path / "run") as stack:
+    paper = {"safety": ["geometry=paper", "filter.epsilon=0.0"]}
+    with Stack("hard", seed=0, overrides=paper, cell="evalstack", workdir=tmp_path / "run") as stack:
         with Bus(stack.bus_config()) as bus:
-            monitor = StackMonitor(bus, stack.cell)
+            monitor = StackMonitor(bus, stack.cell, geometry="paper")
             try:
                 deadline = time.monotonic() + 30
                 while monitor.last_status is None and time.monotonic() < deadline:
@@ -41,10 +40,8 @@ def test_stack_and_in_process_agree_on_hard_seed1(tmp_path):
                 d_stack = dict(monitor.d_min)
             finally:
                 monitor.close()
-    scenario = builtin_scenario("hard", 1)
-    scenario.safety = dict(scenario.safety, epsilon=0.02)  # the services' margin
-    res = run_simulation(scenario, "hcbf", seed=1, duration=DURATION, model=RobotModel(geometry="fr3_hand"))
-    d_sim = {o["name"]: o["d_min_reference"] for o in res.obstacles}  # the monitor measures the same
+    res = run_simulation(builtin_scenario("hard", 0), "hcbf", seed=0, duration=DURATION)
+    d_sim = {o["name"]: o["d_min"] for o in res.obstacles}
     assert set(d_stack) == set(d_sim) == {"red", "blue", "green"}, (d_stack, d_sim)
     for d in (d_stack, d_sim):
         assert d["red"] > -VIOLATION_TOLERANCE, d  # the strict level holds in both
