@@ -187,16 +187,17 @@ def test_status_is_built_only_when_due_and_its_seq_counts_published_messages(ser
     assert cmd.status == "stop" and status is None
 
 
-def test_acceleration_window_is_what_the_shaping_stage_delivers_in_one_safety_period():
-    service = SafetyService(SafetyServiceConfig())
-    """At rest, one 4 ms cycle of the jerk-limited bridge reaches 9.9 * (0.004 - 9.9 / 4950)."""
+@pytest.mark.parametrize("horizon, reach", [(None, 0.0198), (0.05, 9.9 * (0.05 - 9.9 / 4950))])
+def test_acceleration_window_is_what_the_shaping_stage_delivers_in_the_horizon(horizon, reach):
+    """At rest, the jerk-limited bridge reaches 9.9 * (T - 9.9 / 4950) in T (None: one 4 ms cycle)."""
+    service = SafetyService(SafetyServiceConfig(accel_horizon_s=horizon))
     from shared.robot.braking import settle_reach
 
     now = time.time_ns()
     cmd, _ = _run(service, _state(now), _parts(now, [[2.0, 2.0, 1.0]]), _perf(now, np.full(7, 1.0)))
-    reach = float(settle_reach(0.004, 9.9, 4950.0))
-    assert reach == pytest.approx(0.0198)
-    np.testing.assert_allclose(cmd.qdot, reach, rtol=1e-3)
+    T = 0.004 if horizon is None else horizon
+    assert float(settle_reach(T, 9.9, 4950.0)) == pytest.approx(reach)
+    np.testing.assert_allclose(cmd.qdot, np.minimum(reach, 1.0), rtol=1e-3)
 
 
 @pytest.mark.parametrize("mode,stale", [("fault", False), ("moving", True), ("stopped", True)])
