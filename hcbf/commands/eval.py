@@ -60,6 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = esub.add_parser("timeseries", help="Figs. 7-9: distances, joint velocities and positions of one run")
     q.add_argument("--duration", type=_positive_float, default=None, help="seconds (default 40)")
     common(q)
+    q = esub.add_parser("geometry", help="paper spheres vs fr3_hand capsules against the real robot; fast hand margins")
+    q.add_argument("--seeds", type=_positive_int, default=None, help="seeds per Table 3 scenario (default 10)")
+    common(q)
     q = esub.add_parser("all", help="every experiment with its defaults, plus results.md")
     q.add_argument("--seeds", type=_positive_int, default=None, help="Table 3 seeds per scenario (default 10)")
     q.add_argument("--data-dir", default=None, help="where the JSON/CSV/Markdown tables go (default OUT/data)")
@@ -72,7 +75,9 @@ def _config(args: argparse.Namespace) -> dict:
     over: dict = {}
     exp = args.experiment
     seeds = getattr(args, "seeds", None)
-    if seeds is not None:
+    if seeds is not None and exp == "geometry":
+        over.setdefault("geometry", {})["seeds"] = seeds
+    elif seeds is not None:
         over.setdefault("table3", {})["seeds"] = seeds
     duration = getattr(args, "duration", None)
     runs = getattr(args, "runs", None)

@@ -93,6 +93,12 @@ DEFAULTS: dict[str, Any] = {
         "sway_frequency": [0.15, 0.40],  # Hz
     },
     # ------------------------------------------------------------------------------------
+    # ours: issue 9's comparison of the filter's geometry against the real robot (hcbf.eval.geometry)
+    "geometry": {
+        "seeds": 10,  # per Table 3 scenario, each run with paper and fr3_hand
+        "fast_hand_latencies": [0.05, 0.1],  # camera latency (s) of the fast-hand runs (30 Hz)
+    },
+    # ------------------------------------------------------------------------------------
     "table1": {
         "runs": 10,  # paper: 10 runs per trajectory
         "first_seed": 0,

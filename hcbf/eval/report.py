@@ -175,6 +175,19 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
     parts.append(f"![Fig. 9]({rel}/timeseries_positions.png)\n\n")
     parts.append(_demote(timeseries_mod.markdown(ts)))
 
+    # -- Geometry (beyond the paper: the real robot) ---------------------------------------------
+    if "geometry" in results:
+        from hcbf.eval import geometry as geometry_mod
+
+        parts.append("\n## Beyond the paper: the barrier geometry against the real robot\n\n")
+        parts.append(
+            "The paper's model (one sphere per link midpoint, `paper`) leaves most of the real FR3 "
+            "outside the barrier (`hcbf robot coverage --preset paper`: 73 % of Franka's coarse model "
+            "uncovered); the services default to `fr3_hand` (Franka's capsules + hand, +2 cm), which "
+            "encloses all of it (docs/geometry.md). The Table 2 people chase the flange, which lies "
+            "inside the robot, so contact with the real surface is the scenario's aim, not an accident.\n\n")
+        parts.append(_demote(geometry_mod.markdown(results["geometry"])))
+
     # -- Differences -------------------------------------------------------------------------------
     radii = cfg["table3"]["radii"]
     parts.append("\n## Why our numbers differ from the paper's\n\n")
@@ -295,7 +308,8 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
     rows = []
     cmd = {"table3": f"hcbf eval table3 --seeds {n_big} --out DIR", "table1": "hcbf eval table1 --out DIR",
            "fig10": "hcbf eval fig10 --out DIR", "fig11": "hcbf eval fig11 --out DIR",
-           "coverage": "hcbf eval coverage --out DIR", "timeseries": "hcbf eval timeseries --out DIR"}
+           "coverage": "hcbf eval coverage --out DIR", "timeseries": "hcbf eval timeseries --out DIR",
+           "geometry": "hcbf eval geometry --out DIR"}
     for name, t in timings.items():
         rows.append([f"`{cmd.get(name, name)}`", f"{t:.0f} s"])
     parts.append(md_table(["command", "wall time here"], rows))

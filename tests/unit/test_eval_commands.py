@@ -199,3 +199,20 @@ def test_ctrl_c_stops_workers_cleanly(tmp_path):
         time.sleep(0.1)
     info = subprocess.run(["ps", "-o", "pid,args", "-g", str(proc.pid)], capture_output=True, text=True).stdout
     assert left == [], info
+
+
+def test_geometry_comparison_small(tmp_path):
+    """``hcbf eval geometry``: paper vs fr3_hand on Table 3's scenarios, the fast-hand margins."""
+    cfg = tmp_path / "g.yaml"
+    cfg.write_text(yaml.safe_dump({"table3": {"scenarios": ["easy"], "duration": 2.0},
+                                   "geometry": {"fast_hand_latencies": [0.05]}}))
+    out = tmp_path / "g"
+    assert _eval("geometry", "--seeds", "1", "--jobs", "1", "--config", str(cfg), "--out", str(out)) == 0
+    data = json.loads((out / "geometry.json").read_text())
+    assert {(r["scenario"], r["geometry"]) for r in data["runs"]} == {("easy", "paper"), ("easy", "fr3_hand")}
+    assert {f["margin"] for f in data["fast_hand"]} == {"reaction", "legacy", "none"}
+    new = next(f for f in data["fast_hand"] if f["margin"] == "reaction")
+    old = next(f for f in data["fast_hand"] if f["margin"] == "legacy")
+    assert new["margin_max"] > 0.1 and old["margin_max"] == 0.0  # 50 ms frames: the old rule adds nothing
+    md = (out / "geometry.md").read_text()
+    assert "`fr3_hand`" in md and "`paper`" in md and "real robot's surface" in md

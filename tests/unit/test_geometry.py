@@ -219,3 +219,17 @@ def test_filter_keeps_box_and_finite_with_capsules(hand: RobotModel) -> None:
         lo, hi = hand.velocity_bounds(q)
         res = filt.solve_geometry(rng.normal(size=7), kin.geometry, obs, lo, hi)
         assert np.all(np.isfinite(res.qdot)) and np.all(res.qdot >= lo - 1e-9) and np.all(res.qdot <= hi + 1e-9)
+
+
+def test_safety_service_config_rejects_a_bad_geometry_at_start_up(tmp_path: Path) -> None:
+    """The service's config check names the file, entry and reason; nothing starts."""
+    from services.safety.config import SafetyServiceConfig
+    from shared.config import ConfigError, load_config
+
+    bad = tmp_path / "cell_geometry.yaml"
+    bad.write_text("primitives: [{type: capsule, link: fr3_link4, a: [0,0,0], b: [0,0,0], radius: 0.1}]\n")
+    with pytest.raises((ConfigError, ValueError)) as err:
+        load_config(SafetyServiceConfig, overrides=[f"geometry={bad}"], env={})
+    assert str(bad) in str(err.value) and "degenerate" in str(err.value)
+    with pytest.raises((ConfigError, ValueError), match="environment"):
+        load_config(SafetyServiceConfig, overrides=['environment=[{"type": "plane", "normal": [0, 0, 0]}]'], env={})
