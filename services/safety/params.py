@@ -49,14 +49,13 @@ def _levels(name: str, raw: Any) -> dict[int, float]:
     out = {}
     for key, value in raw.items():
         try:
-            level = int(key)
-            if isinstance(value, bool):
+            # Levels may arrive as YAML/JSON strings ("1"); "1.5" or true are not levels.
+            if isinstance(key, bool) or isinstance(value, bool) or (isinstance(key, float) and not key.is_integer()):
                 raise TypeError
+            level = int(key)
             number = float(value)
         except (TypeError, ValueError):
             raise ValueError(f"{name}: level {key!r} -> {value!r} must be integer -> number") from None
-        if str(level) != str(key).strip() and not isinstance(key, int):
-            raise ValueError(f"{name}: level {key!r} must be an integer")
         out[level] = number
     return out
 

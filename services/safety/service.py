@@ -40,6 +40,14 @@ from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, Safet
 log = logging.getLogger("hcbf")
 
 
+def _per_name(names, values, pick) -> dict[str, float]:
+    """One value per part name (several people may share names): ``pick`` combines them."""
+    out: dict[str, float] = {}
+    for n, v in zip(names, values):
+        out[n] = float(v) if n not in out else float(pick(out[n], v))
+    return out
+
+
 class SafetyService(Service):
     """Hierarchical CBF safety filter service."""
 
@@ -174,7 +182,7 @@ class SafetyService(Service):
             bad_messages=self.bad.snapshot(),
             stop_reason="",
             stage=result.stage,
-            margins={n: float(v) for n, v in zip(msg.names, margins.tolist())} if msg is not None and msg.k else {},
+            margins=_per_name(msg.names, margins.tolist(), max) if msg is not None and msg.k else {},
             environment_min_h={k: float(v) for k, v in result.environment_h.items()},
         )
         return command, status
