@@ -262,6 +262,8 @@ def reference_capsules() -> list[Primitive]:
 
 # ---------------------------------------------------------------------------- state at q
 
+_EYES: dict[int, np.ndarray] = {}
+
 
 @dataclass
 class GeometryState:
@@ -284,15 +286,23 @@ class GeometryState:
     half: np.ndarray = field(default=None)  # type: ignore[assignment]  # (m, 3)
     names: list[str] = field(default_factory=list)
     links: list[str] = field(default_factory=list)
+    #: Derived from ``kind`` unless given (the robot model passes its constant flags: this
+    #: object is built every control cycle).
+    sphere_only: bool | None = None
+    has_box: bool | None = None
 
     def __post_init__(self) -> None:
         m = self.a.shape[0]
         if self.axes is None:
-            self.axes = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
+            self.axes = _EYES.get(m)
+            if self.axes is None:
+                self.axes = _EYES[m] = np.broadcast_to(np.eye(3), (m, 3, 3))  # read-only, shared
         if self.half is None:
             self.half = np.zeros((m, 3))
-        self.sphere_only = bool((self.kind == SPHERE).all())
-        self.has_box = bool((self.kind == BOX).any())
+        if self.sphere_only is None:
+            self.sphere_only = bool((self.kind == SPHERE).all())
+        if self.has_box is None:
+            self.has_box = bool((self.kind == BOX).any())
 
     def __len__(self) -> int:
         return self.a.shape[0]

@@ -217,6 +217,7 @@ class RobotModel:
         self._point_body = np.array([self._joint_ids.index(j) for j in joints], dtype=int)
         self._skew = np.zeros((len(joints), 3, 3))
         self._sphere_only = bool((self.primitive_kinds == SPHERE).all())
+        self._has_box = bool((self.primitive_kinds == BOX).any())
         self._zero_jw = np.zeros((self._m, 3, self.n))
 
     # -- limits --------------------------------------------------------------------------
@@ -274,6 +275,8 @@ class RobotModel:
             half=self._half,
             names=self.sphere_names,
             links=self.primitive_links,
+            sphere_only=self._sphere_only,
+            has_box=self._has_box,
         )
         return Kinematics(
             q=q.copy(),
