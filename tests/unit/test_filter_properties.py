@@ -292,3 +292,65 @@ def test_answer_independent_of_history(scenario):
     assert shared.status == fresh.status
     assert shared.attempts == fresh.attempts
     np.testing.assert_allclose(shared.qdot, fresh.qdot, atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# the same guarantees with the services' geometry (capsules) and a static table
+# ---------------------------------------------------------------------------------------------
+
+from services.safety.barrier import geometry_rows  # noqa: E402
+from services.safety.environment import Environment  # noqa: E402
+
+HAND = RobotModel(geometry="fr3_hand")
+TABLE = Environment.from_config([{"type": "plane", "name": "table", "normal": [0, 0, 1], "point": [0, 0, -0.3]}])
+HAND_STEP = SafetyStep(HAND, environment=TABLE)
+
+
+@st.composite
+def hand_scenarios(draw, max_obstacles=3, max_speed=0.5):
+    qfrac = np.array(draw(st.lists(st.floats(0.05, 0.95), min_size=N, max_size=N)))
+    q = HAND.q_min + qfrac * (HAND.q_max - HAND.q_min)
+    kin = HAND.compute(q)
+    g = kin.geometry
+    k = draw(st.integers(1, max_obstacles))
+    pos, vel, radii, prio = [], [], [], []
+    for _ in range(k):
+        j = draw(st.integers(2, len(g) - 1))  # near a moving link
+        s = draw(unit)
+        offset = 0.4 * np.array(draw(st.lists(sym, min_size=3, max_size=3)))
+        direction = np.array(draw(st.lists(sym, min_size=3, max_size=3)))
+        norm = np.linalg.norm(direction)
+        pos.append(g.a[j] + s * (g.b[j] - g.a[j]) + offset)
+        vel.append(direction / norm * max_speed * draw(unit) if norm > 1e-6 else np.zeros(3))
+        radii.append(draw(st.floats(0.02, 0.12)))
+        prio.append(draw(st.integers(0, 2)))
+    obs = SphereObstacles(np.array(pos), np.array(vel), np.array(radii), np.array(prio))
+    qdot_perf = 1.5 * draw(unit) * HAND.v_max * np.array(draw(st.lists(sym, min_size=N, max_size=N)))
+    return q, kin, obs, qdot_perf
+
+
+@settings(max_examples=120, **SETTINGS)
+@given(hand_scenarios())
+def test_capsules_and_table_strict_level_holds_whenever_feasible(scenario):
+    """Level 0 and the table (never relaxed) hold whenever an LP finds them feasible; the box
+    and finiteness always hold; unactuated rows never make a feasible cycle infeasible."""
+    q, kin, obs, qdot_perf = scenario
+    cfg = HAND_STEP.config
+    gamma = np.array([cfg.gamma_of(lv) for lv in obs.priorities])
+    rows = geometry_rows(kin.geometry, obs, gamma, cfg.epsilon)
+    env = TABLE.rows(kin.geometry, cfg.environment_gamma, cfg.epsilon)
+    level = obs.priorities[rows.obstacle_of_row]
+    strict = (level == 0) & rows.actuated
+    C = np.vstack([rows.C[strict], env.C[env.actuated]])
+    lower = np.concatenate([rows.lower[strict], env.lower[env.actuated]])
+    lo, hi = HAND.velocity_bounds(q)
+    margin = feasibility_margin(C, lower, lo, hi)
+    res = HAND_STEP(q, qdot_perf, obs, kin=kin)
+    event(f"strict+table feasible={margin >= MARGIN}, stage={res.stage}")
+    assert np.all(np.isfinite(res.qdot)) and np.all(res.qdot >= lo) and np.all(res.qdot <= hi)
+    if margin >= MARGIN:
+        assert res.stage in ("fast", "primary"), (margin, res.attempts)
+        slack = C @ res.qdot - lower
+        assert slack.size == 0 or slack.min() >= -TOL, (margin, slack.min())
+    elif margin < -MARGIN:
+        assert res.status in ("degraded", "infeasible"), (margin, res.attempts)
