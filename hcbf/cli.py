@@ -32,6 +32,8 @@ COMMANDS: dict[str, str] = {
     "calibrate": "hcbf.commands.calibrate",
     "robot": "hcbf.commands.robot",
     "certs": "hcbf.commands.certs",
+    "soak": "hcbf.commands.ops",
+    "chaos": "hcbf.commands.ops",
 }
 
 

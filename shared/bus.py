@@ -53,6 +53,7 @@ __all__ = [
     "LatestValue",
     "LivelinessWatch",
     "Publisher",
+    "Queryable",
     "Received",
     "Subscription",
     "Token",
@@ -434,6 +435,22 @@ class Token(_Entity):
         self.key = key
 
 
+class Queryable(_Entity):
+    """A declared queryable answering every query with ``reply()`` (bytes) on ``key``."""
+
+    def __init__(self, key: str, reply: Callable[[], bytes]):
+        self.key = key
+        self._reply = reply
+        self.queries = 0
+
+    def _on_query(self, query: Any) -> None:
+        self.queries += 1
+        try:
+            query.reply(self.key, self._reply())  # the concrete key, whatever was asked
+        except Exception:
+            log.exception("queryable %r failed to reply", self.key)
+
+
 class LivelinessWatch(_Entity):
     """Tracks which liveliness tokens matching a key expression are currently alive."""
 
@@ -694,6 +711,21 @@ class Bus:
         exceptions are logged, not raised). ``gate`` drops oversize / flooding samples first."""
         sub = Subscription(key, callback, gate)
         return self._register(sub, lambda: self._session.declare_subscriber(key, sub._on_sample))
+
+    def serve(self, key: str, reply: Callable[[], bytes]) -> Queryable:
+        """Answer queries on ``key`` with ``reply()`` (called on a zenoh thread)."""
+        q = Queryable(key, reply)
+        return self._register(q, lambda: self._session.declare_queryable(key, q._on_query))
+
+    def query(self, key_expr: str, timeout: float = 1.0) -> dict[str, bytes]:
+        """One-shot query: ``{key: payload}`` of the replies to ``key_expr`` within ``timeout``."""
+        if self._closed:
+            return {}
+        out = {}
+        for reply in self._session.get(key_expr, timeout=timeout):
+            if reply.ok is not None:
+                out[str(reply.ok.key_expr)] = reply.ok.payload.to_bytes()
+        return out
 
     def declare_liveliness(self, key: str) -> Token:
         """Declare a liveliness token at ``key`` (e.g. ``Keys(cell).liveliness("safety")``).

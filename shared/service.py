@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import threading
 import time
@@ -36,6 +37,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
 
 from shared.bus import Bus, BusError, Gate, Received, install_signal_handlers
+from shared.health import Health, rss_mb
 from shared.config import ConfigError, add_config_arguments, config_from_args, dump_config
 from shared.wire import Keys, WireError, decode
 from shared.wire.limits import limit_for
@@ -175,6 +177,9 @@ class Service:
         self.bad = BadMessages(self.name)
         self.tick_errors = 0
         self.ticks = 0
+        #: Ticks that started more than one period after their due time (shared.health).
+        self.deadline_misses = 0
+        self.max_lateness_ns = 0
         self._seq: dict[str, int] = {}
 
     # -- to implement ------------------------------------------------------------------
@@ -205,15 +210,25 @@ class Service:
         return Inbox(bus, key, message_type, name, self.bad)
 
     # -- running -----------------------------------------------------------------------
+    def health(self) -> Health:
+        """This loop's health (answered on ``hcbf/<cell>/health/<name>``)."""
+        return Health(self.name, os.getpid(), self.ticks, self.deadline_misses, self.tick_errors,
+                      self.period_s, self.max_lateness_ns / 1e6, rss_mb())
+
     def run(self, bus: Bus) -> None:
         """Run the paced loop on an open bus until ``stop_event`` is set."""
         bus.declare_liveliness(self.keys.liveliness(self.name))
+        bus.serve(self.keys.health(self.name), lambda: self.health().to_json())
         self.setup(bus, self.keys)
         period_ns = int(self.period_s * 1e9)
-        next_ns = time.monotonic_ns()
+        next_ns = time.monotonic_ns()  # due time of the next tick
         try:
             while not self.stop_event.is_set():
                 now = time.monotonic_ns()
+                late = now - next_ns
+                if late > period_ns:  # started more than one period after it was due
+                    self.deadline_misses += 1
+                self.max_lateness_ns = max(self.max_lateness_ns, late)
                 try:
                     self.tick(now)
                 except Exception:  # a bad cycle must never take the service down

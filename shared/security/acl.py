@@ -12,6 +12,7 @@ receiver)::
     subscribe  ingress declare_subscriber          + egress put
     query      ingress query                       + egress reply
     token      ingress liveliness_token
+    serve      ingress declare_queryable, reply    + egress query on hcbf/<cell>/**
     watch      ingress declare_liveliness_subscriber, liveliness_query
                + egress liveliness_token, reply
 
@@ -41,6 +42,7 @@ CAPABILITIES: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
     "subscribe": (("ingress", ("declare_subscriber",)), ("egress", ("put",))),
     "query": (("ingress", ("query",)), ("egress", ("reply",))),
     "token": (("ingress", ("liveliness_token",)),),
+    "serve": (("ingress", ("declare_queryable", "reply")), ("egress", ("query",))),
     "watch": (
         ("ingress", ("declare_liveliness_subscriber", "liveliness_query")),
         ("egress", ("liveliness_token", "reply")),
@@ -57,6 +59,7 @@ class Grant:
     subscribe: list[str] = field(default_factory=list)
     query: list[str] = field(default_factory=list)
     token: list[str] = field(default_factory=list)
+    serve: list[str] = field(default_factory=list)
     watch: list[str] = field(default_factory=list)
 
     def of(self, capability: str) -> list[str]:
@@ -77,21 +80,21 @@ def grants(cell: str, bridge_backend: str = "sim") -> dict[str, Grant]:
         replay_puts = control_path + replay_puts
     table = [
         Grant("perception", put=[k.body_parts, k.perception_status], subscribe=[k.robot_state],
-              token=[k.liveliness("perception")]),
+              token=[k.liveliness("perception")], serve=[k.health("perception")]),
         Grant("controller", put=[k.qdot_perf], subscribe=[k.robot_state],
-              token=[k.liveliness("controller")]),
+              token=[k.liveliness("controller")], serve=[k.health("controller")]),
         Grant("safety", put=[k.qdot_safe, k.safety_status],
               subscribe=[k.body_parts, k.qdot_perf, k.robot_state],
-              token=[k.liveliness("safety")], watch=[alive]),
+              token=[k.liveliness("safety")], serve=[k.health("safety")], watch=[alive]),
         Grant("robot_bridge", put=[k.robot_state], subscribe=[k.qdot_safe, k.robot_recover],
-              token=[k.liveliness("robot_bridge")], watch=[alive]),
-        Grant("monitor", subscribe=[k.all], query=[k.all], watch=[alive]),
+              token=[k.liveliness("robot_bridge")], serve=[k.health("robot_bridge")], watch=[alive]),
+        Grant("monitor", subscribe=[k.all], query=[k.all], serve=[k.health("monitor")], watch=[alive]),
         Grant("recorder", subscribe=[k.all], query=[k.all], watch=[alive]),
         Grant("replay", put=replay_puts, watch=[alive]),
         Grant("operator", put=[k.robot_recover], subscribe=[k.all], query=[k.all, ADMIN_SPACE],
               watch=[alive]),
         # Router-to-router links (one router per host) carry everything of the cell.
-        Grant(ROUTER, put=[k.all], subscribe=[k.all], query=[k.all], token=[alive], watch=[alive]),
+        Grant(ROUTER, put=[k.all], subscribe=[k.all], query=[k.all], token=[alive], serve=[k.all], watch=[alive]),
     ]
     out = {g.identity: g for g in table}
     missing = set(IDENTITIES) - set(out)
@@ -122,10 +125,12 @@ def access_control(cell: str, bridge_backend: str = "sim", revoked: Iterable[str
             for flow, messages in flows:
                 rid = f"{identity}.{capability}.{flow}"
                 exprs = list(key_exprs)
-                if capability == "put" and flow == "egress":
+                if capability in ("put", "serve") and flow == "egress":
                     # A publisher must learn of wildcard subscribers too (a recorder's
                     # hcbf/<cell>/**): Zenoh checks that the declared expression is inside the
                     # rule's, and a client sends nothing for which it knows no subscriber.
+                    # Likewise a queryable must receive wildcard queries (health/*); it only
+                    # ever answers on its own key (ingress reply rule).
                     exprs = [Keys(cell).all]
                 rules.append({
                     "id": rid,
@@ -153,13 +158,13 @@ def _cell_relative(key: str, cell: str) -> str:
 def markdown_table(cell: str = "<cell>", bridge_backend: str = "sim") -> str:
     """The ACL as a markdown table (keys relative to ``hcbf/<cell>/``), for docs/wire.md."""
     name = "CELL" if cell == "<cell>" else cell
-    rows = ["| identity | put | subscribe | query | liveliness token | liveliness watch |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| identity | put | subscribe | query | liveliness token | serves (queryable) | liveliness watch |",
+            "|---|---|---|---|---|---|---|"]
 
     def cells(keys: Iterable[str]) -> str:
         return ", ".join(_cell_relative(x, name) for x in keys) or "-"
 
     for identity, g in grants(name, bridge_backend).items():
         rows.append(f"| `{identity}` | {cells(g.put)} | {cells(g.subscribe)} | {cells(g.query)} "
-                    f"| {cells(g.token)} | {cells(g.watch)} |")
+                    f"| {cells(g.token)} | {cells(g.serve)} | {cells(g.watch)} |")
     return "\n".join(rows)

@@ -98,6 +98,16 @@ class Keys:
         """``hcbf/<cell>/alive/<service>``: liveliness token of one service (no payload)."""
         return f"{self.root}/alive/{_check_name(service, 'service')}"
 
+    def health(self, service: str) -> str:
+        """``hcbf/<cell>/health/<service>``: the service's loop health (a queryable answering
+        ``shared.health.Health`` as JSON; diagnostics outside the msgpack schema)."""
+        return f"{self.root}/health/{_check_name(service, 'service')}"
+
+    @property
+    def health_all(self) -> str:
+        """``hcbf/<cell>/health/*``: query every service's health at once."""
+        return f"{self.root}/health/*"
+
     @property
     def liveliness_all(self) -> str:
         """``hcbf/<cell>/alive/*``: to watch every service's liveliness token."""

@@ -1,0 +1,1 @@
+"""Operations runs against a whole secure stack: ``hcbf soak`` and ``hcbf chaos``."""
