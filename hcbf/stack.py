@@ -172,6 +172,7 @@ class Stack:
         certs: str | Path | None = None,
         insecure: bool = False,
         listen: str | None = None,
+        wrap: dict[str, list[str]] | None = None,
     ) -> None:
         self.scenario_spec = str(Path(scenario).resolve()) if Path(scenario).is_file() else scenario
         self.scenario = load_scenario(self.scenario_spec, seed)
@@ -216,7 +217,8 @@ class Stack:
         for name in services:
             path = self.workdir / f"{name}.yaml"
             path.write_text(yaml.safe_dump(configs[name], sort_keys=False))
-            argv = [sys.executable, "-m", f"services.{name}", "--config", str(path)]
+            # ``wrap``: an argv prefix per service, e.g. ``ip netns exec NS`` (hcbf chaos's link cuts).
+            argv = [*(wrap or {}).get(name, []), sys.executable, "-m", f"services.{name}", "--config", str(path)]
             for item in self.overrides.get(name, []):
                 argv += ["--set", item]
             self.processes[name] = ServiceProcess(name, argv, self.workdir / f"{name}.log")

@@ -218,6 +218,8 @@ class Service:
     def run(self, bus: Bus) -> None:
         """Run the paced loop on an open bus until ``stop_event`` is set."""
         bus.declare_liveliness(self.keys.liveliness(self.name))
+        # One token per session too: Zenoh merges equal keys, so only these can be counted.
+        bus.declare_liveliness(self.keys.instance(self.name, bus.zid))
         bus.serve(self.keys.health(self.name), lambda: self.health().to_json())
         self.setup(bus, self.keys)
         period_ns = int(self.period_s * 1e9)

@@ -38,6 +38,10 @@ class RobotBridgeConfig:
     franky_hold_ms: int = 50
     #: Drive the franky/pylibfranka code path against the fake FCI (a dry run, no robot).
     fake_robot: bool = False
+    #: sim backend only: a written command above the velocity limit or jumping more than
+    #: ``a_max * period`` (libfranka's discontinuity checks, per 1 kHz sample) is a robot fault
+    #: (mode fault, the reason published) instead of only counted. ``hcbf chaos`` sets it.
+    sim_strict: bool = False
     #: Shaping limits (one place for every backend): at most the FR3's 10 rad/s^2 and
     #: 5000 rad/s^3, and below libfranka's checks at 10 - 1e-3 / 5000 - 1e-3.
     max_acceleration: float = 9.9

@@ -4,9 +4,13 @@ Pure bookkeeping (no transport, no clock reads), used on the thread that decodes
 Rules, in order (the first that fails names the rejection; see ``RejectKind``):
 
 * ``source``: the command says it comes from the safety service;
-* ``token``: exactly one safety liveliness token (``hcbf/<cell>/alive/safety``) is alive. None
-  means no safety service runs (whoever publishes is not one); more than one means two safety
-  services (or an impostor) would drive one arm;
+* ``token``: exactly one safety *instance* token (``hcbf/<cell>/alive/safety/<zid>``, one per
+  safety session) is alive. None means no safety service runs (whoever publishes is not one);
+  more than one means two safety services (or an impostor) would drive one arm. Per-session
+  keys because Zenoh merges tokens: two sessions declaring the same key through a router are
+  reported as ONE token, and it disappears only when the last goes
+  (``tests/integration/test_bus.py::test_liveliness_tokens_on_one_key_are_merged``), so a
+  count of ``alive/safety`` could never see a second safety service;
 * ``seq``: the header sequence number advances. It may restart (e.g. from 0) only in a new
   *token epoch*: after the safety token went away and came back (a restarted safety service).
   A number that does not advance within one epoch is what two interleaved publishers (or a
@@ -57,7 +61,9 @@ class CommandGate:
         self.require_token = require_token
         self.max_command_delay_ns = int(max_command_delay_s * 1e9)
         self._lock = threading.Lock()
-        self.tokens = 0
+        self._alive_keys: set[str] = set()
+        self._anonymous = 0  # token_changed() without a key (tests, the adversarial suite)
+        self._epoch_key: str | None = None
         self.epoch = 0
         self._last_seq: int | None = None
         self._last_epoch = -1
@@ -65,15 +71,29 @@ class CommandGate:
         #: Rejections by kind.
         self.rejected: dict[str, int] = {}
 
-    def token_changed(self, alive: bool) -> None:
-        """A safety liveliness token appeared (``True``) or went away."""
+    @property
+    def tokens(self) -> int:
+        """How many safety instance tokens are alive now."""
+        return len(self._alive_keys) + self._anonymous
+
+    def token_changed(self, alive: bool, key: str = "") -> None:
+        """The safety instance token ``key`` appeared (``True``) or went away.
+
+        A key is alive or not (a repeated report changes nothing); without a key every call
+        counts as one token more or less. A new epoch (sequence numbers may restart) begins
+        when exactly one token is alive and it is not the one of the current epoch.
+        """
         with self._lock:
-            if alive:
-                self.tokens += 1
-                if self.tokens == 1:
-                    self.epoch += 1
+            before = self.tokens
+            if key:
+                (self._alive_keys.add if alive else self._alive_keys.discard)(key)
             else:
-                self.tokens = max(0, self.tokens - 1)
+                self._anonymous = max(0, self._anonymous + (1 if alive else -1))
+            if self.tokens == 1:
+                current = next(iter(self._alive_keys)) if self._alive_keys else ""
+                if before == 0 or current != self._epoch_key:
+                    self.epoch += 1
+                    self._epoch_key = current
 
     def admit(self, source: str, seq: int, stamp_ns: int, state_stamp_ns: int, wall_now_ns: int) -> tuple[str, str]:
         """``("", "")`` if the command may be used, else ``(kind, why)``."""

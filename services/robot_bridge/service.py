@@ -139,7 +139,8 @@ class RobotBridgeService(Service):
 
     def setup(self, bus: Bus, keys: Keys) -> None:
         self.state_out = bus.publisher(keys.robot_state)
-        bus.watch_liveliness(keys.liveliness("safety"), lambda _key, alive: self.gate.token_changed(alive))
+        # Per-session tokens: the merged alive/safety cannot tell one safety from two.
+        bus.watch_liveliness(keys.instances("safety"), lambda key, alive: self.gate.token_changed(alive, key))
         bus.subscribe(keys.qdot_safe, self._on_qdot_safe)
         bus.subscribe(keys.robot_recover, self._on_recover)
         self.start_robot()

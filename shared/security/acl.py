@@ -74,27 +74,33 @@ def grants(cell: str, bridge_backend: str = "sim") -> dict[str, Grant]:
     """THE table: every identity's capabilities in ``cell``."""
     k = Keys(cell)
     alive = k.liveliness_all
+
+    def tok(service: str) -> list[str]:  # its name token + its per-session instance tokens
+        return [k.liveliness(service), k.instances(service)]
     control_path = [k.qdot_safe, k.qdot_perf, k.body_parts, k.robot_state]
     replay_puts = [k.perception_status, k.safety_status]
     if is_sim(bridge_backend):
         replay_puts = control_path + replay_puts
     table = [
         Grant("perception", put=[k.body_parts, k.perception_status], subscribe=[k.robot_state],
-              token=[k.liveliness("perception")], serve=[k.health("perception")]),
+              token=tok("perception"), serve=[k.health("perception")]),
         Grant("controller", put=[k.qdot_perf], subscribe=[k.robot_state],
-              token=[k.liveliness("controller")], serve=[k.health("controller")]),
+              token=tok("controller"), serve=[k.health("controller")]),
         Grant("safety", put=[k.qdot_safe, k.safety_status],
               subscribe=[k.body_parts, k.qdot_perf, k.robot_state],
-              token=[k.liveliness("safety")], serve=[k.health("safety")], watch=[alive]),
+              token=tok("safety"), serve=[k.health("safety")], watch=[alive, k.instances_all]),
         Grant("robot_bridge", put=[k.robot_state], subscribe=[k.qdot_safe, k.robot_recover],
-              token=[k.liveliness("robot_bridge")], serve=[k.health("robot_bridge")], watch=[alive]),
-        Grant("monitor", subscribe=[k.all], query=[k.all], serve=[k.health("monitor")], watch=[alive]),
-        Grant("recorder", subscribe=[k.all], query=[k.all], watch=[alive]),
+              token=tok("robot_bridge"), serve=[k.health("robot_bridge")],
+              watch=[alive, k.instances_all]),
+        Grant("monitor", subscribe=[k.all], query=[k.all], token=tok("monitor"), serve=[k.health("monitor")],
+              watch=[alive, k.instances_all]),
+        Grant("recorder", subscribe=[k.all], query=[k.all], watch=[alive, k.instances_all]),
         Grant("replay", put=replay_puts, watch=[alive]),
         Grant("operator", put=[k.robot_recover], subscribe=[k.all], query=[k.all, ADMIN_SPACE],
-              watch=[alive]),
+              watch=[alive, k.instances_all]),
         # Router-to-router links (one router per host) carry everything of the cell.
-        Grant(ROUTER, put=[k.all], subscribe=[k.all], query=[k.all], token=[alive], serve=[k.all], watch=[alive]),
+        Grant(ROUTER, put=[k.all], subscribe=[k.all], query=[k.all], token=[alive, k.instances_all], serve=[k.all],
+              watch=[alive, k.instances_all]),
     ]
     out = {g.identity: g for g in table}
     missing = set(IDENTITIES) - set(out)

@@ -98,6 +98,21 @@ class Keys:
         """``hcbf/<cell>/alive/<service>``: liveliness token of one service (no payload)."""
         return f"{self.root}/alive/{_check_name(service, 'service')}"
 
+    def instance(self, service: str, zid: str) -> str:
+        """``hcbf/<cell>/alive/<service>/<zid>``: liveliness token of one *session* of a
+        service. Zenoh reports two tokens on one key from two sessions as one, so whoever
+        must count instances (the bridge: exactly one safety) watches these."""
+        return f"{self.root}/alive/{_check_name(service, 'service')}/{_check_name(zid, 'zid')}"
+
+    def instances(self, service: str) -> str:
+        """``hcbf/<cell>/alive/<service>/*``: every session's instance token of ``service``."""
+        return f"{self.root}/alive/{_check_name(service, 'service')}/*"
+
+    @property
+    def instances_all(self) -> str:
+        """``hcbf/<cell>/alive/*/*``: every instance token of the cell."""
+        return f"{self.root}/alive/*/*"
+
     def health(self, service: str) -> str:
         """``hcbf/<cell>/health/<service>``: the service's loop health (a queryable answering
         ``shared.health.Health`` as JSON; diagnostics outside the msgpack schema)."""

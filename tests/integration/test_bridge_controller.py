@@ -186,7 +186,7 @@ def start_bridge_and_wait(endpoint: str, bus: Bus, *sets: str):
     # The bridge takes qdot_safe only while exactly one safety liveliness token is alive: this
     # test session stands in for the safety service.
     if not getattr(bus, "_safety_token", None):
-        bus._safety_token = bus.declare_liveliness(KEYS.liveliness("safety"))
+        bus._safety_token = bus.declare_liveliness(KEYS.instance("safety", bus.zid))
     proc = ServiceProcess("robot_bridge", endpoint, *sets)
     if not states.wait_first(20.0):
         proc.close()

@@ -458,3 +458,32 @@ def test_router_status_page(router_factory, free_port):
         assert status["mode"] == "router"
         assert status["listen"] == [router.endpoint]
         assert bus.zid in [t["zid"] for t in status["transports"]]
+
+
+def test_liveliness_tokens_on_one_key_are_merged(router):
+    """Two sessions declaring the SAME key are reported as one token, gone only with the last.
+
+    This is why the bridge counts per-session instance tokens (``Keys.instance``) to enforce
+    "exactly one safety service" (services/robot_bridge/gate.py); the per-session keys are
+    reported one by one."""
+    key = f"{ALIVE}/twin"
+    with Bus(bus_cfg(router.endpoint)) as watcher, Bus(bus_cfg(router.endpoint)) as a, \
+            Bus(bus_cfg(router.endpoint)) as b:
+        changes: list[tuple[str, bool]] = []
+        watch = watcher.watch_liveliness(f"{ALIVE}/**", lambda k, alive: changes.append((k, alive)))
+        a.declare_liveliness(key)
+        assert watch.wait_for(key, True, 5)
+        b_token = b.declare_liveliness(key)
+        b_instance = b.declare_liveliness(f"{key}/{b.zid}")
+        a_instance = a.declare_liveliness(f"{key}/{a.zid}")
+        assert watch.wait_for(f"{key}/{a.zid}", True, 5) and watch.wait_for(f"{key}/{b.zid}", True, 5)
+        # Sync marker: both instance tokens (declared after b's twin) arrived, so b's twin would have.
+        assert [c for c in changes if c[0] == key] == [(key, True)], changes
+        replies = [r for r in watcher.session.liveliness().get(key, timeout=1) if r.ok is not None]
+        assert len(replies) == 1, "one merged token for two sessions"
+        b_token.close()
+        b_instance.close()
+        assert watch.wait_for(f"{key}/{b.zid}", False, 5)
+        assert watch.is_alive(key), "the merged token lives on while a's declaration does"
+        assert [c for c in changes if c[0] == key] == [(key, True)], changes
+        a_instance.close()

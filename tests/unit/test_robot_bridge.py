@@ -572,3 +572,27 @@ def test_controller_cycle_follows_the_trajectory():
         assert cmd.state_stamp_ns == state.header.stamp_ns and cmd.header.seq == k
         decode(encode(cmd), JointVelocityCommand)
     assert svc.published == 5
+
+
+def test_instance_tokens_count_per_key_and_a_new_instance_starts_an_epoch():
+    """Per-session safety tokens (alive/safety/<zid>): a key is alive or not; two keys = two
+    safety services (reject); the survivor of two is a new instance, so its sequence may restart."""
+    from services.robot_bridge.gate import CommandGate
+
+    gate = CommandGate(max_command_delay_s=0)
+    a, b = "hcbf/c/alive/safety/aa", "hcbf/c/alive/safety/bb"
+    gate.token_changed(True, a)
+    gate.token_changed(True, a)  # a repeated report is the same token
+    assert gate.tokens == 1
+    assert gate.admit("safety", 10, 1, 0, 1) == ("", "")
+    gate.token_changed(True, b)
+    kind, why = gate.admit("safety", 11, 1, 0, 1)
+    assert kind == "token" and "2 safety" in why
+    gate.token_changed(False, a)
+    assert gate.tokens == 1
+    assert gate.admit("safety", 0, 1, 0, 1) == ("", ""), "b is a new instance: its numbering may restart"
+    kind, _ = gate.admit("safety", 0, 1, 0, 1)
+    assert kind == "interleaved"
+    gate.token_changed(False, b)
+    gate.token_changed(False, b)
+    assert gate.tokens == 0 and gate.admit("safety", 1, 1, 0, 1)[0] == "token"

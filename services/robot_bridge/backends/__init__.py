@@ -32,7 +32,7 @@ __all__ = [
 
 
 def _make_sim(config: Any) -> Backend:
-    return SimBackend(config.q0, period_s=1.0 / float(config.control_hz))
+    return SimBackend(config.q0, period_s=1.0 / float(config.control_hz), strict=bool(getattr(config, "sim_strict", False)))
 
 
 def _make_franky(config: Any) -> Backend:
