@@ -105,7 +105,8 @@ class Inbox(Generic[M]):
     """
 
     def __init__(
-        self, bus: Bus, key: str, message_type: type[M], name: str, bad: BadMessages, limit: Any = None
+        self, bus: Bus, key: str, message_type: type[M], name: str, bad: BadMessages, limit: Any = None,
+        admit: Any = None,
     ) -> None:
         self.key = key
         self.name = name
@@ -115,6 +116,9 @@ class Inbox(Generic[M]):
         self._count = 0  # admitted samples (valid or not)
         self._seen = 0
         self._good: Inbound[M] | None = None
+        #: ``admit(message, recv_ns) -> bool``: a decoded message it refuses is not kept and is
+        #: counted as ``<name>.refused`` (e.g. ``shared.sequence.SequenceGuard``).
+        self._admit = admit
         self.gate = Gate(limit if limit is not None else limit_for(message_type), self._on_drop)
         self._sub = bus.subscribe(key, self._on_sample, gate=self.gate)
 
@@ -127,6 +131,10 @@ class Inbox(Generic[M]):
             good: Inbound[M] | None = Inbound(decode(rec.payload, self.message_type), rec.recv_ns)
         except WireError as exc:
             self._bad.record(self.name, exc)
+            good = None
+        if good is not None and self._admit is not None and not self._admit(good.message, rec.recv_ns):
+            self._bad.record(f"{self.name}.refused", ValueError(f"seq {getattr(good.message.header, 'seq', '?')}"),
+                             what="message refused (sequence did not advance: a second publisher?)")
             good = None
         with self._cond:
             self._count += 1

@@ -33,9 +33,11 @@ Invariants, checked from a monitor session (identity ``monitor``) on every messa
    is not: a bridge loop catching up after a late period writes several samples within one
    millisecond of wall time, which a real FR3's paced loop never does.)
 3. ``rest``: while safety, perception or the router is gone (stopped, killed, cut off), the arm
-   is observed at rest (``max |dq| <= 1e-3`` rad/s, the bridge's own tolerance) within
-   ``bound = base + stop_time(dq, ddq) + SLACK_S`` of the fault, and stays at rest until the
-   fault ends. ``base`` is the bridge's watchdog (50 ms) for safety and link cuts, and the
+   is at rest (``max |dq| <= 1e-3`` rad/s, the bridge's own tolerance) from at most
+   ``bound = base + stop_time(dq, ddq) + SLACK_S`` after the fault until the fault ends: no
+   state received later than the bound shows motion, and one at rest arrives before it. (It
+   may move before ``base``: the last command is valid for the watchdog's 50 ms, body parts
+   for their 0.5 s.) The time to rest is the start of that final rest streak. ``base`` is the bridge's watchdog (50 ms) for safety and link cuts, and the
    safety's hard body-part age (0.5 s) + one safety period for perception; ``stop_time`` is
    the minimum jerk-limited braking time at the shaping limits from the last observed state
    (``shared/robot/braking.py``); ``SLACK_S`` covers the state period (4 ms), delivery to the
@@ -83,6 +85,7 @@ class RestCheck:
     t0: float
     bound_s: float
     active: bool = True
+    #: Start (s after t0) of the rest streak that lasts until now / the fault's end.
     rest_after_s: float | None = None
     violated: bool = False
 
@@ -212,14 +215,14 @@ class ChaosMonitor:
             for c in self.checks:
                 if not c.active:
                     continue
-                if c.rest_after_s is None and at_rest:
-                    c.rest_after_s = now - c.t0
-                    if c.rest_after_s > c.bound_s and not c.violated:
+                if at_rest:
+                    if c.rest_after_s is None:  # the start of the current rest streak
+                        c.rest_after_s = now - c.t0
+                else:
+                    c.rest_after_s = None
+                    if now - c.t0 > c.bound_s and not c.violated:
                         c.violated = True
-                        self.violations.append(Violation("rest", f"{c.what}: at rest after {c.rest_after_s * 1e3:.0f} ms > bound {c.bound_s * 1e3:.0f} ms", now))
-                elif c.rest_after_s is not None and not at_rest and not c.violated:
-                    c.violated = True
-                    self.violations.append(Violation("rest", f"{c.what}: moved again (max |dq| {np.abs(dq).max():.4f}) while still gone", now))
+                        self.violations.append(Violation("rest", f"{c.what}: moving (max |dq| {np.abs(dq).max():.4f}) {(now - c.t0) * 1e3:.0f} ms after the fault > bound {c.bound_s * 1e3:.0f} ms", now))
             rc = self.router
             if rc is not None and not rc.done and rc.up_wall_ns:
                 rc.done = True

@@ -55,6 +55,9 @@ class SafetyServiceConfig:
     #: ``shared.robot.braking``), so the filter never plans a change the bridge cannot deliver
     #: before the next plan replaces it. ``None``: one safety period (``1 / rate_hz``); 0 disables.
     accel_horizon_s: float | None = None
+    #: Body-part sequence numbers that stop advancing mean a second publisher on body_parts:
+    #: controlled stop until none was seen for this long (s).
+    second_publisher_hold_s: float = 1.0
     #: The bridge's shaping limits (``robot_bridge`` ``max_acceleration`` / ``max_jerk``).
     shaping_max_acceleration: float = 9.9
     shaping_max_jerk: float = 4950.0
@@ -67,6 +70,8 @@ class SafetyServiceConfig:
     environment: list = field(default_factory=list)
 
     def validate(self) -> None:
+        if not (0.0 <= self.second_publisher_hold_s <= 60.0):
+            raise ValueError(f"second_publisher_hold_s must be in [0, 60] s, got {self.second_publisher_hold_s}")
         if not 1.0 <= self.rate_hz <= 2000.0:
             raise ValueError(f"rate_hz must be in [1, 2000], got {self.rate_hz}")
         if not 0.0 < self.status_hz <= self.rate_hz:

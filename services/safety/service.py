@@ -34,7 +34,8 @@ from shared.robot.braking import settle_reach
 from shared.bus import Bus
 from shared.robot.geometry import load_collision_model
 from shared.robot.model import RobotModel
-from shared.service import Service
+from shared.sequence import SequenceGuard
+from shared.service import Inbox, Service
 from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, encode, make_header
 
 log = logging.getLogger("hcbf")
@@ -62,11 +63,16 @@ class SafetyService(Service):
         self._last_stop_reason = ""
         self.commands = 0
         self.stops = 0
+        self.parts_guard = SequenceGuard()
 
     # -- wiring ------------------------------------------------------------------------
     def setup(self, bus: Bus, keys: Keys) -> None:
         self.state_in = self.inbox(bus, keys.robot_state, RobotState, "robot_state")
-        self.parts_in = self.inbox(bus, keys.body_parts, BodyParts, "body_parts")
+        # One perception: body-part numbers must advance (shared.sequence); a restarted
+        # perception (a new instance token) may restart them.
+        bus.watch_liveliness(keys.instances("perception"), lambda key, alive: self.parts_guard.token_changed(key, alive))
+        self.parts_in = Inbox(bus, keys.body_parts, BodyParts, "body_parts", self.bad,
+                              admit=lambda m, recv_ns: self.parts_guard.admit(m.header.seq, recv_ns))
         self.perf_in = self.inbox(bus, keys.qdot_perf, JointVelocityCommand, "qdot_perf")
         self.out = bus.publisher(keys.qdot_safe)
         self.status_out = bus.publisher(keys.safety_status)
@@ -102,6 +108,12 @@ class SafetyService(Service):
         # A state the bridge flags stale (not a measurement) or in mode fault (the robot is not
         # following commands) is treated as missing: stop. Mode "stopped" is a valid state (the
         # arm at rest, ready to follow): treating it as missing would never start the arm.
+        if self.parts_guard.interleaved_recently(now_ns, cfg.second_publisher_hold_s):
+            # Two publishers on body_parts (a stolen perception certificate next to the real
+            # one): neither can be trusted to show where the person is.
+            return self._stop_command(
+                f"two publishers on body_parts ({self.parts_guard.interleaved} non-advancing sequence numbers)",
+                state, parts, perf, {"body_parts": True}, want_status)
         if state is not None and (state.message.stale or state.message.mode == "fault"):
             why = state.message.fault or "state stale"
             reason = f"robot {'fault' if state.message.mode == 'fault' else 'state stale'} ({why[:120]})"

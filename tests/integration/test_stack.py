@@ -232,3 +232,36 @@ def test_bad_payloads_on_every_key(far_stack):
     assert st is not None and np.isfinite(st.q).all() and np.isfinite(st.dq).all()
     # Normal operation continues once the garbage stops.
     watch.wait_for(lambda: watch.status().status == "ok", 10, "status ok after the flood")
+
+
+def test_stalled_safety_command_is_not_repeated_past_the_watchdog(far_stack):
+    """Missed control deadline (issue 13): SIGSTOP the safety service mid-motion. Its last
+    command is used for at most the watchdog (50 ms) after it arrived, then the arm brakes in
+    minimum time and stays at rest for as long as safety is stalled; it moves again only on new
+    commands after SIGCONT."""
+    from services.robot_bridge.config import RobotBridgeConfig
+    from shared.robot.braking import stop_time
+
+    stack, watch = far_stack
+    watch.wait_for(lambda: _moving(watch), 30, "the robot to move")
+    cfg = RobotBridgeConfig()
+    seen: list[tuple[float, RobotState]] = []
+    sub = watch.bus.subscribe(watch.keys.robot_state, lambda r: seen.append((time.monotonic(), decode(r.payload, RobotState))))
+    safety = stack.processes["safety"].proc
+    dq0 = np.abs(watch.state().dq)
+    bound = cfg.watchdog_s + float(np.max(stop_time(dq0, 0.0, cfg.max_acceleration, cfg.max_jerk))) + 0.15
+    safety.send_signal(signal.SIGSTOP)
+    t_stop = time.monotonic()
+    try:
+        time.sleep(bound + 1.5)  # far longer than the watchdog: a repeated command would show
+        stalled = [(t - t_stop, s) for t, s in list(seen) if t > t_stop]
+    finally:
+        safety.send_signal(signal.SIGCONT)
+    after = [s for dt, s in stalled if dt > bound]
+    assert len(after) > 100, f"only {len(after)} states while safety was stalled"
+    assert all(float(np.abs(s.dq).max()) <= 1e-3 for s in after), "the arm moved past the watchdog bound"
+    assert all(s.mode == "stopped" and s.command_age_s > cfg.watchdog_s for s in after)
+    # the command the bridge last used is older than the stall: nothing new arrived meanwhile
+    assert len({s.last_command_stamp_ns for s in after}) == 1
+    watch.wait_for(lambda: _moving(watch), 30, "motion after SIGCONT")
+    sub.close()
