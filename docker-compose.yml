@@ -1,6 +1,10 @@
 # hcbf: one robot cell as containers -- a Zenoh router and the four services.
 #
-#   docker compose up -d --build          # router + perception, controller, safety, robot_bridge
+#   docker compose build                  # the hcbf image
+#   docker compose run --rm certs         # once: the cell's CA + one certificate per identity
+#                                         # in ./deploy/certs (or: hcbf certs init deploy/certs
+#                                         #  --cell cell0 --host router; chown -R 10001 deploy/certs)
+#   docker compose up -d                  # router + perception, controller, safety, robot_bridge
 #                                         # (simulated person and simulated FR3: no hardware)
 #   docker compose ps                     # health of each service (hcbf health, see below)
 #   docker compose logs -f safety
@@ -12,20 +16,28 @@
 #   docker compose --profile fr3 up -d --scale robot_bridge=0    # real FR3 (robot_bridge_fr3)
 #   docker compose --profile gpu up -d --scale perception=0      # ZED camera (perception_gpu)
 #
-# Separate hosts: every service only needs to reach the router (tcp/7447). On the router host
+# Secure by default: the router is the eclipse/zenoh image with the generated config
+# deploy/zenoh-router.json5 (`hcbf router --print-config --certs /run/secrets --cell cell0
+# --listen tls/0.0.0.0:7447`: TLS, mTLS, the cell's ACL, default deny); every service gets only
+# its own certificate and key (plus the CA) as compose secrets under /run/secrets, connects on
+# tls/ and presents its identity (its name). Another cell: regenerate that file for it.
+#
+# Separate hosts: every service only needs to reach the router (tls/7447); copy each host
+# only the secrets of the services it runs (deploy/certs/<identity>.{pem,key} + ca.pem). On the router host
 # publish the port on the LAN, on the other hosts start only the services that run there and
 # point them at the router host (--no-deps: do not start a second router):
 #
 #   router host:  HCBF_ROUTER_BIND=0.0.0.0 docker compose up -d router safety controller
-#   camera host:  HCBF_ROUTER=tcp/10.0.0.5:7447 docker compose --profile gpu up -d --no-deps perception_gpu
-#   robot PC:     HCBF_ROUTER=tcp/10.0.0.5:7447 docker compose --profile fr3 up -d --no-deps robot_bridge_fr3
+#   camera host:  HCBF_ROUTER=tls/10.0.0.5:7447 docker compose --profile gpu up -d --no-deps perception_gpu
+#   robot PC:     HCBF_ROUTER=tls/10.0.0.5:7447 docker compose --profile fr3 up -d --no-deps robot_bridge_fr3
+# (the router's certificate must name that address: hcbf certs init ... --host 10.0.0.5)
 #
 # Variables read by this file (shell or an .env file next to it):
 #   HCBF_CELL          work-cell name, the key prefix hcbf/<cell>/ (default cell0)
 #   HCBF_ROUTER        router endpoint the services connect to (default: the router service)
-#   HCBF_ROUTER_BIND   host address the router port is published on (default 127.0.0.1: the
-#                      Zenoh bus carries robot commands unauthenticated, keep it off the LAN
-#                      unless the services run on other hosts)
+#   HCBF_ROUTER_BIND   host address the router port is published on (default 127.0.0.1: keep
+#                      it off the LAN unless the services run on other hosts; mTLS + ACL
+#                      guard it either way)
 # Inside the containers every setting is an HCBF_<SECTION>__<FIELD> variable (docs/config.md);
 # unknown keys inside a known section stop the service at start-up with a clear message.
 
@@ -53,11 +65,18 @@ services:
     # services use (tests/unit/test_compose.py checks the tag against the installed package).
     image: eclipse/zenoh:1.10.2
     restart: unless-stopped
+    # Listen endpoint (tls/0.0.0.0:7447), no multicast scouting, lease 1 s, mTLS with the
+    # secrets below and the cell's ACL: all in the generated config (tests/unit/test_certs_acl.py
+    # checks it equals `hcbf router --print-config`).
     command:
-      - --listen=tcp/0.0.0.0:7447
-      - --no-multicast-scouting              # nodes meet only through configured endpoints
+      - --config=/etc/zenoh/hcbf-router.json5
       - --rest-http-port=127.0.0.1:8000      # REST/admin API for the healthcheck only, not published
-      - --cfg=transport/link/tx/lease:1000   # clients notice a hung router within ~1 s
+    volumes:
+      - ./deploy/zenoh-router.json5:/etc/zenoh/hcbf-router.json5:ro
+    secrets:
+      - {source: ca, target: ca.pem}
+      - {source: router_cert, target: router.pem}
+      - {source: router_key, target: router.key}
     ports:
       - "${HCBF_ROUTER_BIND:-127.0.0.1}:7447:7447/tcp"
     healthcheck:
@@ -73,10 +92,16 @@ services:
     <<: *hcbf-service
     command: ["perception"]
     environment:
-      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tls/router:7447}"]'
       HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+      HCBF_BUS__CERTS: /run/secrets
+      HCBF_BUS__IDENTITY: perception
+    secrets:
+      - {source: ca, target: ca.pem}
+      - {source: perception_cert, target: perception.pem}
+      - {source: perception_key, target: perception.key}
     healthcheck:
-      test: ["CMD", "hcbf", "health", "--service", "perception", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      test: ["CMD", "hcbf", "health", "--service", "perception", "--connect", "${HCBF_ROUTER:-tls/router:7447}"]
       <<: *healthcheck-timing
 
   # ZED 2i camera host: the perception service with the GPU (NVIDIA container toolkit) and the
@@ -88,9 +113,11 @@ services:
     profiles: ["gpu"]
     command: ["perception"]
     environment:
-      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tls/router:7447}"]'
       HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
       HCBF_SOURCE: zed
+      HCBF_BUS__CERTS: /run/secrets
+      HCBF_BUS__IDENTITY: perception
     devices:
       - /dev/bus/usb:/dev/bus/usb            # the ZED 2i is a USB 3 camera
     deploy:
@@ -100,28 +127,44 @@ services:
             - driver: nvidia
               count: 1
               capabilities: [gpu]
+    secrets:
+      - {source: ca, target: ca.pem}
+      - {source: perception_cert, target: perception.pem}
+      - {source: perception_key, target: perception.key}
     healthcheck:
-      test: ["CMD", "hcbf", "health", "--service", "perception", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      test: ["CMD", "hcbf", "health", "--service", "perception", "--connect", "${HCBF_ROUTER:-tls/router:7447}"]
       <<: *healthcheck-timing
 
   controller:
     <<: *hcbf-service
     command: ["controller"]
     environment:
-      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tls/router:7447}"]'
       HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+      HCBF_BUS__CERTS: /run/secrets
+      HCBF_BUS__IDENTITY: controller
+    secrets:
+      - {source: ca, target: ca.pem}
+      - {source: controller_cert, target: controller.pem}
+      - {source: controller_key, target: controller.key}
     healthcheck:
-      test: ["CMD", "hcbf", "health", "--service", "controller", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      test: ["CMD", "hcbf", "health", "--service", "controller", "--connect", "${HCBF_ROUTER:-tls/router:7447}"]
       <<: *healthcheck-timing
 
   safety:
     <<: *hcbf-service
     command: ["safety"]
     environment:
-      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tls/router:7447}"]'
       HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
+      HCBF_BUS__CERTS: /run/secrets
+      HCBF_BUS__IDENTITY: safety
+    secrets:
+      - {source: ca, target: ca.pem}
+      - {source: safety_cert, target: safety.pem}
+      - {source: safety_key, target: safety.key}
     healthcheck:
-      test: ["CMD", "hcbf", "health", "--service", "safety", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      test: ["CMD", "hcbf", "health", "--service", "safety", "--connect", "${HCBF_ROUTER:-tls/router:7447}"]
       <<: *healthcheck-timing
 
   # The simulated FR3 (kinematic arm): the default, no hardware.
@@ -130,11 +173,17 @@ services:
     command: ["robot_bridge"]
     stop_grace_period: 10s                   # time to ramp the arm down to zero velocity
     environment:
-      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tls/router:7447}"]'
       HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
       HCBF_BACKEND: sim
+      HCBF_BUS__CERTS: /run/secrets
+      HCBF_BUS__IDENTITY: robot_bridge
+    secrets:
+      - {source: ca, target: ca.pem}
+      - {source: robot_bridge_cert, target: robot_bridge.pem}
+      - {source: robot_bridge_key, target: robot_bridge.key}
     healthcheck:
-      test: ["CMD", "hcbf", "health", "--service", "robot_bridge", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      test: ["CMD", "hcbf", "health", "--service", "robot_bridge", "--connect", "${HCBF_ROUTER:-tls/router:7447}"]
       <<: *healthcheck-timing
 
   # The real FR3 through libfranka's FCI (1 kHz UDP to the robot controller). Replaces
@@ -160,13 +209,19 @@ services:
         soft: -1
         hard: -1
     environment:
-      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/127.0.0.1:7447}"]'
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tls/127.0.0.1:7447}"]'
       HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
       # franky (default) or pylibfranka; the image needs the matching extra (docs/deploy.md).
       HCBF_BACKEND: ${HCBF_FR3_BACKEND:-franky}
       HCBF_ROBOT_IP: ${HCBF_ROBOT_IP:-172.16.0.2}
+      HCBF_BUS__CERTS: /run/secrets
+      HCBF_BUS__IDENTITY: robot_bridge
+    secrets:
+      - {source: ca, target: ca.pem}
+      - {source: robot_bridge_cert, target: robot_bridge.pem}
+      - {source: robot_bridge_key, target: robot_bridge.key}
     healthcheck:
-      test: ["CMD", "hcbf", "health", "--service", "robot_bridge", "--connect", "${HCBF_ROUTER:-tcp/127.0.0.1:7447}"]
+      test: ["CMD", "hcbf", "health", "--service", "robot_bridge", "--connect", "${HCBF_ROUTER:-tls/127.0.0.1:7447}"]
       <<: *healthcheck-timing
 
   # The monitor: shows the cell in rerun and, by default, records it to the output volume
@@ -191,13 +246,48 @@ services:
     volumes:
       - hcbf-out:/data/out
     environment:
-      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tcp/router:7447}"]'
+      HCBF_BUS__CONNECT: '["${HCBF_ROUTER:-tls/router:7447}"]'
       HCBF_BUS__CELL: ${HCBF_CELL:-cell0}
       HCBF_SAVE: /data/out/monitor-{time}.rrd    # "{time}": UTC start time, restarts never overwrite
       HCBF_VIEWER: ${HCBF_VIEWER:-}
+      HCBF_BUS__CERTS: /run/secrets
+      HCBF_BUS__IDENTITY: monitor
+    secrets:
+      - {source: ca, target: ca.pem}
+      - {source: monitor_cert, target: monitor.pem}
+      - {source: monitor_key, target: monitor.key}
     healthcheck:
-      test: ["CMD", "hcbf", "health", "--service", "monitor", "--connect", "${HCBF_ROUTER:-tcp/router:7447}"]
+      test: ["CMD", "hcbf", "health", "--service", "monitor", "--connect", "${HCBF_ROUTER:-tls/router:7447}"]
       <<: *healthcheck-timing
+
+  # One-shot: the cell's CA and one certificate + key per identity into ./deploy/certs (the
+  # secrets above), then hands them to the image's service user (uid 10001; keys stay 0600).
+  # Refuses to overwrite an existing CA: rotate with `hcbf certs rotate`, see docs/deploy.md.
+  certs:
+    image: hcbf:latest
+    pull_policy: never
+    profiles: ["certs"]
+    user: root
+    entrypoint: ["sh", "-c"]
+    command: ["hcbf certs init /certs --cell ${HCBF_CELL:-cell0} --host router && chown -R 10001:10001 /certs"]
+    volumes:
+      - ./deploy/certs:/certs
+
+# Each service mounts only its own identity's files (plus the CA) from here.
+secrets:
+  ca: {file: ./deploy/certs/ca.pem}
+  router_cert: {file: ./deploy/certs/router.pem}
+  router_key: {file: ./deploy/certs/router.key}
+  perception_cert: {file: ./deploy/certs/perception.pem}
+  perception_key: {file: ./deploy/certs/perception.key}
+  controller_cert: {file: ./deploy/certs/controller.pem}
+  controller_key: {file: ./deploy/certs/controller.key}
+  safety_cert: {file: ./deploy/certs/safety.pem}
+  safety_key: {file: ./deploy/certs/safety.key}
+  robot_bridge_cert: {file: ./deploy/certs/robot_bridge.pem}
+  robot_bridge_key: {file: ./deploy/certs/robot_bridge.key}
+  monitor_cert: {file: ./deploy/certs/monitor.pem}
+  monitor_key: {file: ./deploy/certs/monitor.key}
 
 volumes:
   hcbf-out:

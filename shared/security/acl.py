@@ -83,9 +83,11 @@ def grants(cell: str, bridge_backend: str = "sim") -> dict[str, Grant]:
         replay_puts = control_path + replay_puts
     table = [
         Grant("perception", put=[k.body_parts, k.perception_status], subscribe=[k.robot_state],
-              token=tok("perception"), serve=[k.health("perception")]),
+              token=tok("perception"), serve=[k.health("perception")],
+              watch=[k.liveliness("perception")]),  # its own token: `hcbf health` as itself
         Grant("controller", put=[k.qdot_perf], subscribe=[k.robot_state],
-              token=tok("controller"), serve=[k.health("controller")]),
+              token=tok("controller"), serve=[k.health("controller")],
+              watch=[k.liveliness("controller")]),
         Grant("safety", put=[k.qdot_safe, k.safety_status],
               subscribe=[k.body_parts, k.qdot_perf, k.robot_state],
               token=tok("safety"), serve=[k.health("safety")], watch=[alive, k.instances_all]),

@@ -204,7 +204,7 @@ def test_docker_compose_resolves_the_file_as_these_tests_do():
     for name, svc in ours.items():
         assert environment(theirs[name]) == environment(svc), name
         assert command_of(theirs[name]) == command_of(svc), name
-        assert theirs[name]["healthcheck"]["test"] == svc["healthcheck"]["test"], name
+        assert (theirs[name].get("healthcheck") or {}).get("test") == (svc.get("healthcheck") or {}).get("test"), name
     # and the variables do arrive
     assert environment(ours["safety"])["HCBF_BUS__CELL"] == "cell7"
     assert yaml.safe_load(environment(ours["safety"])["HCBF_BUS__CONNECT"]) == ["tcp/10.1.2.3:7447"]
@@ -277,7 +277,8 @@ def test_router_is_the_zenoh_image_of_the_installed_package():
         "pin the router image to the eclipse-zenoh version the services use"
     )
     assert router["restart"] == "unless-stopped"
-    assert "--listen=tcp/0.0.0.0:7447" in router["command"]
+    # listen endpoint, TLS and ACL come from the generated config (checked below)
+    assert "--config=/etc/zenoh/hcbf-router.json5" in router["command"]
     assert any(p.endswith(":7447:7447/tcp") for p in _ports(router))
     # Published on the loopback address unless HCBF_ROUTER_BIND says otherwise.
     assert any(p.startswith("127.0.0.1:") for p in _ports(router))
@@ -507,3 +508,107 @@ def test_dockerfile_copies_every_installed_package():
 def test_dockerignore_keeps_the_context_small():
     for path in (".git", ".venv", "tests", "out", "__pycache__", "hcbf.egg-info"):
         assert _ignored(path), f".dockerignore should exclude {path}"
+
+
+# --------------------------------------------------------------------------------------------
+# Secure by default: mTLS certificates as secrets, one identity per container
+
+
+def _secrets(svc: dict[str, Any]) -> dict[str, str]:
+    """target file name -> secret name."""
+    out = {}
+    for item in svc.get("secrets", []):
+        if isinstance(item, str):
+            out[item] = item
+        else:
+            out[item.get("target") or item["source"]] = item["source"]
+    return out
+
+
+def _identity(name: str, svc: dict[str, Any]) -> str:
+    return environment(svc)["HCBF_BUS__IDENTITY"]
+
+
+IDENTITY_OF = {"perception": "perception", "perception_gpu": "perception", "controller": "controller",
+               "safety": "safety", "robot_bridge": "robot_bridge", "robot_bridge_fr3": "robot_bridge",
+               "monitor": "monitor", "router": "router"}
+
+
+def test_every_service_gets_only_its_own_key_as_a_secret():
+    from shared.security.certs import IdentityFiles
+
+    doc = compose()
+    files = {name: spec["file"] for name, spec in doc["secrets"].items()}
+    svcs = doc["services"]
+    bus_services = [n for n in svcs if n in IDENTITY_OF]
+    assert set(bus_services) == set(IDENTITY_OF), "every container on the bus has an identity"
+    for name in bus_services:
+        svc = svcs[name]
+        ident = IDENTITY_OF[name]
+        if name != "router":
+            env = environment(svc)
+            assert env["HCBF_BUS__CERTS"] == "/run/secrets" and _identity(name, svc) == ident, name
+            assert all(ep.startswith("tls/") for ep in yaml.safe_load(env["HCBF_BUS__CONNECT"])), name
+        expected = IdentityFiles.of("/run/secrets", ident)
+        mounted = _secrets(svc)
+        assert set(mounted) == {expected.ca.name, expected.cert.name, expected.key.name}, (name, mounted)
+        # each secret is the file `hcbf certs init deploy/certs` writes under that name
+        for target, secret in mounted.items():
+            assert files[secret] == f"./deploy/certs/{target}", (name, target, files[secret])
+    # no container can read another identity's key
+    keys = {IDENTITY_OF[n]: {t for t in _secrets(svcs[n]) if t.endswith(".key")} for n in bus_services}
+    assert all(ks == {f"{ident}.key"} for ident, ks in keys.items()), keys
+
+
+def test_router_runs_the_generated_secure_config():
+    from hcbf.commands.router import zenohd_config
+
+    router = services()["router"]
+    mount = next(v for v in router["volumes"] if "zenoh-router.json5" in v)
+    host, target = mount.split(":")[:2]
+    assert (REPO / host).resolve() == REPO / "deploy" / "zenoh-router.json5"
+    assert f"--config={target}" in router["command"]
+    import json
+
+    cfg = json.loads((REPO / "deploy" / "zenoh-router.json5").read_text())
+    assert cfg == zenohd_config(["tls/0.0.0.0:7447"], "/run/secrets", "cell0", "sim")
+    tls = cfg["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] is True
+    mounted = set(_secrets(router))
+    for key in ("root_ca_certificate", "listen_certificate", "listen_private_key"):
+        assert tls[key].startswith("/run/secrets/") and tls[key].rsplit("/", 1)[1] in mounted
+    assert cfg["access_control"]["default_permission"] == "deny"
+
+
+def test_certs_one_shot_service_creates_what_the_secrets_mount(tmp_path):
+    svc = services()["certs"]
+    assert svc["profiles"] == ["certs"], "one-shot: `docker compose run --rm certs`, not part of `up`"
+    script = command_of(svc)[0]
+    argv = shlex.split(script.split("&&")[0])
+    assert argv[:3] == ["hcbf", "certs", "init"]
+    assert "--host" in argv and argv[argv.index("--host") + 1] == "router", "the router's DNS name in its SANs"
+    assert any(v.startswith("./deploy/certs:") and v.endswith(":" + argv[3]) for v in svc["volumes"])
+    assert "chown -R 10001:10001" in script, "the image's service user must be able to read its key"
+    # Running the same init (offline, here) yields every secret file the compose file names.
+    from shared.security.certs import init_certs
+
+    init_certs(tmp_path, cell="cell0", hosts=["router"])
+    for spec in compose()["secrets"].values():
+        assert (tmp_path / Path(spec["file"]).name).is_file(), spec["file"]
+
+
+@pytest.mark.parametrize("name", sorted(set(IDENTITY_OF) - {"router"}))
+def test_healthcheck_probe_presents_the_containers_own_identity(name):
+    """The probe can only use the key mounted in its container; the ACL lets that identity
+    look up its own liveliness token."""
+    from shared.security.acl import grants
+
+    svc = services()[name]
+    env = environment(svc)
+    argv = svc["healthcheck"]["test"][2:]
+    args = cli.build_parser(argv).parse_args(argv)
+    probe = health.probe_config(args, env=env)
+    assert probe.certs == "/run/secrets" and probe.identity == IDENTITY_OF[name]
+    key = health.target_key(args, probe)
+    watch = grants(probe.cell)[probe.identity].watch
+    assert any(fnmatch.fnmatch(key, expr.replace("**", "*")) for expr in watch), (key, watch)
