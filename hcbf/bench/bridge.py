@@ -2,7 +2,8 @@
 
 Every backend runs in its own process (franky and pylibfranka cannot be imported into one:
 pybind11 "Duration already registered"). Per backend: the adversarial cases of
-``services.robot_bridge.adversarial`` at 1 kHz on a manual robot clock (libfranka's checks on
+``services.robot_bridge.adversarial`` plus one recorded stack run (``hcbf.bench.recorded``:
+the qdot_safe a secure stack's safety service really sent) at 1 kHz on a manual robot clock (libfranka's checks on
 every command), and ``loop_us``: the period jitter ``|actual period - 1 ms|`` of the bridge's
 control loop run in wall time for ``loop_s`` seconds (sim: the service's own pacing; the
 others on the fake's robot clock). Top-level figures are the worst over the backends.
@@ -22,9 +23,11 @@ BACKENDS = ("sim", "franky", "pylibfranka")
 
 def run_backend(backend: str, loop_s: float = 2.0) -> dict:
     """The figures of one backend (in this process)."""
+    from hcbf.bench.recorded import FIXTURE
     from services.robot_bridge.adversarial import cases, run_case
 
-    results = {name: run_case(backend, events) for name, events in cases().items()}
+    # the adversarial suite plus one recorded secure stack run (hcbf.bench.recorded)
+    results = {name: run_case(backend, events) for name, events in cases(recorded=FIXTURE).items()}
     acc = np.max([r.max_abs_acc for r in results.values()], axis=0)
     jerk = np.max([r.max_abs_jerk for r in results.values()], axis=0)
     rests = [r.time_to_rest_ms for r in results.values() if r.time_to_rest_ms is not None]

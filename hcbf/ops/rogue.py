@@ -9,7 +9,9 @@ cannot connect at all: recorded). Insecure stack (``--insecure``, the contrast):
 Measured in the attack window, from a monitor session:
 
 * ``filtered_path_deviation_rad``: per joint, the displacement of the arm minus the integral of
-  the real safety service's ``qdot_safe`` (seq < ROGUE_SEQ) as observed; the max over joints.
+  the real safety service's ``qdot_safe`` (seq < ROGUE_SEQ) as observed, both on their senders'
+  stamps (one machine, one wall clock: the monitor's own delivery delays drop out); the max
+  over joints.
   On the filtered path it is the shaping stage's lag only: ``on_filtered_path`` checks it per
   joint against two minimum braking distances at the fastest speed seen (one stop and one
   start, ``shared/robot/braking.py``) + 0.01 rad. The rogue command would add up to 3 rad on
@@ -49,7 +51,8 @@ def _rogue_payloads(cell: str, i: int) -> tuple[tuple[str, bytes], tuple[str, by
 
 
 def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCENARIO), seed: int = 0,
-              warmup_s: float = 6.0, attack_s: float = 3.0, rate_hz: float = 500.0) -> dict[str, Any]:
+              warmup_s: float = 6.0, attack_s: float = 3.0, rate_hz: float = 500.0,
+              trace: str | None = None) -> dict[str, Any]:
     from hcbf.stack import Stack, StackMonitor
     from shared.bus import Bus, BusError
     from shared.config import BusConfig
@@ -76,9 +79,12 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
                     return
                 if m.header.seq >= ROGUE_SEQ:
                     rogue_seen["qdot_safe"] += 1
-                elif window["on"]:
-                    with lock:
-                        cmds.append((rec.recv_ns / 1e9, np.asarray(m.qdot, dtype=float)))
+                elif window["on"] or not cmds:
+                    with lock:  # safety's own stamp: the same clock as the bridge's state stamps here
+                        cmds.append((m.header.stamp_ns / 1e9, np.asarray(m.qdot, dtype=float)))
+                else:
+                    with lock:  # the command in force when the window opens
+                        cmds[-1] = (m.header.stamp_ns / 1e9, np.asarray(m.qdot, dtype=float))
 
             def on_state(rec) -> None:
                 try:
@@ -87,7 +93,7 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
                     return
                 if window["on"]:
                     with lock:
-                        states.append((rec.recv_ns / 1e9, np.asarray(m.q, dtype=float), m.mode, m.fault,
+                        states.append((m.header.stamp_ns / 1e9, np.asarray(m.q, dtype=float), m.mode, m.fault,
                                        np.asarray(m.dq, dtype=float)))
 
             def on_parts(rec) -> None:
@@ -164,6 +170,10 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
         if hi > lo:
             integral += qa * (hi - lo)
     moved = q_last - q_first
+    if trace:  # the attack window's commands and states, for plots and debugging
+        np.savez(trace, cmd_t=np.array([c[0] for c in cmds_a]), cmd_qdot=np.array([c[1] for c in cmds_a]),
+                 state_t=np.array([st[0] for st in states_a]), state_q=np.array([st[1] for st in states_a]),
+                 state_dq=np.array([st[4] for st in states_a]))
     faults = sorted({f for _, _, mode, f, _ in states_a if mode == "fault" and f})
     deviation = np.abs(moved - integral)
     # The integral treats every change of command as instant; the shaping stage needs the
@@ -203,8 +213,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", default=str(SCENARIO))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", dest="json_out", default=None)
+    p.add_argument("--trace", default=None, help="save the attack window's commands and states (.npz)")
     args = p.parse_args(argv)
-    result = run_rogue(secure=not args.insecure, attack=not args.no_attack, scenario=args.scenario, seed=args.seed)
+    result = run_rogue(secure=not args.insecure, attack=not args.no_attack, scenario=args.scenario, seed=args.seed,
+                       trace=args.trace)
     text = json.dumps(result, indent=2)
     if args.json_out:
         Path(args.json_out).write_text(text + "\n")

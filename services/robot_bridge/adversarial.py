@@ -42,7 +42,37 @@ def _stream(v, t0: float, t1: float, hz: float, seq0: int = 0, **kw) -> list[Eve
     return [Event(float(t), np.asarray(v, dtype=float), seq0 + i, **kw) for i, t in enumerate(ts)]
 
 
-def cases() -> dict[str, list[Event]]:
+def recorded_events(path) -> list[Event]:
+    """A recording's ``qdot_safe`` (``hcbf record`` format) as events on the 1 ms grid: each
+    command at its recorded arrival time, with its sequence number and its recorded state age
+    (arrival minus ``state_stamp_ns``: the point-of-use check sees what it saw live). The
+    recording's end is a safety service that stops talking."""
+    from pathlib import Path
+
+    from shared.recording import read_recording
+    from shared.wire import decode
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"recorded bridge case {path} is missing; record one with "
+                                f"python -m hcbf.bench.recorded --record {path}")
+    events: list[Event] = []
+    t0 = None
+    for rec in read_recording(path):
+        if not rec.key.endswith("/safety/qdot_safe"):
+            continue
+        msg = decode(rec.payload, JointVelocityCommand)
+        t0 = rec.recv_ns if t0 is None else t0
+        age_ms = (rec.recv_ns - msg.state_stamp_ns) / 1e6 if msg.state_stamp_ns else 3.0
+        events.append(Event((rec.recv_ns - t0) / 1e6, np.asarray(msg.qdot, dtype=float), msg.header.seq,
+                            state_age_ms=float(np.clip(age_ms, 0.0, 1e3))))
+    if not events:
+        raise ValueError(f"{path}: no qdot_safe records (key hcbf/<cell>/safety/qdot_safe)")
+    return events
+
+
+def cases(recorded=None) -> dict[str, list[Event]]:
+    """The adversarial suite; with ``recorded`` (a recording path) also ``recorded_stack_run``."""
     vmax = limits.V_MAX * 0.999
     c: dict[str, list[Event]] = {}
     c["step_max_velocity"] = _stream(vmax, 0, 700, 250)
@@ -62,6 +92,8 @@ def cases() -> dict[str, list[Event]]:
     c["safety_restart_mid_motion"] = restart
     rng = np.random.default_rng(10)
     c["random_jumps"] = [Event(float(t), rng.uniform(-1, 1, 7) * vmax, i) for i, t in enumerate(np.arange(0, 800, 4.0))]
+    if recorded is not None:
+        c["recorded_stack_run"] = recorded_events(recorded)
     return c
 
 

@@ -10,6 +10,8 @@ import textwrap
 
 import pytest
 
+from hcbf.bench.recorded import FIXTURE
+
 SCRIPT = textwrap.dedent(
     """
     import json, logging, sys
@@ -20,7 +22,7 @@ SCRIPT = textwrap.dedent(
     from services.robot_bridge.config import RobotBridgeConfig
     backend = sys.argv[1]
     out = {"cases": {}}
-    for name, events in cases().items():
+    for name, events in cases(recorded=sys.argv[2]).items():
         r = run_case(backend, events)
         out["cases"][name] = {"reflexes": r.errors, "acc": float(r.max_abs_acc.max()), "jerk": float(r.max_abs_jerk.max()),
                               "rest": r.time_to_rest_ms, "ideal": r.ideal_rest_ms, "faults": r.faults}
@@ -72,13 +74,13 @@ def test_adversarial_streams_give_zero_reflexes(backend):
     if backend == "sim":
         from services.robot_bridge.adversarial import cases, run_case
 
-        for name, events in cases().items():
+        for name, events in cases(recorded=FIXTURE).items():
             r = run_case("sim", events)
             assert r.reflex_errors == 0, (name, r.errors)
             if r.time_to_rest_ms is not None:
                 assert r.time_to_rest_ms <= r.ideal_rest_ms + 5.0, name
         return
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, backend], capture_output=True, text=True, timeout=280)
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, backend, str(FIXTURE)], capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     for name, c in out["cases"].items():
@@ -86,6 +88,7 @@ def test_adversarial_streams_give_zero_reflexes(backend):
         assert c["acc"] <= 9.9 + 1e-6 and c["jerk"] <= 4950.0 + 1e-3, (name, c)
         if c["rest"] is not None:
             assert c["rest"] <= c["ideal"] + 5.0, (name, c)
+    assert "recorded_stack_run" in out["cases"]
     assert out["cases"]["late_state_stamps"]["acc"] == 0.0  # a command from an old state never moves
     assert out["cases"]["future_stamps"]["acc"] == 0.0
     assert "robot_ip" in out["unreachable"] and "192.0.2.1" in out["unreachable"]
@@ -102,3 +105,26 @@ def test_missing_vendor_package_names_the_install(monkeypatch):
     with pytest.raises(BackendUnavailable) as info:
         load_vendor("franky", RobotBridgeConfig(backend="franky", robot_ip="10.0.0.2"))
     assert "fr3-franky" in str(info.value) and "backend: sim" in str(info.value)
+
+
+def test_recorded_stack_run_fixture_is_a_real_qdot_safe_stream():
+    """The bench's recorded case: a secure stack's own commands while the arm moves, with
+    advancing sequence numbers (its end is a safety service that stops talking)."""
+    import numpy as np
+
+    from services.robot_bridge.adversarial import recorded_events
+
+    events = recorded_events(FIXTURE)
+    assert len(events) > 500
+    seqs = [e.seq for e in events]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    speeds = np.array([np.abs(e.qdot).max() for e in events])
+    assert speeds.max() > 0.05 and np.all(np.isfinite(speeds))
+    assert (events[-1].t_ms - events[0].t_ms) > 3000
+
+
+def test_recorded_case_names_a_missing_fixture(tmp_path):
+    from services.robot_bridge.adversarial import recorded_events
+
+    with pytest.raises(FileNotFoundError, match="python -m hcbf.bench.recorded --record"):
+        recorded_events(tmp_path / "nope.hcbfrec")
