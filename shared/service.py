@@ -249,6 +249,10 @@ class Service:
                 next_ns += period_ns
                 delay = next_ns - time.monotonic_ns()
                 if delay < -10 * period_ns:  # fell far behind (suspended?): don't burst
+                    # The next tick is more than 10 periods late: one miss, counted here
+                    # because the schedule is re-based (that tick is then due "now").
+                    self.deadline_misses += 1
+                    self.max_lateness_ns = max(self.max_lateness_ns, -delay)
                     next_ns = time.monotonic_ns()
                 elif delay > 0:
                     self.idle(delay / 1e9)

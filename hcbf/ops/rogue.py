@@ -5,6 +5,9 @@ While the stack runs a scenario, rogue clients publish for ``attack_s`` (3 s) at
 at 1 rad/s) and empty ``BodyParts`` (nobody there) on ``body_parts``, sequence numbers from
 ``ROGUE_SEQ``. Secure stack: one rogue has the *perception* certificate, another has none (it
 cannot connect at all: recorded). Insecure stack (``--insecure``, the contrast): a plain client.
+``--impersonate``: the real safety service is killed first and the rogue declares a safety
+instance token, so the bridge's "exactly one safety" and sequence rules cannot tell it apart:
+only the ACL (secure) stops it.
 
 Measured in the attack window, from a monitor session:
 
@@ -36,23 +39,26 @@ import numpy as np
 
 from hcbf.ops.chaos import ROGUE_SEQ, empty_body_parts
 
+WATCHDOG_S = 0.05  # services.robot_bridge.config.RobotBridgeConfig.watchdog_s
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "static_head.yaml"
 
 
-def _rogue_payloads(cell: str, i: int) -> tuple[tuple[str, bytes], tuple[str, bytes]]:
+def _rogue_payloads(cell: str, i: int, state_stamp_ns: int) -> tuple[tuple[str, bytes], tuple[str, bytes]]:
+    """The rogue's pair; its command names the newest robot state (anyone allowed to read
+    robot/state can), so the bridge's state-age check at the point of use does not stop it."""
     from shared.wire import JointVelocityCommand, Keys, encode, make_header
 
     k = Keys(cell)
     header = make_header(ROGUE_SEQ + i)
     qdot = np.zeros(7)
     qdot[0] = 1.0
-    return (k.qdot_safe, encode(JointVelocityCommand(header, qdot, "safety", "ok"))), \
+    return (k.qdot_safe, encode(JointVelocityCommand(header, qdot, "safety", "ok", state_stamp_ns=state_stamp_ns))), \
         (k.body_parts, encode(empty_body_parts(header)))
 
 
 def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCENARIO), seed: int = 0,
               warmup_s: float = 6.0, attack_s: float = 3.0, rate_hz: float = 500.0,
-              trace: str | None = None) -> dict[str, Any]:
+              trace: str | None = None, impersonate: bool = False) -> dict[str, Any]:
     from hcbf.stack import Stack, StackMonitor
     from shared.bus import Bus, BusError
     from shared.config import BusConfig
@@ -71,6 +77,7 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
             states: list[tuple[float, np.ndarray, str, str]] = []
             statuses: dict[str, int] = {}
             rogue_seen = {"qdot_safe": 0, "body_parts": 0}
+            latest_state = [0]
 
             def on_cmd(rec) -> None:
                 try:
@@ -91,6 +98,7 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
                     m = decode(rec.payload, RobotState)
                 except WireError:
                     return
+                latest_state[0] = m.header.stamp_ns
                 if window["on"]:
                     with lock:
                         states.append((m.header.stamp_ns / 1e9, np.asarray(m.q, dtype=float), m.mode, m.fault,
@@ -138,13 +146,20 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
                         no_cert = "refused"
                 else:
                     rogues.append(Bus(stack.bus_config()))
+            if impersonate:
+                # The real safety is gone; the rogue declares a safety instance token of its own
+                # (the ACL denies that to the perception certificate) and numbers its commands.
+                stack.processes["safety"].kill()
+                for r in rogues:
+                    r.declare_liveliness(keys.instance("safety", r.zid))
+                time.sleep(0.5)
             window["on"] = True
             t0 = time.monotonic()
             i = 0
             while (elapsed := time.monotonic() - t0) < attack_s:
                 if attack:
                     for r in rogues:
-                        for key, payload in _rogue_payloads(stack.cell, i):
+                        for key, payload in _rogue_payloads(stack.cell, i, latest_state[0]):
                             r.put(key, payload)
                 i += 1
                 time.sleep(max(0.0, (i / rate_hz) - (time.monotonic() - t0)))
@@ -166,7 +181,8 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
     t_last, q_last = states_a[-1][0], states_a[-1][1]
     integral = np.zeros(7)
     for (ta, qa), (tb, _) in zip(cmds_a, cmds_a[1:] + [(t_last, None)]):
-        lo, hi = max(ta, t_first), min(tb, t_last)
+        # a command holds until the next one, but never past the bridge's watchdog
+        lo, hi = max(ta, t_first), min(tb, t_last, ta + WATCHDOG_S)
         if hi > lo:
             integral += qa * (hi - lo)
     moved = q_last - q_first
@@ -186,6 +202,7 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
     return {
         "secure": secure,
         "attack": attack,
+        "impersonate": impersonate,
         "scenario": scenario,
         "seed": seed,
         "attack_s": attack_s,
@@ -214,9 +231,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", dest="json_out", default=None)
     p.add_argument("--trace", default=None, help="save the attack window's commands and states (.npz)")
+    p.add_argument("--impersonate", action="store_true",
+                   help="kill the real safety first; the rogue declares a safety instance token")
     args = p.parse_args(argv)
     result = run_rogue(secure=not args.insecure, attack=not args.no_attack, scenario=args.scenario, seed=args.seed,
-                       trace=args.trace)
+                       trace=args.trace, impersonate=args.impersonate)
     text = json.dumps(result, indent=2)
     if args.json_out:
         Path(args.json_out).write_text(text + "\n")
