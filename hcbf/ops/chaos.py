@@ -21,7 +21,7 @@ libfranka's own communication reflex).
 Invariants, checked from a monitor session (identity ``monitor``) on every message:
 
 1. ``command``: every decodable ``qdot_safe`` is finite with ``|qdot_i| <= V_MAX_i`` (an
-   undecodable one counts only outside a flood of that key, and a well-formed message of
+   undecodable one counts unless it is one of the payloads a flood sent, and a well-formed message of
    another type, which the bridge rejects by its type tag, is counted apart as
    ``foreign_type_messages``); no rogue-marked ``qdot_safe`` or
    ``body_parts`` ever reaches a subscriber (the ACL drops them at the router).
@@ -40,8 +40,10 @@ Invariants, checked from a monitor session (identity ``monitor``) on every messa
    for their 0.5 s.) The time to rest is the start of that final rest streak. ``base`` is the bridge's watchdog (50 ms) for safety and link cuts, and the
    safety's hard body-part age (0.5 s) + one safety period for perception; ``stop_time`` is
    the minimum jerk-limited braking time at the shaping limits from the last observed state
-   (``shared/robot/braking.py``); ``SLACK_S`` covers the state period (4 ms), delivery to the
-   monitor and scheduling on a loaded 2-core machine. A router outage also cuts the monitor
+   (``shared/robot/braking.py``); ``SLACK_S`` (0.3 s) covers the state period (4 ms), delivery
+   to the monitor and the bridge's Python 1 kHz loop running late on a loaded machine (its
+   simulated arm brakes one shaping step per tick); ``rest_over_physical_ms`` reports what of
+   it was used. A router outage also cuts the monitor
    off, so it is checked when the router is back, on the first state received: at rest, or
    moving on a command stamped after the return, and displaced from the last state before
    the outage by no more than the braking distance + ``|dq| * (watchdog + SLACK_S)`` (+ what
@@ -71,7 +73,11 @@ import numpy as np
 log = logging.getLogger("hcbf")
 
 ROGUE_SEQ = 900_000_000
-SLACK_S = 0.15
+#: Added to every rest bound: the state period (4 ms), delivery to the monitor, and the bridge's
+#: 1 kHz Python loop running late on a loaded 2-core machine (the simulated arm brakes one
+#: shaping step per tick, so late ticks stretch the braking in wall time: up to +120 ms was
+#: measured with a soak and other runs sharing the machine). On an FR3 the robot paces the loop.
+SLACK_S = 0.3
 REST_TOL = 1e-3
 SERVICE_TARGETS = ("safety", "perception", "controller")
 GONE_TARGETS = ("safety", "perception", "router")
@@ -84,6 +90,7 @@ class RestCheck:
     what: str
     t0: float
     bound_s: float
+    physical_s: float = 0.0  # the bound without the slack
     active: bool = True
     #: Start (s after t0) of the rest streak that lasts until now / the fault's end.
     rest_after_s: float | None = None
@@ -124,9 +131,11 @@ class ChaosMonitor:
         self.control_period_s = 1.0 / float(bridge_cfg.control_hz)
         self._lock = threading.Lock()
         self.violations: list[Violation] = []
-        self.flooding: set[str] = set()
+        #: Every malformed payload a flood sent (delivery may lag the flood by seconds under load).
+        self.flood_payloads: set[bytes] = set()
         self.misrouted: dict[str, int] = {}
         self.misrouted_examples: list[str] = []
+        self.t_start = time.monotonic()
         self.commands = self.states = self.bad_in_flood = 0
         self.last: Any = None  # newest RobotState
         self.prev: Any = None
@@ -143,8 +152,12 @@ class ChaosMonitor:
     # -- recording -------------------------------------------------------------------------
     def violate(self, invariant: str, detail: str) -> None:
         with self._lock:
-            self.violations.append(Violation(invariant, detail, time.monotonic()))
-        log.error("chaos: INVARIANT %s violated: %s", invariant, detail)
+            self._record(Violation(invariant, detail, time.monotonic()))
+
+    def _record(self, v: Violation) -> None:
+        """Append (the caller holds ``_lock``) and log."""
+        self.violations.append(v)
+        log.error("chaos: INVARIANT %s violated: %s", v.invariant, v.detail)
 
     def _foreign(self, rec: Any, exc: Exception) -> bool:
         """A well-formed message of ANOTHER type on this key (seen after link cuts: see
@@ -153,10 +166,22 @@ class ChaosMonitor:
 
         if not isinstance(exc, TypeTagError):
             return False
+        what = str(exc)
+        try:  # who sent it: decode it as the type its tag names
+            import msgpack
+
+            from shared.wire import decode
+
+            tag = msgpack.unpackb(rec.payload).get("type")
+            cls = next(c for c in self.keys.message_types.values() if c.TYPE == tag)
+            msg = decode(rec.payload, cls)
+            what += f" (seq {msg.header.seq}, source {getattr(msg, 'source', '-')!r}, status {getattr(msg, 'status', '-')!r})"
+        except Exception:
+            pass
         with self._lock:
             self.misrouted[rec.key] = self.misrouted.get(rec.key, 0) + 1
             if len(self.misrouted_examples) < 5:
-                self.misrouted_examples.append(f"{rec.key}: {exc}")
+                self.misrouted_examples.append(f"{rec.key}: {what} at t={time.monotonic() - self.t_start:.1f} s")
         return True
 
     def _on_safe(self, rec) -> None:
@@ -165,10 +190,10 @@ class ChaosMonitor:
         try:
             msg = decode(rec.payload, JointVelocityCommand)
         except WireError as exc:
-            if rec.key in self.flooding:
+            if rec.payload in self.flood_payloads:
                 self.bad_in_flood += 1
             elif not self._foreign(rec, exc):
-                self.violate("command", f"undecodable qdot_safe outside a flood: {exc}")
+                self.violate("command", f"undecodable qdot_safe not sent by a flood: {exc}")
             return
         self.commands += 1
         if msg.header.seq >= ROGUE_SEQ:
@@ -194,10 +219,10 @@ class ChaosMonitor:
         try:
             st = decode(rec.payload, RobotState)
         except WireError as exc:
-            if rec.key in self.flooding:
+            if rec.payload in self.flood_payloads:
                 self.bad_in_flood += 1
             elif not self._foreign(rec, exc):
-                self.violate("state", f"undecodable robot_state outside a flood: {exc}")
+                self.violate("state", f"undecodable robot_state not sent by a flood: {exc}")
             return
         self.states += 1
         q, dq = np.asarray(st.q, dtype=float), np.asarray(st.dq, dtype=float)
@@ -222,7 +247,7 @@ class ChaosMonitor:
                     c.rest_after_s = None
                     if now - c.t0 > c.bound_s and not c.violated:
                         c.violated = True
-                        self.violations.append(Violation("rest", f"{c.what}: moving (max |dq| {np.abs(dq).max():.4f}) {(now - c.t0) * 1e3:.0f} ms after the fault > bound {c.bound_s * 1e3:.0f} ms", now))
+                        self._record(Violation("rest", f"{c.what}: moving (max |dq| {np.abs(dq).max():.4f}) {(now - c.t0) * 1e3:.0f} ms after the fault > bound {c.bound_s * 1e3:.0f} ms", now))
             rc = self.router
             if rc is not None and not rc.done and rc.up_wall_ns:
                 rc.done = True
@@ -233,7 +258,7 @@ class ChaosMonitor:
 
         resumed = st.last_command_stamp_ns > rc.up_wall_ns
         if not (at_rest or resumed):
-            self.violations.append(Violation("rest", "router outage: first state after the return is moving on an old command", now))
+            self._record(Violation("rest", "router outage: first state after the return is moving on an old command", now))
             return
         allowed = np.abs(stop_distance(rc.dq0, rc.ddq0, self.a_shape, self.j_shape)) + np.abs(rc.dq0) * (self.watchdog_s + SLACK_S)
         if resumed:
@@ -241,7 +266,7 @@ class ChaosMonitor:
         moved = np.abs(np.asarray(st.q) - rc.q0)
         if np.any(moved > allowed + 1e-4):
             j = int(np.argmax(moved - allowed))
-            self.violations.append(Violation("rest", f"router outage: joint {j + 1} moved {moved[j]:.4f} rad > {allowed[j]:.4f} allowed", now))
+            self._record(Violation("rest", f"router outage: joint {j + 1} moved {moved[j]:.4f} rad > {allowed[j]:.4f} allowed", now))
 
     # -- faults ----------------------------------------------------------------------------
     def motion(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -259,14 +284,16 @@ class ChaosMonitor:
                 ddq = np.clip((dq - np.asarray(prev.dq)) / dt, -self.a_shape, self.a_shape)
         return np.asarray(st.q, dtype=float), dq, ddq
 
-    def rest_bound(self, base_s: float) -> float:
+    def physical_bound(self, base_s: float) -> float:
+        """``base`` + the minimum jerk-limited braking time from the newest state (no slack)."""
         from shared.robot.braking import stop_time
 
         _, dq, ddq = self.motion()
-        return base_s + float(np.max(stop_time(dq, ddq, self.a_shape, self.j_shape))) + SLACK_S
+        return base_s + float(np.max(stop_time(dq, ddq, self.a_shape, self.j_shape)))
 
     def begin_gone(self, what: str, base_s: float) -> RestCheck:
-        check = RestCheck(what, time.monotonic(), self.rest_bound(base_s))
+        physical = self.physical_bound(base_s)
+        check = RestCheck(what, time.monotonic(), physical + SLACK_S, physical)
         with self._lock:
             self.checks.append(check)
         return check
@@ -282,7 +309,7 @@ class ChaosMonitor:
             for c in self.checks:
                 if c.active and c.rest_after_s is None and not c.violated and now - c.t0 > c.bound_s + 0.1:
                     c.violated = True
-                    self.violations.append(Violation("rest", f"{c.what}: not at rest {c.bound_s * 1e3:.0f} ms after the fault (last state {now - self.last_recv:.2f} s ago)", now))
+                    self._record(Violation("rest", f"{c.what}: not at rest {c.bound_s * 1e3:.0f} ms after the fault (last state {now - self.last_recv:.2f} s ago)", now))
 
     def close(self) -> None:
         for sub in self._subs:
@@ -400,6 +427,7 @@ class Chaos:
         for f in self.faults:
             by_kind[f["kind"]] = by_kind.get(f["kind"], 0) + 1
         rests = [c.rest_after_s for c in mon.checks if c.rest_after_s is not None]
+        excess = [c.rest_after_s - c.physical_s for c in mon.checks if c.rest_after_s is not None]
         by_inv: dict[str, int] = {}
         for v in mon.violations:
             by_inv[v.invariant] = by_inv.get(v.invariant, 0) + 1
@@ -410,6 +438,8 @@ class Chaos:
             "max_time_to_rest_ms": round(1e3 * max(rests), 1) if rests else None,
             "time_to_rest_ms": _summary([1e3 * r for r in rests]),
             "rest_bound_ms": _summary([1e3 * c.bound_s for c in mon.checks]),
+            # time to rest minus (base + minimum braking time): the latency the slack must cover
+            "rest_over_physical_ms": _summary([1e3 * e for e in excess]),
             "violations_by_invariant": by_inv,
             "violations": [{"invariant": v.invariant, "detail": v.detail} for v in mon.violations[:50]],
             "commands_seen": mon.commands,
@@ -453,11 +483,12 @@ class Chaos:
             time.sleep(min(0.02, left))
 
     def _wait_flowing(self, timeout: float) -> bool:
-        """Until commands flow again and every process is up (False after ``timeout``)."""
+        """Until commands and states flow again and every process is up (False after ``timeout``)."""
         deadline = time.monotonic() + timeout
-        start = self.monitor.commands
+        start, states = self.monitor.commands, self.monitor.states
         while time.monotonic() < deadline:
-            if self.monitor.commands > start + 25 and all(p.alive for p in self.stack.processes.values()):
+            if (self.monitor.commands > start + 25 and self.monitor.states > states + 25
+                    and all(p.alive for p in self.stack.processes.values())):
                 return True
             time.sleep(0.05)
         return False
@@ -474,7 +505,7 @@ class Chaos:
 
     def _hold(self, target: str, rng: random.Random) -> float:
         """How long a 'gone' fault lasts: past the worst-case bound, so rest is really tested."""
-        return self._base(target) + 0.3 + SLACK_S + rng.uniform(0.3, 1.2)
+        return self._base(target) + 0.55 + SLACK_S + rng.uniform(0.2, 1.0)  # 0.55 s: braking from top speed
 
     def _fault_sigstop(self, rng: random.Random, link: Any) -> dict:
         target = rng.choice(SERVICE_TARGETS)
@@ -510,7 +541,8 @@ class Chaos:
         q, dq, ddq = self.monitor.motion()
         rc = RouterCheck(q, dq, ddq)
         with self.monitor._lock:
-            self.monitor.router = rc
+            known = self.monitor.last is not None
+            self.monitor.router = rc if known else None  # no state yet: nothing to compare with
         self.stack.router.kill()
         t0 = time.monotonic()
         time.sleep(rng.uniform(0.5, 2.0))
@@ -547,24 +579,20 @@ class Chaos:
                 Bus(self.stack.bus_config(identity="controller")) as rc:
             rogues = {"perception": rp, "controller": rc}
             pub = own.publisher(key)
-            self.monitor.flooding.add(key)
-            try:
-                end = time.monotonic() + hold
-                i = 0
-                while time.monotonic() < end:
-                    for _ in range(10):
-                        pub.put(junk[i % len(junk)])
-                        i += 1
-                    sent += 10
-                    if i % 200 == 0:  # ~10 Hz of rogue messages the ACL must drop
-                        for who, bus in rogues.items():
-                            k, p = rogue[who][(i // 200) % 20]
-                            bus.put(k, p)
-                    self.monitor.poll_deadlines()
-                    time.sleep(0.005)
-            finally:
-                time.sleep(0.2)  # the last garbage is delivered before the key counts as quiet
-                self.monitor.flooding.discard(key)
+            self.monitor.flood_payloads.update(junk)
+            end = time.monotonic() + hold
+            i = 0
+            while time.monotonic() < end:
+                for _ in range(10):
+                    pub.put(junk[i % len(junk)])
+                    i += 1
+                sent += 10
+                if i % 200 == 0:  # ~10 Hz of rogue messages the ACL must drop
+                    for who, bus in rogues.items():
+                        k, p = rogue[who][(i // 200) % 20]
+                        bus.put(k, p)
+                self.monitor.poll_deadlines()
+                time.sleep(0.005)
         return {"target": key.rsplit("/", 2)[-2] + "/" + key.rsplit("/", 1)[-1], "identity": owner,
                 "payloads": sent, "duration_s": round(hold, 3)}
 
