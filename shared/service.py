@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import threading
 import time
@@ -36,6 +37,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
 
 from shared.bus import Bus, BusError, Gate, Received, install_signal_handlers
+from shared.health import Health, rss_mb
 from shared.config import ConfigError, add_config_arguments, config_from_args, dump_config
 from shared.wire import Keys, WireError, decode
 from shared.wire.limits import limit_for
@@ -103,7 +105,8 @@ class Inbox(Generic[M]):
     """
 
     def __init__(
-        self, bus: Bus, key: str, message_type: type[M], name: str, bad: BadMessages, limit: Any = None
+        self, bus: Bus, key: str, message_type: type[M], name: str, bad: BadMessages, limit: Any = None,
+        admit: Any = None,
     ) -> None:
         self.key = key
         self.name = name
@@ -113,6 +116,9 @@ class Inbox(Generic[M]):
         self._count = 0  # admitted samples (valid or not)
         self._seen = 0
         self._good: Inbound[M] | None = None
+        #: ``admit(message, recv_ns) -> bool``: a decoded message it refuses is not kept and is
+        #: counted as ``<name>.refused`` (e.g. ``shared.sequence.SequenceGuard``).
+        self._admit = admit
         self.gate = Gate(limit if limit is not None else limit_for(message_type), self._on_drop)
         self._sub = bus.subscribe(key, self._on_sample, gate=self.gate)
 
@@ -125,6 +131,10 @@ class Inbox(Generic[M]):
             good: Inbound[M] | None = Inbound(decode(rec.payload, self.message_type), rec.recv_ns)
         except WireError as exc:
             self._bad.record(self.name, exc)
+            good = None
+        if good is not None and self._admit is not None and not self._admit(good.message, rec.recv_ns):
+            self._bad.record(f"{self.name}.refused", ValueError(f"seq {getattr(good.message.header, 'seq', '?')}"),
+                             what="message refused (sequence did not advance: a second publisher?)")
             good = None
         with self._cond:
             self._count += 1
@@ -175,6 +185,9 @@ class Service:
         self.bad = BadMessages(self.name)
         self.tick_errors = 0
         self.ticks = 0
+        #: Ticks that started more than one period after their due time (shared.health).
+        self.deadline_misses = 0
+        self.max_lateness_ns = 0
         self._seq: dict[str, int] = {}
 
     # -- to implement ------------------------------------------------------------------
@@ -205,15 +218,27 @@ class Service:
         return Inbox(bus, key, message_type, name, self.bad)
 
     # -- running -----------------------------------------------------------------------
+    def health(self) -> Health:
+        """This loop's health (answered on ``hcbf/<cell>/health/<name>``)."""
+        return Health(self.name, os.getpid(), self.ticks, self.deadline_misses, self.tick_errors,
+                      self.period_s, self.max_lateness_ns / 1e6, rss_mb())
+
     def run(self, bus: Bus) -> None:
         """Run the paced loop on an open bus until ``stop_event`` is set."""
         bus.declare_liveliness(self.keys.liveliness(self.name))
+        # One token per session too: Zenoh merges equal keys, so only these can be counted.
+        bus.declare_liveliness(self.keys.instance(self.name, bus.zid))
+        bus.serve(self.keys.health(self.name), lambda: self.health().to_json())
         self.setup(bus, self.keys)
         period_ns = int(self.period_s * 1e9)
-        next_ns = time.monotonic_ns()
+        next_ns = time.monotonic_ns()  # due time of the next tick
         try:
             while not self.stop_event.is_set():
                 now = time.monotonic_ns()
+                late = now - next_ns
+                if late > period_ns:  # started more than one period after it was due
+                    self.deadline_misses += 1
+                self.max_lateness_ns = max(self.max_lateness_ns, late)
                 try:
                     self.tick(now)
                 except Exception:  # a bad cycle must never take the service down
@@ -224,6 +249,10 @@ class Service:
                 next_ns += period_ns
                 delay = next_ns - time.monotonic_ns()
                 if delay < -10 * period_ns:  # fell far behind (suspended?): don't burst
+                    # The next tick is more than 10 periods late: one miss, counted here
+                    # because the schedule is re-based (that tick is then due "now").
+                    self.deadline_misses += 1
+                    self.max_lateness_ns = max(self.max_lateness_ns, -delay)
                     next_ns = time.monotonic_ns()
                 elif delay > 0:
                     self.idle(delay / 1e9)

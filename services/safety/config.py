@@ -60,6 +60,9 @@ class SafetyServiceConfig:
     #: ended at -0.107 m; 50 ms gave -0.036..+0.028 m over 3 runs. Revisit with an acceleration-
     #: aware barrier (issue 12).
     accel_horizon_s: float | None = 0.05
+    #: Body-part sequence numbers that stop advancing mean a second publisher on body_parts:
+    #: controlled stop until none was seen for this long (s).
+    second_publisher_hold_s: float = 1.0
     #: The bridge's shaping limits (``robot_bridge`` ``max_acceleration`` / ``max_jerk``).
     shaping_max_acceleration: float = 9.9
     shaping_max_jerk: float = 4950.0
@@ -72,6 +75,8 @@ class SafetyServiceConfig:
     environment: list = field(default_factory=list)
 
     def validate(self) -> None:
+        if not (0.0 <= self.second_publisher_hold_s <= 60.0):
+            raise ValueError(f"second_publisher_hold_s must be in [0, 60] s, got {self.second_publisher_hold_s}")
         if not 1.0 <= self.rate_hz <= 2000.0:
             raise ValueError(f"rate_hz must be in [1, 2000], got {self.rate_hz}")
         if not 0.0 < self.status_hz <= self.rate_hz:
