@@ -45,9 +45,11 @@ Invariants, checked from a monitor session (identity ``monitor``) on every messa
    simulated arm brakes one shaping step per tick); ``rest_over_physical_ms`` reports what of
    it was used. A router outage also cuts the monitor
    off, so it is checked when the router is back, on the first state received: at rest, or
-   moving on a command stamped after the return, and displaced from the last state before
-   the outage by no more than the braking distance + ``|dq| * (watchdog + SLACK_S)`` (+ what
-   the new commands could move since the return).
+   moving on a command stamped after the new router was started, and displaced from the last
+   state before the outage by no more than following the last command (accelerating at the
+   limit) for ``T`` = that state's age + the watchdog + 50 ms, then braking in minimum time
+   (+ ``V_MAX`` times how long new commands have been able to act). Weaker than the checks
+   above, and documented as such.
 4. ``bridge``: the bridge process is the same one, alive, throughout (and exits 0 at the end).
 
 ``max_time_to_rest_ms`` is the largest observed fault-to-rest time of invariant 3 (router
@@ -104,7 +106,8 @@ class RouterCheck:
     q0: np.ndarray
     dq0: np.ndarray
     ddq0: np.ndarray
-    up_wall_ns: int = 0
+    state_age_s: float = 0.0  # age of the newest state at the kill (monitor's receipt)
+    up_wall_ns: int = 0  # wall clock when the new router was started
     done: bool = False
 
 
@@ -172,7 +175,7 @@ class ChaosMonitor:
 
             from shared.wire import decode
 
-            tag = msgpack.unpackb(rec.payload).get("type")
+            tag = msgpack.unpackb(rec.payload, strict_map_key=False).get("type")
             cls = next(c for c in self.keys.message_types.values() if c.TYPE == tag)
             msg = decode(rec.payload, cls)
             what += f" (seq {msg.header.seq}, source {getattr(msg, 'source', '-')!r}, status {getattr(msg, 'status', '-')!r})"
@@ -260,7 +263,11 @@ class ChaosMonitor:
         if not (at_rest or resumed):
             self._record(Violation("rest", "router outage: first state after the return is moving on an old command", now))
             return
-        allowed = np.abs(stop_distance(rc.dq0, rc.ddq0, self.a_shape, self.j_shape)) + np.abs(rc.dq0) * (self.watchdog_s + SLACK_S)
+        # Until the watchdog fires the arm may keep following (and accelerating on) the last
+        # command: for T = the last state's age at the kill + watchdog + 50 ms delivery, then brake.
+        t = rc.state_age_s + self.watchdog_s + 0.05
+        v_end = np.abs(rc.dq0) + self.a_shape * t
+        allowed = np.abs(rc.dq0) * t + 0.5 * self.a_shape * t * t + np.abs(stop_distance(v_end, 0.0, self.a_shape, self.j_shape))
         if resumed:
             allowed = allowed + self.v_max * max(0.0, (st.header.stamp_ns - rc.up_wall_ns) / 1e9)
         moved = np.abs(np.asarray(st.q) - rc.q0)
@@ -539,15 +546,19 @@ class Chaos:
 
     def _fault_router_kill(self, rng: random.Random, link: Any) -> dict:
         q, dq, ddq = self.monitor.motion()
-        rc = RouterCheck(q, dq, ddq)
+        rc = RouterCheck(q, dq, ddq, state_age_s=max(0.0, time.monotonic() - self.monitor.last_recv))
         with self.monitor._lock:
             known = self.monitor.last is not None
             self.monitor.router = rc if known else None  # no state yet: nothing to compare with
         self.stack.router.kill()
         t0 = time.monotonic()
         time.sleep(rng.uniform(0.5, 2.0))
+        # Commands stamped before this instant cannot reach the bridge after the return (there
+        # was no router); one stamped later may (the services reconnect before we see the
+        # router's "listening" line).
+        restart_wall_ns = time.time_ns()
         self.stack.start_router()
-        rc.up_wall_ns = time.time_ns()
+        rc.up_wall_ns = restart_wall_ns
         return {"target": "router", "duration_s": round(time.monotonic() - t0, 3)}
 
     def _fault_link_cut(self, rng: random.Random, link: Any) -> dict:
