@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 FIXTURE = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "bridge" / "stack_qdot_safe.hcbfrec"
-DEFAULT_S = 6.0
+DEFAULT_S = 4.0
 
 
 def recorded_case(path: str | Path = FIXTURE) -> list:

@@ -105,15 +105,15 @@ class SafetyService(Service):
         Returns ``(command, status)``; ``status`` is None unless ``want_status`` (it is only
         published at ``status_hz``, and its sequence numbers count published messages)."""
         cfg = self.config
-        # A state the bridge flags stale (not a measurement) or in mode fault (the robot is not
-        # following commands) is treated as missing: stop. Mode "stopped" is a valid state (the
-        # arm at rest, ready to follow): treating it as missing would never start the arm.
         if self.parts_guard.interleaved_recently(now_ns, cfg.second_publisher_hold_s):
             # Two publishers on body_parts (a stolen perception certificate next to the real
             # one): neither can be trusted to show where the person is.
             return self._stop_command(
                 f"two publishers on body_parts ({self.parts_guard.interleaved} non-advancing sequence numbers)",
                 state, parts, perf, {"body_parts": True}, want_status)
+        # A state the bridge flags stale (not a measurement) or in mode fault (the robot is not
+        # following commands) is treated as missing: stop. Mode "stopped" is a valid state (the
+        # arm at rest, ready to follow): treating it as missing would never start the arm.
         if state is not None and (state.message.stale or state.message.mode == "fault"):
             why = state.message.fault or "state stale"
             reason = f"robot {'fault' if state.message.mode == 'fault' else 'state stale'} ({why[:120]})"

@@ -218,3 +218,23 @@ def test_a_stopped_robot_at_rest_is_commanded(service):
     cmd, _ = _run(service, st, _parts(now, [[2.0, 2.0, 1.0]]), _perf(now, np.full(7, 0.01)))
     assert cmd.status == "ok"
     np.testing.assert_allclose(cmd.qdot, 0.01)
+
+
+def test_two_publishers_on_body_parts_stop_until_the_hold_passes(service):
+    """Interleaved body-part sequence numbers (a second publisher with the perception
+    certificate) -> controlled stop, for second_publisher_hold_s after the last one."""
+    now = time.time_ns()
+    qdot = np.full(7, 0.05)
+    args = (_state(now), _parts(now, [[2.0, 2.0, 1.0]]), _perf(now, qdot))
+    mono = time.monotonic_ns()
+    guard = service.parts_guard
+    assert guard.admit(10, mono) and guard.admit(900_000_000, mono)  # the rogue jumps ahead
+    assert not guard.admit(11, mono)  # the real perception's next one: interleaved
+    cmd, status = _run(service, *args)
+    assert cmd.status == "stop" and not np.any(cmd.qdot)
+    assert "two publishers on body_parts" in status.stop_reason and status.stale.get("body_parts")
+    # once nothing interleaves for the hold, filtering resumes
+    guard.last_interleaved_ns = time.monotonic_ns() - int((service.config.second_publisher_hold_s + 0.01) * 1e9)
+    cmd, _ = _run(service, *args)
+    assert cmd.status == "ok"
+    np.testing.assert_allclose(cmd.qdot, qdot)
