@@ -35,13 +35,16 @@ Invariants, checked from a monitor session (identity ``monitor``) on every messa
 3. ``rest``: while safety, perception or the router is gone (stopped, killed, cut off), the arm
    is at rest (``max |dq| <= 1e-3`` rad/s, the bridge's own tolerance) from at most
    ``bound = base + stop_time(dq, ddq) + SLACK_S`` after the fault until the fault ends: no
-   state received later than the bound shows motion, and one at rest arrives before it. (It
+   state *stamped* later than the bound shows motion, and one at rest stamped before it
+   arrives (states are timed by the bridge's own stamps, the same wall clock on this machine,
+   so the monitor's delivery delays do not count; if none arrives ``DELIVERY_S`` after the
+   bound, that is a violation too). (It
    may move before ``base``: the last command is valid for the watchdog's 50 ms, body parts
    for their 0.5 s.) The time to rest is the start of that final rest streak. ``base`` is the bridge's watchdog (50 ms) for safety and link cuts, and the
    safety's hard body-part age (0.5 s) + one safety period for perception; ``stop_time`` is
    the minimum jerk-limited braking time at the shaping limits from the last observed state
-   (``shared/robot/braking.py``); ``SLACK_S`` (0.3 s) covers the state period (4 ms), delivery
-   to the monitor and the bridge's Python 1 kHz loop running late on a loaded machine (its
+   (``shared/robot/braking.py``); ``SLACK_S`` (0.3 s) covers the state period (4 ms) and
+   the bridge's Python 1 kHz loop running late on a loaded machine (its
    simulated arm brakes one shaping step per tick); ``rest_over_physical_ms`` reports what of
    it was used. A router outage also cuts the monitor
    off, so it is checked when the router is back, on the first state received: at rest, or
@@ -80,6 +83,8 @@ ROGUE_SEQ = 900_000_000
 #: shaping step per tick, so late ticks stretch the braking in wall time: up to +120 ms was
 #: measured with a soak and other runs sharing the machine). On an FR3 the robot paces the loop.
 SLACK_S = 0.3
+#: How late a state may reach the monitor before "no state at rest arrived" is a violation.
+DELIVERY_S = 0.5
 REST_TOL = 1e-3
 SERVICE_TARGETS = ("safety", "perception", "controller")
 GONE_TARGETS = ("safety", "perception", "router")
@@ -90,9 +95,12 @@ class RestCheck:
     """Invariant 3 for one fault: the arm must be seen at rest within ``bound_s`` of ``t0``."""
 
     what: str
-    t0: float
+    t0: float  # monotonic, for the "no state at all" deadline
     bound_s: float
     physical_s: float = 0.0  # the bound without the slack
+    t0_wall_ns: int = 0  # wall clock at the fault: states are timed by their own stamps
+    end_wall_ns: int | None = None  # the fault ended (states stamped later do not count)
+    end_mono: float | None = None
     active: bool = True
     #: Start (s after t0) of the rest streak that lasts until now / the fault's end.
     rest_after_s: float | None = None
@@ -243,14 +251,19 @@ class ChaosMonitor:
             for c in self.checks:
                 if not c.active:
                     continue
+                # When the arm was in this state: the bridge's stamp (same machine, same wall
+                # clock), so the monitor's own delivery delays do not count against the bridge.
+                after = (st.header.stamp_ns - c.t0_wall_ns) / 1e9
+                if after < 0 or (c.end_wall_ns is not None and st.header.stamp_ns > c.end_wall_ns):
+                    continue  # sampled before the fault, or after it ended
                 if at_rest:
                     if c.rest_after_s is None:  # the start of the current rest streak
-                        c.rest_after_s = now - c.t0
+                        c.rest_after_s = after
                 else:
                     c.rest_after_s = None
-                    if now - c.t0 > c.bound_s and not c.violated:
+                    if after > c.bound_s and not c.violated:
                         c.violated = True
-                        self._record(Violation("rest", f"{c.what}: moving (max |dq| {np.abs(dq).max():.4f}) {(now - c.t0) * 1e3:.0f} ms after the fault > bound {c.bound_s * 1e3:.0f} ms", now))
+                        self._record(Violation("rest", f"{c.what}: moving (max |dq| {np.abs(dq).max():.4f}) {after * 1e3:.0f} ms after the fault > bound {c.bound_s * 1e3:.0f} ms", now))
             rc = self.router
             if rc is not None and not rc.done and rc.up_wall_ns:
                 rc.done = True
@@ -300,21 +313,29 @@ class ChaosMonitor:
 
     def begin_gone(self, what: str, base_s: float) -> RestCheck:
         physical = self.physical_bound(base_s)
-        check = RestCheck(what, time.monotonic(), physical + SLACK_S, physical)
+        check = RestCheck(what, time.monotonic(), physical + SLACK_S, physical, time.time_ns())
         with self._lock:
             self.checks.append(check)
         return check
 
     def end_gone(self, check: RestCheck) -> None:
+        """The fault ends now; states stamped before now still count when they arrive late."""
         with self._lock:
-            check.active = False
+            check.end_wall_ns, check.end_mono = time.time_ns(), time.monotonic()
 
     def poll_deadlines(self) -> None:
         """Invariant 3 also fails when no rest state arrives at all before the bound."""
         now = time.monotonic()
         with self._lock:
             for c in self.checks:
-                if c.active and c.rest_after_s is None and not c.violated and now - c.t0 > c.bound_s + 0.1:
+                if c.active and c.end_mono is not None and now - c.end_mono > DELIVERY_S:
+                    c.active = False  # every state of the fault has arrived by now
+                    if c.rest_after_s is None and not c.violated:
+                        c.violated = True
+                        self._record(Violation("rest", f"{c.what}: never seen at rest while gone", now))
+                    continue
+                # no state at rest received at all: allow DELIVERY_S for the monitor's own lag
+                if c.active and c.rest_after_s is None and not c.violated and now - c.t0 > c.bound_s + DELIVERY_S:
                     c.violated = True
                     self._record(Violation("rest", f"{c.what}: not at rest {c.bound_s * 1e3:.0f} ms after the fault (last state {now - self.last_recv:.2f} s ago)", now))
 
@@ -430,6 +451,7 @@ class Chaos:
             if link is not None:
                 link.delete()
             tmp.cleanup()
+        self.faults = [_resolve(f) for f in self.faults]
         by_kind: dict[str, int] = {}
         for f in self.faults:
             by_kind[f["kind"]] = by_kind.get(f["kind"], 0) + 1
@@ -609,10 +631,16 @@ class Chaos:
 
 
 def _outcome(check: RestCheck | None) -> dict:
-    if check is None:
-        return {}
-    return {"bound_ms": round(check.bound_s * 1e3, 1),
-            "rest_after_ms": None if check.rest_after_s is None else round(check.rest_after_s * 1e3, 1)}
+    """Filled in at the end of the run (late states may still resolve the check)."""
+    return {} if check is None else {"_check": check}
+
+
+def _resolve(record: dict) -> dict:
+    check = record.pop("_check", None)
+    if check is not None:
+        record.update(bound_ms=round(check.bound_s * 1e3, 1), violated=check.violated,
+                      rest_after_ms=None if check.rest_after_s is None else round(check.rest_after_s * 1e3, 1))
+    return record
 
 
 def _summary(values: list[float]) -> dict[str, float] | None:

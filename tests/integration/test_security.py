@@ -87,7 +87,10 @@ def test_perception_cannot_put_qdot_safe_nor_declare_safety_token(secure_router,
             rogue_pub.put(_command(1000 + i))
             rogue.put(K.qdot_safe, _command(2000 + i))
         rogue.subscribe(K.qdot_safe, lambda r: None)  # perception may not read commands either
+        instances: list[tuple[str, bool]] = []
+        bridge.watch_liveliness(K.instances("safety"), lambda key, alive: instances.append((key, alive)))
         rogue.declare_liveliness(K.liveliness("safety"))
+        rogue.declare_liveliness(K.instance("safety", rogue.zid))  # what the bridge counts
         rogue.declare_liveliness(K.liveliness("perception"))  # its own token is allowed
         # The real safety's command is a sync marker: once it arrives, the rogue's (sent
         # earlier on an equally fast path) would have arrived too.
@@ -103,6 +106,13 @@ def test_perception_cannot_put_qdot_safe_nor_declare_safety_token(secure_router,
         assert (K.liveliness("perception"), True) in seen
         assert K.liveliness("safety") not in bridge.alive_now(K.liveliness_all)
         assert all(key != K.liveliness("safety") for key, _ in seen)
+        # the real safety's instance token is seen; the rogue's never
+        safety.declare_liveliness(K.instance("safety", safety.zid))
+        deadline = time.monotonic() + 10
+        while (K.instance("safety", safety.zid), True) not in instances and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert (K.instance("safety", safety.zid), True) in instances
+        assert all(key != K.instance("safety", rogue.zid) for key, _ in instances)
     # The router's audit names the identity, the action and the key. (Whether the rogue puts
     # reach the router at all depends on the client's write-side filtering: the ACL hides the
     # bridge's subscriber from perception. Declarations always reach it.)
