@@ -27,7 +27,7 @@ from services.controller.ik import PerformanceController, PerformanceControllerC
 from services.controller.trajectories import trajectory_from_config
 from services.safety.barrier import SphereObstacles
 from services.safety.environment import Environment
-from services.safety.filter import FilterResult
+from services.safety.filter import MODES, FilterResult
 from services.safety.separation import SeparationConfig, separate
 from services.safety.step import SafetyStep
 from shared.robot.geometry import CollisionModel, load_collision_model, reference_capsules
@@ -206,8 +206,8 @@ def run_simulation(
     model: RobotModel | None = None,
 ) -> SimResult:
     """Run a scenario in-process and return the ``hcbf sim`` metrics."""
-    if method not in ("hcbf", "cbf"):
-        raise ValueError(f"method must be 'hcbf' or 'cbf', got {method!r}")
+    if method not in MODES:
+        raise ValueError(f"method must be one of {', '.join(MODES)}, got {method!r}")
     loop = ClosedLoop(scenario, method, model)
     duration = scenario.duration if duration is None else float(duration)
     steps = int(round(duration / scenario.dt))

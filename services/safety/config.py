@@ -19,7 +19,7 @@ from shared.robot.geometry import DEFAULT_GEOMETRY, load_collision_model
 class FilterSection:
     """The filter parameters as they appear in a config file (levels as keys)."""
 
-    mode: Literal["hcbf", "cbf"] = "hcbf"
+    mode: Literal["hcbf", "cbf", "lexicographic"] = "hcbf"
     gamma: float = 1.0
     gamma_levels: dict = field(default_factory=dict)  # {level: gamma}, overrides ``gamma``
     #: Section 4.1 (blue 500, green 250), extended for the default body model's level 3 (hands).
@@ -31,6 +31,9 @@ class FilterSection:
     max_iter: int = 25
     max_iter_in: int = 20
     environment_gamma: float = 1.0
+    #: Acceleration-aware (braking-distance) barrier per level; default on for level 0.
+    acceleration_aware: dict = field(default_factory=lambda: {0: True})
+    braking_fraction: float = 0.5
 
     def to_filter_config(self) -> FilterConfig:
         """Through the one builder shared with the simulation and the experiments."""

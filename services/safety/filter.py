@@ -4,14 +4,67 @@ Decision variable ``x = [qdot; delta]``: the joint velocities and one relaxation
 relaxed *group* of CBF rows. The QP of one cycle is::
 
     min   w_perf ||qdot - qdot_perf||^2 + sum_g beta_g delta_g^2
-    s.t.  (A_ij J_j) qdot + delta_g(i) >= -gamma_i h_ij + A_ij pdot_i     for every pair (i, j)
+    s.t.  (A_ij J_j) qdot + delta_g(i) >= -gamma_i h'_ij + A_ij pdot_i    for every pair (i, j)
           qdot_lo(q) <= qdot <= qdot_hi(q)                               (joint box)
           0 <= delta_g <= delta_max_g
 
+with ``h'`` the barrier of ``services.safety.barrier`` (``h``), reduced by the braking distance on
+the levels where the acceleration-aware barrier is on (:func:`braking_reduction`, below).
+
+Modes:
+
 * ``hcbf`` (the paper's Eq. 15, generalised to any number of levels): rows of priority level 0
   (e.g. the head) are strict (no delta); each lower level ``k`` shares one ``delta_k`` with weight
-  ``beta_k`` and optional cap ``delta_max_k`` (Fig. 11).
+  ``beta_k`` and optional cap ``delta_max_k`` (Fig. 11). A weighted sum: relaxing level 1 is
+  traded against tracking, so with the paper's weights (beta 500/250 vs 200) the filter relaxes a
+  body part it could have kept clear whenever that is cheaper than deviating from the task.
 * ``cbf`` (the paper's baseline, Eq. 14): every row strict, no relaxation.
+* ``lexicographic``: the same rows, solved as a sequence of QPs instead of one weighted sum::
+
+      stage 0:  all rows strict (Eq. 14). Solved -> done (nothing needs relaxing).
+      stage k (each relaxed level k = 1, 2, ... present, in priority order):
+          delta_k* = argmin  delta_k^2 + mu (||qdot - qdot_perf||^2 + sum_{j<k} delta_j^2)
+              s.t. environment and level-0 rows strict,
+                   level-j rows with 0 <= delta_j <= delta_j* + tol_j   (j < k, fixed before;
+                                                                   strict if delta_j* = 0),
+                   level-k rows with 0 <= delta_k <= delta_max_k,
+                   levels > k ignored, joint box
+      tracking: min ||qdot - qdot_perf||^2 + sum_k beta_k delta_k^2
+              s.t. every level k with 0 <= delta_k <= delta_k* + tol_k, box
+
+  ``delta_k*`` is the smallest largest violation of level ``k`` that the levels above allow:
+  level ``k`` is given up (relaxed) only by as much as it cannot be kept, and never to make
+  tracking cheaper. ``mu = 1 / lexicographic_ratio`` (1e-6) only regularises the stage (unique
+  ``qdot``); centred at ``qdot_perf`` it makes ``delta_k*`` exceed the exact minimum by about
+  ``mu ||qdot - qdot_perf|| / sigma`` (``sigma`` the rows' sensitivity: large near singular
+  configurations), so each stage is solved twice, the second time with the regulariser centred
+  at the first answer (the excess then shrinks by the same factor again). The tolerance
+  ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage whose previous answer already
+  keeps level ``k`` (violation 0) is skipped. Each stage is one iteration-capped working-set QP,
+  so a cycle costs at most ``2 + levels`` bounded solves. If a level's cap makes its stage
+  infeasible, the stage is solved uncapped (status ``degraded``); if any later stage fails, the
+  previous stage's answer is kept (stage ``lexicographic_partial``, status ``degraded``, the
+  failure in ``attempts``). If the first relaxed stage fails, the paper's weighted problem is
+  tried (better conditioned; status ``degraded`` when it solves, since it is not the staged
+  answer), then the hcbf fallback chain below (secondary, last resort, stop).
+
+  Beside Eq. 15: the paper's weighted slack equals the lexicographic answer only in the limit
+  ``beta_1 >> beta_2 >> ... >> w_perf`` (Proposition 2 as beta grows); the staged form gets that
+  limit exactly, at the cost of one QP per violated level.
+
+Acceleration-aware barrier (per level, ``acceleration_aware``; default on for level 0). A
+velocity-level barrier lets the arm close on a body part as fast as ``gamma h`` allows, then
+finds it cannot turn away inside the one-period acceleration window (Table 3 easy seed 67).
+With the current joint velocity ``dq``, the row's closing speed ``v_c = max(0, A pdot - A J dq)``
+and the row's deceleration capability ``a_r = kappa sum_i |(A J)_i| a_max_i`` (jerk likewise;
+``kappa = braking_fraction``), the barrier is reduced by the row's jerk-limited stopping distance
+(``shared.robot.braking.stop_distance``)::
+
+    h'_ij = h_ij - d_stop(v_c; a_r, j_r)        (~ v_c^2 / (2 a_r))
+
+so the row demands separation early enough that it can still be met within the acceleration
+limit. At rest next to a slow body part the reduction is negligible (0.1 m/s, a_r 2.5 m/s^2:
+2 mm), so the paper's experiments keep their character; a fast approach starts braking sooner.
 
 Because ``H`` is diagonal on ``qdot``, the box-only minimiser is ``clip(qdot_perf, lo, hi)``; when
 that point already satisfies every row with ``delta = 0`` it *is* the optimum and the QP is
@@ -32,7 +85,8 @@ strict row or the box:
 4. ``stop`` - if even that fails numerically: the box point closest to zero velocity.
    Status ``infeasible``.
 
-The returned velocity is always finite and inside the box.
+The returned velocity is always finite and inside the box; environment rows are strict in every
+stage of every mode.
 """
 
 from __future__ import annotations
@@ -53,13 +107,19 @@ from services.safety.barrier import (
     geometry_rows,
 )
 from services.safety.environment import EnvironmentRows
+from shared.robot import braking, limits
 from shared.robot.geometry import GeometryState
 
 #: Level of the environment rows (static obstacles): above level 0, strict in every stage.
 ENVIRONMENT_LEVEL = -1
 
-Mode = Literal["hcbf", "cbf"]
+Mode = Literal["hcbf", "cbf", "lexicographic"]
+MODES = ("hcbf", "cbf", "lexicographic")
 STATUSES = ("ok", "relaxed", "degraded", "infeasible")
+
+#: Default joint acceleration / jerk limits of the acceleration-aware barrier (FR3, every joint).
+_A_MAX = float(limits.A_MAX.max())
+_J_MAX = float(limits.J_MAX.max())
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 
@@ -102,10 +162,30 @@ class FilterConfig:
     relaxed_tolerance: float = 1.0e-6
     #: Rounds of working-set growth before a stage gives up (each round is one QP).
     working_set_rounds: int = 8
+    #: Acceleration-aware barrier per level (module doc): h reduced by the row's braking distance.
+    acceleration_aware: dict[int, bool] = field(default_factory=lambda: {0: True})
+    #: Fraction kappa of a row's full deceleration capability the braking distance assumes
+    #: (several rows and joints share the same acceleration budget; Jdot is neglected).
+    braking_fraction: float = 0.5
+    #: Lexicographic mode: weight ratio of the stage's level to its regulariser (1 / mu), and the
+    #: absolute tolerance (m/s, the rows' unit) a fixed level may exceed its optimum by later.
+    lexicographic_ratio: float = 1.0e6
+    lexicographic_tolerance: float = 1.0e-4
 
     def validate(self) -> None:
-        if self.mode not in ("hcbf", "cbf"):
-            raise ValueError(f"safety.mode must be 'hcbf' or 'cbf', got {self.mode!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"safety.mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        for level, value in self.acceleration_aware.items():
+            if not isinstance(level, (int, np.integer)) or isinstance(level, bool) or not 0 <= level:
+                raise ValueError(f"safety.acceleration_aware: level {level!r} must be an integer >= 0")
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"safety.acceleration_aware[{level}] must be true or false, got {value!r}")
+        if not (np.isfinite(self.braking_fraction) and 0 < self.braking_fraction <= 1):
+            raise ValueError(f"safety.braking_fraction must be in (0, 1], got {self.braking_fraction}")
+        if not (np.isfinite(self.lexicographic_ratio) and self.lexicographic_ratio >= 10):
+            raise ValueError(f"safety.lexicographic_ratio must be finite and >= 10, got {self.lexicographic_ratio}")
+        if not (np.isfinite(self.lexicographic_tolerance) and self.lexicographic_tolerance > 0):
+            raise ValueError(f"safety.lexicographic_tolerance must be finite and > 0, got {self.lexicographic_tolerance}")
         for name in ("gamma", "beta", "delta_max"):
             for level, value in getattr(self, name).items():
                 if not isinstance(level, (int, np.integer)) or level < 0:
@@ -144,7 +224,7 @@ class FilterResult:
 
     qdot: np.ndarray  # (n,) safe joint velocity, finite, inside the box
     status: str  # ok | relaxed | degraded | infeasible
-    stage: str  # fast | primary | secondary | last_resort | stop
+    stage: str  # fast | primary | lexicographic | lexicographic_partial | secondary | last_resort | stop
     h: np.ndarray  # (k, m) barrier value per (obstacle, robot sphere) at this state
     deltas: dict[int, float]  # relaxation actually used per priority level (>= 0)
     iterations: int  # ProxSuite iterations over all solves of this cycle
@@ -171,6 +251,10 @@ class _Problem:
     group_weight: np.ndarray  # (g,)
     group_cap: np.ndarray  # (g,) upper bound (inf = none)
     imminent: int = -1  # obstacle kept strict by the secondary stage
+    #: (rows,) rows taking part (None = all); lexicographic stages ignore the levels below theirs.
+    active: np.ndarray | None = None
+    #: Weight of the tracking term in this stage (None = ``performance_weight``).
+    performance_weight: float | None = None
 
 
 class HierarchicalCBFFilter:
@@ -188,6 +272,7 @@ class HierarchicalCBFFilter:
         self._gamma_table = np.array([cfg.gamma_of(lv) for lv in levels])
         self._beta_table = np.array([cfg.beta_of(lv) for lv in levels])
         self._cap_table = np.array([cfg.delta_max.get(lv, np.inf) for lv in levels])
+        self._braking_table = np.array([bool(cfg.acceleration_aware.get(lv, False)) for lv in levels])
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -199,8 +284,14 @@ class HierarchicalCBFFilter:
         obstacles: SphereObstacles,
         qdot_lo: np.ndarray,
         qdot_hi: np.ndarray,
+        dq: np.ndarray | None = None,
+        a_max: np.ndarray | float = _A_MAX,
+        j_max: np.ndarray | float = _J_MAX,
     ) -> FilterResult:
-        """Filter ``qdot_perf`` for a sphere-only robot model (the paper's form)."""
+        """Filter ``qdot_perf`` for a sphere-only robot model (the paper's form).
+
+        ``dq`` (current joint velocity; None = at rest), ``a_max`` and ``j_max`` feed the
+        acceleration-aware barrier."""
         t0 = time.perf_counter_ns()
         n = self.n
         P = _finite_array("sphere_positions", sphere_positions, (None, 3))
@@ -209,7 +300,8 @@ class HierarchicalCBFFilter:
         R = _finite_array("sphere_radii", sphere_radii, (m,))
         if m and R.min() < 0:
             raise FilterInputError("sphere_radii", "must be >= 0")
-        return self._solve(qdot_perf, GeometryState.spheres(P, Js, R), obstacles, qdot_lo, qdot_hi, None, t0)
+        return self._solve(qdot_perf, GeometryState.spheres(P, Js, R), obstacles, qdot_lo, qdot_hi, None, t0,
+                           dq, a_max, j_max)
 
     def solve_geometry(
         self,
@@ -219,6 +311,9 @@ class HierarchicalCBFFilter:
         qdot_lo: np.ndarray,
         qdot_hi: np.ndarray,
         environment: EnvironmentRows | None = None,
+        dq: np.ndarray | None = None,
+        a_max: np.ndarray | float = _A_MAX,
+        j_max: np.ndarray | float = _J_MAX,
     ) -> FilterResult:
         """Filter ``qdot_perf`` for any barrier geometry, plus static-obstacle rows.
 
@@ -237,9 +332,30 @@ class HierarchicalCBFFilter:
         R = _finite_array("geometry.radius", geometry.radius, (m,))
         if m and R.min() < 0:
             raise FilterInputError("geometry.radius", "must be >= 0")
-        return self._solve(qdot_perf, geometry, obstacles, qdot_lo, qdot_hi, environment, t0)
+        return self._solve(qdot_perf, geometry, obstacles, qdot_lo, qdot_hi, environment, t0, dq, a_max, j_max)
 
-    def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int) -> FilterResult:
+    def cycle_rows(
+        self,
+        geometry: GeometryState,
+        obstacles: SphereObstacles,
+        dq: np.ndarray | None = None,
+        a_max: np.ndarray | float = _A_MAX,
+        j_max: np.ndarray | float = _J_MAX,
+    ) -> tuple[BarrierRows, np.ndarray]:
+        """The body rows of one cycle (``C qdot >= lower``, acceleration-aware where configured)
+        and the level of each row: exactly what the QP sees (also used by the LP audits)."""
+        levels = obstacles.priorities
+        gamma = self._gamma_table[levels]
+        rows = geometry_rows(geometry, obstacles, gamma, self.config.epsilon)
+        level_of_row = levels[rows.obstacle_of_row]
+        aware = self._braking_table[level_of_row]
+        if aware.any():
+            reduction = braking_reduction(rows, obstacles, dq, a_max, j_max, self.config.braking_fraction)
+            rows.lower = rows.lower + np.where(aware, gamma[rows.obstacle_of_row] * reduction, 0.0)
+        return rows, level_of_row
+
+    def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int,
+               dq=None, a_max=_A_MAX, j_max=_J_MAX) -> FilterResult:
         n = self.n
         qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
         lo = _finite_array("qdot_lo", qdot_lo, (n,))
@@ -248,10 +364,11 @@ class HierarchicalCBFFilter:
             raise FilterInputError("qdot_lo", "must be <= qdot_hi")
         if not isinstance(obstacles, SphereObstacles):
             raise FilterInputError("obstacles", "must be a SphereObstacles")
+        if dq is not None:
+            dq = _finite_array("dq", dq, (n,))
 
         levels = obstacles.priorities
-        rows = geometry_rows(geometry, obstacles, self._gamma_table[levels], self.config.epsilon)
-        level_of_row = levels[rows.obstacle_of_row]
+        rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max)
         env_h: dict[str, float] = {}
         if environment is not None and environment.lower.size:
             # Static obstacles: appended after the body rows, level ENVIRONMENT_LEVEL (strict).
@@ -284,7 +401,17 @@ class HierarchicalCBFFilter:
         iterations = 0
         qp_ns = 0
         imminent = -1
-        for problem in self._stages(rows, levels, level_of_row, obstacles):
+        stages = self._stages(rows, levels, level_of_row, obstacles)
+        if self.config.mode == "lexicographic":
+            lex = self._lexicographic(rows, level_of_row, working, qdot_perf, lo, hi, attempts)
+            iterations, qp_ns = lex[3], lex[4]
+            if lex[0] is not None:
+                qdot, stage, status = lex[0], lex[1], lex[2]
+                res = self._result(qdot, status, stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
+                return self._finish(res, environment, unactuated)
+            # The staged solve failed at its first level: the hcbf chain (its weighted primary
+            # first: the staged answer is lost, which status degraded says).
+        for problem in stages:
             qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
@@ -292,6 +419,8 @@ class HierarchicalCBFFilter:
                 imminent = problem.imminent
                 attempts.append(f"{problem.stage}:solved")
                 status = self._status(problem.stage, rows, qdot)
+                if self.config.mode == "lexicographic" and problem.stage == "primary":
+                    status = "degraded"
                 res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
                 res.imminent = imminent
                 return self._finish(res, environment, unactuated)
@@ -311,6 +440,111 @@ class HierarchicalCBFFilter:
                 for i in np.unique(environment.obstacle_of_row).tolist()
             }
         return res
+
+    # -- lexicographic -----------------------------------------------------------------------
+    def _lexicographic(self, rows: BarrierRows, level_of_row: np.ndarray, working: np.ndarray,
+                       qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str]):
+        """The staged solves of ``lexicographic`` mode (module doc).
+
+        Returns ``(qdot, stage, status, iterations, qp_ns)``; ``qdot`` is None when the first
+        relaxed stage fails (level 0 infeasible), and the caller runs the fallback chain."""
+        cfg = self.config
+        iterations, qp_ns = 0, 0
+        env = level_of_row == ENVIRONMENT_LEVEL
+        strict_all = np.full(level_of_row.shape, -1)
+
+        def run(problem: _Problem, refine: bool = False):
+            nonlocal iterations, qp_ns
+            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
+            iterations += iters
+            qp_ns += ns
+            if solved and refine:
+                # Second pass, regulariser centred at the first answer (module doc).
+                again, ok, iters, ns = self._solve_working_set(problem, rows, working, qdot, lo, hi)
+                iterations += iters
+                qp_ns += ns
+                if ok:
+                    qdot = again
+            return qdot, solved
+
+        qdot, solved = run(_Problem("primary", strict_all, np.zeros(0), np.zeros(0)))
+        if solved:
+            attempts.append("primary:solved")
+            return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns
+        attempts.append("primary:not-solved")
+        relaxed_levels = sorted(int(lv) for lv in np.unique(level_of_row) if lv > 0)
+        if not relaxed_levels:
+            return None, "", "", iterations, qp_ns
+        active_rows = rows.lower > -np.inf  # unactuated rows never constrain
+        fixed: dict[int, float] = {}  # level -> delta* (its optimum given the levels above)
+        best: np.ndarray | None = None
+        partial = degraded = False
+        reg = 1.0
+        top = reg * cfg.lexicographic_ratio
+
+        def violation(qdot: np.ndarray, level: int) -> float:
+            sel = (level_of_row == level) & active_rows
+            if not sel.any():
+                return 0.0
+            return float(max(0.0, (rows.lower[sel] - rows.C[sel] @ qdot).max()))
+
+        def tol(delta: float) -> float:
+            return cfg.lexicographic_tolerance + 1e-3 * delta
+
+        def problem_for(stage: str, levels_in: list[int], caps: dict[int, float], weights: dict[int, float],
+                        perf: float) -> _Problem:
+            # A level fixed at 0 (kept) stays strict; the others get their relaxation variable.
+            kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
+            relaxed = [lv for lv in levels_in if lv not in kept]
+            lut = {lv: g for g, lv in enumerate(relaxed)}
+            groups = np.array([lut.get(int(lv), -1) if lv > 0 else -1 for lv in level_of_row.tolist()], dtype=int)
+            groups[env] = -1
+            active = env | (level_of_row == 0) | np.isin(level_of_row, levels_in)
+            return _Problem(stage, groups, np.array([weights[lv] for lv in relaxed]),
+                            np.array([caps[lv] for lv in relaxed]), active=active, performance_weight=perf)
+
+        for k in relaxed_levels:
+            if best is not None and violation(best, k) <= cfg.relaxed_tolerance:
+                fixed[k] = 0.0  # the answer so far already keeps level k: it stays strict
+                attempts.append(f"lex{k}:kept")
+                continue
+            levels_in = [*fixed, k]
+            caps = {lv: d + tol(d) for lv, d in fixed.items()}
+            weights = {lv: reg for lv in fixed}
+            weights[k] = top
+            cap_k = float(self._cap_table[k])
+            caps[k] = cap_k
+            qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg), refine=True)
+            if not solved and np.isfinite(cap_k):
+                attempts.append(f"lex{k}:cap-infeasible")
+                caps[k] = np.inf
+                qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg), refine=True)
+                degraded = degraded or solved
+            if not solved:
+                attempts.append(f"lex{k}:not-solved")
+                if best is None:
+                    return None, "", "", iterations, qp_ns
+                partial = True
+                break
+            attempts.append(f"lex{k}:solved")
+            best = qdot
+            v = violation(qdot, k)
+            fixed[k] = v if v > cfg.relaxed_tolerance else 0.0
+        if not partial:
+            levels_in = list(fixed)
+            caps = {lv: d + tol(d) for lv, d in fixed.items()}
+            weights = {lv: float(self._beta_table[lv]) for lv in fixed}
+            qdot, solved = run(problem_for("tracking", levels_in, caps, weights, cfg.performance_weight))
+            if solved:
+                attempts.append("tracking:solved")
+                best = qdot
+            else:
+                attempts.append("tracking:not-solved")
+                partial = True
+        assert best is not None
+        if partial or degraded:
+            return best, "lexicographic_partial" if partial else "lexicographic", "degraded", iterations, qp_ns
+        return best, "lexicographic", self._status("lexicographic", rows, best), iterations, qp_ns
 
     # -- stages ----------------------------------------------------------------------------
     def _stages(self, rows: BarrierRows, levels: np.ndarray, level_of_row: np.ndarray, obstacles: SphereObstacles):
@@ -403,8 +637,9 @@ class HierarchicalCBFFilter:
         iterations = 0
         qp_ns = 0
         relaxed = problem.group_of_row >= 0
+        active = problem.active
         for _ in range(self.config.working_set_rounds):
-            idx = np.flatnonzero(working)
+            idx = np.flatnonzero(working if active is None else working & active)
             x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
@@ -420,6 +655,8 @@ class HierarchicalCBFFilter:
                     slack = rows.C @ qdot - rows.lower
                     if delta.size:
                         slack[relaxed] += delta[problem.group_of_row[relaxed]]
+                    if active is not None:
+                        slack = slack[active]
                     if slack.size and slack.min() >= -self.config.check_tolerance:
                         return qdot, True, iterations, qp_ns
                 return x[:n], False, iterations, qp_ns
@@ -428,9 +665,11 @@ class HierarchicalCBFFilter:
             if problem.group_weight.size:
                 slack[relaxed] += x[n + problem.group_of_row[relaxed]]
             violated = slack < -tol
+            if active is not None:
+                violated &= active
             if not (violated & ~working).any():
                 # Strict rows must hold (ProxSuite's tolerance applies to the scaled problem).
-                strict = ~relaxed
+                strict = ~relaxed if active is None else ~relaxed & active
                 strict_ok = not strict.any() or slack[strict].min() >= -self.config.check_tolerance
                 return qdot, bool(strict_ok), iterations, qp_ns
             working |= violated
@@ -461,7 +700,8 @@ class HierarchicalCBFFilter:
         nv = n + n_groups
         k = len(idx)
         bucket = max(4, 1 << int(k - 1).bit_length())
-        c = np.sqrt(cfg.performance_weight / problem.group_weight)
+        perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
+        c = np.sqrt(perf / problem.group_weight)
         H = self._identity2.get(nv)
         if H is None:
             H = self._identity2[nv] = 2.0 * np.eye(nv)
@@ -519,7 +759,10 @@ class HierarchicalCBFFilter:
         # The last resort is feasible by construction, so a larger cap there only costs time
         # on the rare problems that converge slowly (seen: 72 outer iterations), instead of
         # ending in a stop.
-        qp.settings.max_iter = cfg.max_iter * (4 if problem.stage == "last_resort" else 1)
+        # The lexicographic stages weigh one level 1e6 x its regulariser: the same conditioning
+        # makes ProxSuite's ALM take more outer iterations (seen: 69), so they get the same cap.
+        long = problem.stage == "last_resort" or problem.stage.startswith("lex")
+        qp.settings.max_iter = cfg.max_iter * (4 if long else 1)
         qp.solve()
         ns = time.perf_counter_ns() - t
         info = qp.results.info
@@ -530,6 +773,7 @@ class HierarchicalCBFFilter:
         return x, solved, int(info.iter), ns
 
     def _status(self, stage: str, rows: BarrierRows, qdot: np.ndarray) -> str:
+        """``degraded`` / ``infeasible`` by stage, else ``relaxed`` if any row is violated."""
         if stage == "secondary":
             return "degraded"
         if stage == "last_resort":
@@ -567,3 +811,33 @@ class HierarchicalCBFFilter:
             qp_us=qp_ns / 1e3,
             attempts=attempts,
         )
+
+
+def braking_reduction(
+    rows: BarrierRows,
+    obstacles: SphereObstacles,
+    dq: np.ndarray | None,
+    a_max: np.ndarray | float,
+    j_max: np.ndarray | float,
+    fraction: float,
+) -> np.ndarray:
+    """Per body row: the distance (m) the row's closing motion needs to stop (module doc).
+
+    ``v_c = max(0, A pdot - (A J) dq)`` (``dq`` None: at rest), decelerated at
+    ``a_r = fraction * sum_i |(A J)_i| a_max_i`` with jerk ``j_r`` likewise: the fastest
+    jerk-limited stop of ``shared.robot.braking``. Unactuated rows (no joint can brake them) and
+    opening rows get 0."""
+    k, m = rows.h.shape
+    body = k * m
+    C = rows.C[:body]
+    n = C.shape[1]
+    closing_obstacle = np.einsum("kma,ka->km", rows.normal, obstacles.velocities).reshape(body)
+    v_c = closing_obstacle - (C @ dq if dq is not None else 0.0)
+    absC = np.abs(C)
+    a_r = fraction * absC @ np.broadcast_to(np.asarray(a_max, dtype=float), (n,))
+    j_r = fraction * absC @ np.broadcast_to(np.asarray(j_max, dtype=float), (n,))
+    out = np.zeros(rows.lower.shape[0])
+    ok = (v_c > 0) & (a_r > 1e-9) & rows.actuated[:body]
+    if ok.any():
+        out[:body][ok] = braking.stop_distance(v_c[ok], 0.0, a_r[ok], j_r[ok])
+    return out

@@ -3,7 +3,7 @@
 A safety section has the same keys wherever it is written (the safety service's ``filter``
 section, a scenario's ``safety``, an experiment's config)::
 
-    mode: hcbf | cbf
+    mode: hcbf | cbf | lexicographic
     gamma: 1.0                  # a number for every level, or {level: gamma}
     gamma_levels: {0: 2.0}      # per-level overrides of a number ``gamma``
     beta: {1: 500, 2: 250}      # relaxation weights, levels >= 1
@@ -12,6 +12,9 @@ section, a scenario's ``safety``, an experiment's config)::
     performance_weight: 200
     epsilon: 0.02               # margin of Eq. 11 (m)
     environment_gamma: 1.0      # static obstacles
+    acceleration_aware: {0: true}   # braking-distance barrier per level (default: level 0)
+    braking_fraction: 0.5       # share of a row's deceleration capability it may assume
+    lexicographic_ratio / lexicographic_tolerance   # lexicographic mode (filter docstring)
     max_iter / max_iter_in / ...   # the solver fields of FilterConfig
 
 Defaults are ``FilterConfig``'s (docs/config.md): epsilon 0.02 m for the services, ``hcbf up``
@@ -61,6 +64,24 @@ def _levels(name: str, raw: Any) -> dict[int, float]:
     return out
 
 
+def _flags(name: str, raw: Any) -> dict[int, bool]:
+    """``{level: true|false}`` (YAML keys may be strings)."""
+    if raw is None:
+        return {}
+    if not isinstance(raw, Mapping):
+        raise ValueError(f"{name}: must be a mapping {{level: true|false}}, got {raw!r}")
+    out = {}
+    for key, value in raw.items():
+        try:
+            level = int(key)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: level {key!r} must be an integer") from None
+        if not isinstance(value, bool):
+            raise ValueError(f"{name}[{key}] must be true or false, got {value!r}")
+        out[level] = value
+    return out
+
+
 def filter_config(section: Mapping[str, Any] | None, mode: str | None = None, where: str = "safety") -> FilterConfig:
     """Validated ``FilterConfig`` from a safety section; ``mode`` overrides the section's.
 
@@ -83,6 +104,8 @@ def filter_config(section: Mapping[str, Any] | None, mode: str | None = None, wh
     for key in ("beta", "delta_max"):
         if key in s:
             kwargs[key] = _levels(f"{where}.{key}", s.pop(key))
+    if "acceleration_aware" in s:
+        kwargs["acceleration_aware"] = _flags(f"{where}.acceleration_aware", s.pop("acceleration_aware"))
     kwargs.update(s)
     if mode is not None:
         kwargs["mode"] = mode

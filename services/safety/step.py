@@ -7,7 +7,8 @@ The joint box is the robot's position-dependent velocity box (``RobotModel.veloc
 and, when the current joint velocity ``dq`` and the command period ``dt`` are given, the window
 reachable within the acceleration limit, ``dq +- a_max dt``. With that window the filter plans
 with the velocity the robot will really take, so the bridge's rate limiter never silently
-undoes a CBF correction.
+undoes a CBF correction. The same ``dq`` (at rest when not given) and the model's ``a_max`` feed
+the filter's acceleration-aware barrier (``services.safety.filter``).
 """
 
 from __future__ import annotations
@@ -77,7 +78,8 @@ class SafetyStep:
         if len(self.environment):
             cfg = self.filter.config
             env = self.environment.rows(kin.geometry, cfg.environment_gamma, cfg.epsilon)
-        result = self.filter.solve_geometry(qdot_perf, kin.geometry, obstacles, lo, hi, env)
+        result = self.filter.solve_geometry(qdot_perf, kin.geometry, obstacles, lo, hi, env,
+                                            dq=dq, a_max=self.model.a_max)
         if result.environment_h:
             names = self.environment.names
             result.environment_h = {names[i]: v for i, v in result.environment_h.items()}

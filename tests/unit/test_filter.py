@@ -17,6 +17,7 @@ from services.safety.barrier import FilterInputError, SphereObstacles, barrier_r
 from services.safety.filter import STATUSES, FilterConfig, FilterResult, HierarchicalCBFFilter
 from services.safety.step import SafetyStep
 from shared.robot.model import RobotModel
+from shared.robot.geometry import GeometryState
 
 TOL = 1e-5  # accepted violation of a strict row (FilterConfig.check_tolerance)
 Y = np.array([0.0, 1.0, 0.0])
@@ -51,9 +52,21 @@ def obstacles(pos, vel=None, radii=None, prio=None) -> SphereObstacles:
     return SphereObstacles(pos, vel, radii, prio)
 
 
-def rows_of(kin, obs: SphereObstacles, cfg: FilterConfig):
+def rows_of(kin, obs: SphereObstacles, cfg: FilterConfig, dq=None):
+    """The rows the filter solves (Eq. 11-13, acceleration-aware where ``cfg`` says so)."""
+    geometry = GeometryState.spheres(kin.sphere_positions, kin.sphere_jacobians, kin.sphere_radii)
+    return HierarchicalCBFFilter(kin.sphere_jacobians.shape[2], cfg).cycle_rows(geometry, obs, dq)[0]
+
+
+def test_rows_of_without_braking_are_the_papers_rows(fr3, pose):
+    q, kin, lo, hi = pose
+    obs = obstacles([kin.sphere_positions[-1] + 0.25 * Y], vel=[-0.2 * Y], prio=[0])
+    cfg = FilterConfig(acceleration_aware={})
     gamma = np.array([cfg.gamma_of(lv) for lv in obs.priorities])
-    return barrier_rows(kin.sphere_positions, kin.sphere_jacobians, kin.sphere_radii, obs, gamma, cfg.epsilon)
+    paper = barrier_rows(kin.sphere_positions, kin.sphere_jacobians, kin.sphere_radii, obs, gamma, cfg.epsilon)
+    ours = rows_of(kin, obs, cfg)
+    np.testing.assert_array_equal(ours.C, paper.C)
+    np.testing.assert_array_equal(ours.lower, paper.lower)
 
 
 def slack_per_obstacle(kin, obs, cfg, qdot) -> np.ndarray:
@@ -74,7 +87,8 @@ def ee_velocity_command(kin, v) -> np.ndarray:
 
 
 class PointRobot:
-    """One sphere at the origin, J = I (n = 3): row for an obstacle is ``A qdot >= -g h + A pdot``."""
+    """One sphere at the origin, J = I (n = 3): row for an obstacle is ``A qdot >= -g h + A pdot``
+    (the velocity-level rows: tests that compute them by hand set ``acceleration_aware={}``)."""
 
     n = 3
 
@@ -376,8 +390,8 @@ def test_last_resort_protects_the_head_better_than_plain_cbf():
     obs = obstacles(
         [[0.2, 0.0, 0.0], [-0.2, 0.0, 0.0]], vel=[[-1.6, 0.0, 0.0], [0.6, 0.0, 0.0]], radii=[0.05, 0.05], prio=[0, 1]
     )
-    hc = robot.solve(HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0)), np.zeros(3), obs)
-    cb = robot.solve(HierarchicalCBFFilter(3, FilterConfig(mode="cbf", epsilon=0.0)), np.zeros(3), obs)
+    hc = robot.solve(HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0, acceleration_aware={})), np.zeros(3), obs)
+    cb = robot.solve(HierarchicalCBFFilter(3, FilterConfig(mode="cbf", epsilon=0.0, acceleration_aware={})), np.zeros(3), obs)
     assert hc.status == cb.status == "infeasible"
     assert hc.stage == cb.stage == "last_resort"
     assert hc.qdot[0] == pytest.approx(-1.0, abs=1e-4)  # head first, up to the box
@@ -401,7 +415,7 @@ def test_secondary_keeps_most_imminent_head_strict_point_robot(order):
     pair = [a, b] if order == (0, 1) else [b, a]
     obs = obstacles([p for p, _ in pair], vel=[v for _, v in pair], radii=[0.05, 0.05], prio=[0, 0])
     ia = order.index(0)  # index of A
-    res = robot.solve(HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0)), np.array([0.5, 0.2, -0.1]), obs)
+    res = robot.solve(HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0, acceleration_aware={})), np.array([0.5, 0.2, -0.1]), obs)
     assert res.status == "degraded" and res.stage == "secondary", res.attempts
     assert res.attempts == ["primary:not-solved", "secondary:solved"]
     assert res.imminent == ia
@@ -418,7 +432,7 @@ def test_secondary_penetrating_obstacle_is_most_imminent():
     # A already overlaps (h < 0) but is static: row qx >= 0.05 (push away along +x).
     # B is clear but approaching fast from +x: row qx <= -0.5.
     obs = obstacles([[-0.05, 0.0, 0.0], [0.25, 0.0, 0.0]], vel=[[0, 0, 0], [-0.6, 0, 0]], radii=[0.05, 0.1], prio=[0, 0])
-    res = robot.solve(HierarchicalCBFFilter(3), np.zeros(3), obs)
+    res = robot.solve(HierarchicalCBFFilter(3, FilterConfig(acceleration_aware={})), np.zeros(3), obs)
     assert res.h[0, 0] < 0 < res.h[1, 0]
     assert res.status == "degraded" and res.imminent == 0, res.attempts
     assert robot.slack(obs, res.qdot)[0] >= -TOL
@@ -433,7 +447,7 @@ def test_secondary_keeps_lower_levels_below_the_relaxed_head():
         radii=[0.05, 0.05, 0.05],
         prio=[0, 0, 1],
     )
-    res = robot.solve(HierarchicalCBFFilter(3), np.zeros(3), obs)
+    res = robot.solve(HierarchicalCBFFilter(3, FilterConfig(acceleration_aware={})), np.zeros(3), obs)
     assert res.status == "degraded" and res.imminent == 0
     assert robot.slack(obs, res.qdot)[0] >= -TOL
     assert res.deltas[0] > 1.0 and res.deltas[1] > 1.0

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
-from services.safety.barrier import SphereObstacles, barrier_rows
+from services.safety.barrier import SphereObstacles
 from services.safety.filter import STATUSES, FilterConfig
 from services.safety.step import SafetyStep
 from shared.robot.model import RobotModel
@@ -40,6 +40,8 @@ STEPS = {
     "cbf": SafetyStep(MODEL, FilterConfig(mode="cbf")),
     "hcbf_capped": SafetyStep(MODEL, FilterConfig(delta_max={1: 0.05, 2: 0.2})),
     "hcbf_warm": SafetyStep(MODEL, FilterConfig(warm_start=True)),
+    "lexicographic": SafetyStep(MODEL, FilterConfig(mode="lexicographic")),
+    "lexicographic_capped": SafetyStep(MODEL, FilterConfig(mode="lexicographic", delta_max={1: 0.05, 2: 0.2})),
 }
 
 
@@ -76,9 +78,9 @@ def scenarios(draw, max_obstacles=4, max_speed=0.5):
 
 
 def rows_and_box(kin, obs, cfg=FilterConfig()):
-    gamma = np.array([cfg.gamma_of(lv) for lv in obs.priorities])
-    rows = barrier_rows(kin.sphere_positions, kin.sphere_jacobians, kin.sphere_radii, obs, gamma, cfg.epsilon)
-    level = obs.priorities[rows.obstacle_of_row]
+    """The rows the filter solves (robot at rest: ``dq`` not given) and the joint box."""
+    rows, level = STEPS["hcbf"].filter.cycle_rows(kin.geometry, obs) if cfg == FilterConfig() else \
+        SafetyStep(MODEL, cfg).filter.cycle_rows(kin.geometry, obs)
     lo, hi = MODEL.velocity_bounds(kin.q)
     return rows, level, lo, hi
 
