@@ -34,7 +34,8 @@ DEFAULTS: dict[str, Any] = {
         "seeds": 10,  # paper: 10 runs per scenario. Seed s draws the start positions (Table 2 ranges).
         "first_seed": 0,  # ours: runs use seeds first_seed .. first_seed + seeds - 1
         "scenarios": ["easy", "medium", "hard"],  # paper, Table 2
-        "methods": ["cbf", "hcbf"],  # paper: without / with relaxation variable
+        # paper: without / with relaxation variable; ours: the lexicographic mode (issue 12)
+        "methods": ["cbf", "hcbf", "lexicographic"],
         "duration": 20.0,  # ours (s): the paper gives no run length. 20 s lets even the Easy
         # spheres (start 0.75-1.2 m away at 0.05 m/s) reach the arm.
         "dt": 0.01,  # ours (s): control/integration step of the in-process loop (100 Hz).

@@ -153,3 +153,15 @@ def clopper_pearson_interval(successes: int, n: int, level: float = 0.95) -> tup
     lo = 0.0 if successes == 0 else float(beta.ppf(alpha / 2, successes, n - successes + 1))
     hi = 1.0 if successes == n else float(beta.ppf(1 - alpha / 2, successes + 1, n - successes))
     return lo, hi
+
+
+def paired_difference(a: list[float], b: list[float], level: float = 0.95) -> dict[str, float]:
+    """Mean of ``a_i - b_i`` over paired runs, with a normal-approximation interval
+    (``mean +- z sd / sqrt(n)``) and the count of pairs where ``a`` is larger."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    n = d.size
+    if n == 0:
+        return {"n": 0, "mean": float("nan"), "ci": [float("nan"), float("nan")], "a_larger": 0}
+    mean = float(d.mean())
+    half = _z(level) * float(d.std(ddof=1)) / np.sqrt(n) if n > 1 else float("nan")
+    return {"n": int(n), "mean": mean, "ci": [mean - half, mean + half], "a_larger": int((d > 0).sum())}

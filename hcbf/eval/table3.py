@@ -1,11 +1,15 @@
-"""Table 3: plain CBF vs hierarchical CBF in the Easy / Medium / Hard scenarios of Table 2.
+"""Table 3: plain CBF vs hierarchical CBF (and the lexicographic mode) in Easy / Medium / Hard.
 
 Each run is ``hcbf.sim.run_simulation`` on ``builtin_scenario(scenario, seed)`` (three spheres
 red / blue / green at priorities 0 / 1 / 2 chasing the end effector with Eq. 17) with the
-``table3`` section of the eval config; both methods see the same seeds (paired runs). A run
+``table3`` section of the eval config; every method sees the same seeds (paired runs). A run
 reports the tracking RMSE, ``d_min`` per sphere (smallest surface distance to any robot
-sphere), ``delta_max`` of blue and green (the largest relaxation the filter used) and whether
-each sphere's barrier went below ``-hcbf.sim.VIOLATION_TOLERANCE`` (``violated``).
+sphere), ``d_centre`` per sphere (smallest centre-to-centre distance, the quantity the paper's
+d_min column seems to be), ``delta_max`` of blue and green (the largest relaxation the filter
+used), whether each sphere's barrier went below ``-hcbf.sim.VIOLATION_TOLERANCE``
+(``violated``), and, from a per-step LP audit, in how many steps a level-0 row was violated
+although an LP finds every level-0 row satisfiable in the same joint box (``red_violated_feasible``:
+the strict level given up when it need not be).
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     cfg = task["cfg"]
     scenario = table2_scenario(task["scenario"], task["seed"], cfg)
     model = fr3_model(cfg.get("link_radii"))
-    audit = _FallbackAudit(model, scenario, task["method"])
+    audit = _FallbackAudit(model, scenario, task["method"], names=[o.name for o in scenario.obstacles])
     res = run_simulation(scenario, task["method"], seed=task["seed"], model=model, on_step=audit)
     by_name = {o["name"]: o for o in res.obstacles}
     levels = {o["name"]: o["priority"] for o in res.obstacles}
@@ -44,6 +48,8 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
         "d_min": {n: float(by_name[n]["d_min"]) for n in OBSTACLES},
         "delta_max": {n: float(delta.get(n, 0.0)) for n in ("blue", "green")},
         "violated": {n: bool(by_name[n]["violated"]) for n in OBSTACLES},
+        "d_centre": {n: float(audit.centre_min[n]) for n in OBSTACLES},
+        "red_violated_feasible": int(audit.strict_violated_feasible),
     }
     detail = {
         "status_counts": dict(res.status_counts),
@@ -54,6 +60,8 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
         "fallback_steps": audit.fallbacks,
         "fallback_steps_lp_feasible": audit.feasible,
         "fallback_lp_margin_max": audit.margin_max,
+        "strict_violated_steps": audit.strict_violated,
+        "stages": dict(audit.stages),
     }
     return {"row": row, "detail": detail}
 
@@ -64,9 +72,21 @@ class _FallbackAudit:
     For every step that ended in a fallback stage, an LP (HiGHS) tests whether the primary
     problem's strict rows (all rows for ``cbf``, the priority-0 rows for ``hcbf``; Table 3 sets
     no caps) fit in the same joint box. A feasible LP means the fallback was spurious.
+
+    Every step is also checked for the issue-12 target: a level-0 row violated (by more than the
+    filter's check tolerance) by the command while an LP finds all level-0 rows satisfiable in the
+    box (``strict_violated_feasible``). The rows are the filter's own (``cycle_rows``, with the
+    acceleration-aware barrier where configured, from the state the filter saw).
     """
 
-    def __init__(self, model, scenario, method: str) -> None:
+    #: A row counts as violated by the command beyond this (m/s; the filter's check tolerance).
+    ROW_TOLERANCE = 1e-5
+    #: An LP margin above this counts as feasible for the target (clearly, not marginally).
+    TARGET_MARGIN = 1e-6
+
+    def __init__(self, model, scenario, method: str, names: list[str] | None = None) -> None:
+        from collections import Counter
+
         from services.safety.step import SafetyStep
 
         self.model = model
@@ -75,31 +95,51 @@ class _FallbackAudit:
         self.dt = scenario.dt
         self.q = np.asarray(scenario.q0, dtype=float).copy()
         self.dq = np.zeros(model.n)
+        self.kin = model.compute(self.q)
         self.fallbacks = 0
         self.feasible = 0
         self.margin_max = 0.0  # largest LP margin among the spurious fallbacks (m/s)
+        self.strict_violated = 0  # steps whose command violated a level-0 row
+        self.strict_violated_feasible = 0  # ... while the level-0 rows were LP-feasible
+        self.names = list(names or [])
+        self.centre_min = {n: np.inf for n in self.names}
+        self.stages: Counter = Counter()
 
     def __call__(self, rec) -> None:
-        if rec.result.stage not in ("fast", "primary"):
-            from hcbf.eval.coverage import FEASIBLE_MARGIN, lp_margin
-            from services.safety.barrier import barrier_rows
+        from hcbf.eval.coverage import FEASIBLE_MARGIN, lp_margin
 
-            kin = self.model.compute(self.q)  # the state the filter saw
+        kin = self.kin  # the state the filter saw
+        obs = rec.obstacles
+        self.stages[rec.result.stage] += 1
+        rows = level = None
+        lo = hi = None
+        if rec.result.stage not in ("fast", "primary", "lexicographic"):
+            rows, level = self.step.filter.cycle_rows(kin.geometry, obs, self.dq, self.model.a_max)
             lo, hi = self.step.bounds(self.q, self.dq, self.dt)
-            obs = rec.obstacles
-            gamma = self.step.filter._gamma_table[obs.priorities]
-            rows = barrier_rows(kin.sphere_positions, kin.sphere_jacobians, kin.sphere_radii, obs, gamma,
-                                self.step.config.epsilon)
-            strict = np.ones(len(rows.lower), bool)
-            if self.method == "hcbf":
-                strict = obs.priorities[rows.obstacle_of_row] == 0
+            strict = np.ones(len(rows.lower), bool) if self.method == "cbf" else level == 0
+            strict &= rows.actuated
             self.fallbacks += 1
             margin = lp_margin(rows.C[strict], rows.lower[strict], lo, hi)
             if margin >= FEASIBLE_MARGIN:
                 self.feasible += 1
                 self.margin_max = max(self.margin_max, margin)
+        if rec.result.stage != "fast":
+            if rows is None:
+                rows, level = self.step.filter.cycle_rows(kin.geometry, obs, self.dq, self.model.a_max)
+                lo, hi = self.step.bounds(self.q, self.dq, self.dt)
+            red = (level == 0) & rows.actuated
+            if red.any() and (rows.lower[red] - rows.C[red] @ rec.qdot_safe).max() > self.ROW_TOLERANCE:
+                self.strict_violated += 1
+                if lp_margin(rows.C[red], rows.lower[red], lo, hi) > self.TARGET_MARGIN:
+                    self.strict_violated_feasible += 1
         self.q = rec.q.copy()
         self.dq = rec.dq.copy()
+        self.kin = self.model.compute(self.q)
+        if self.names:
+            d = np.linalg.norm(self.kin.sphere_positions[None, :, :] - obs.positions[:, None, :], axis=2).min(axis=1)
+            for n, v in zip(obs.names, d.tolist()):
+                if n in self.centre_min:
+                    self.centre_min[n] = min(self.centre_min[n], v)
 
 
 def tasks(cfg: dict[str, Any]) -> list[dict[str, Any]]:
@@ -162,8 +202,98 @@ def summarize(rows: list[dict], details: list[dict], level: float = 0.95) -> dic
             "fallback_steps": sum(d["fallback_steps"] for d in ds),
             "fallback_steps_lp_feasible": sum(d["fallback_steps_lp_feasible"] for d in ds),
             "fallback_lp_margin_max": max((d["fallback_lp_margin_max"] for d in ds), default=0.0),
+            "d_centre": {o: _stats([r["d_centre"][o] for r in rs if "d_centre" in r]) for o in OBSTACLES},
+            "d_centre_any": _stats([min(r["d_centre"].values()) for r in rs if "d_centre" in r]),
+            "red_violated_feasible_steps": sum(r.get("red_violated_feasible", 0) for r in rs),
+            "red_violated_feasible_runs": sum(r.get("red_violated_feasible", 0) > 0 for r in rs),
+            "strict_violated_steps": sum(d.get("strict_violated_steps", 0) for d in ds),
+            "stage_steps": _sum_counts([d.get("stages", {}) for d in ds]),
         }
     return out
+
+
+def _sum_counts(counts: list[dict[str, int]]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for c in counts:
+        for k, v in c.items():
+            out[k] = out.get(k, 0) + int(v)
+    return dict(sorted(out.items()))
+
+
+def methods_of(result: dict[str, Any]) -> list[str]:
+    """The methods of a result, in the config's order."""
+    present = {r["method"] for r in result["rows"]}
+    return [m for m in result["summary"]["config"]["methods"] if m in present]
+
+
+def targets(rows: list[dict], level: float = 0.95) -> dict[str, Any]:
+    """Issue 12's targets for every method against the plain CBF on the same (scenario, seed):
+
+    * ``red_violated_feasible_steps``: steps where a red row was violated although an LP finds
+      the red rows satisfiable (target 0);
+    * ``red_kept_where_cbf_violated``: of the runs where cbf violated red, how many kept it;
+    * where cbf kept red: blue / green violated runs and the deepest violation (m), method vs cbf
+      (target: no more often, by no more);
+    * the paired RMSE difference to cbf."""
+    by = {(r["scenario"], r["seed"], r["method"]): r for r in rows}
+    methods = sorted({r["method"] for r in rows})
+    out: dict[str, Any] = {}
+    for m in methods:
+        pairs = [(by[k], by[(k[0], k[1], "cbf")]) for k in by if k[2] == m and (k[0], k[1], "cbf") in by]
+        if not pairs:
+            continue
+        cbf_red = [(a, c) for a, c in pairs if c["violated"]["red"]]
+        cbf_kept = [(a, c) for a, c in pairs if not c["violated"]["red"]]
+        lower = {}
+        for o in ("blue", "green"):
+            def depth(r, o=o):
+                return max(0.0, -r["d_min"][o])
+            lower[o] = {
+                "method_runs": sum(a["violated"][o] for a, _ in cbf_kept),
+                "cbf_runs": sum(c["violated"][o] for _, c in cbf_kept),
+                "method_depth_max": max((depth(a) for a, _ in cbf_kept if a["violated"][o]), default=0.0),
+                "cbf_depth_max": max((depth(c) for _, c in cbf_kept if c["violated"][o]), default=0.0),
+            }
+        out[m] = {
+            "n": len(pairs),
+            "red_violated_runs": sum(a["violated"]["red"] for a, _ in pairs),
+            "red_violated_feasible_steps": sum(a.get("red_violated_feasible", 0) for a, _ in pairs),
+            "red_violated_feasible_runs": sum(a.get("red_violated_feasible", 0) > 0 for a, _ in pairs),
+            "cbf_red_violated_runs": len(cbf_red),
+            "red_kept_where_cbf_violated": sum(not a["violated"]["red"] for a, _ in cbf_red),
+            "cbf_kept_red_runs": len(cbf_kept),
+            "lower_where_cbf_kept_red": lower,
+            "rmse_mean": float(np.mean([a["rmse"] for a, _ in pairs])),
+            "rmse_minus_cbf": metrics.paired_difference([a["rmse"] for a, _ in pairs], [c["rmse"] for _, c in pairs],
+                                                        level),
+        }
+    return out
+
+
+def targets_markdown(result: dict[str, Any], title: str = "Issue 12 targets (every method vs the plain CBF, paired runs)") -> str:
+    t = targets(result["rows"], float(result["summary"]["config"]["ci_level"]))
+    header = ["method", "runs", "red violated (runs)", "red violated while LP-feasible (steps / runs)",
+              "red kept where cbf violated it", "blue viol. where cbf kept red (method / cbf)",
+              "green viol. (method / cbf)", "deepest blue (m, method / cbf)", "deepest green (m, method / cbf)",
+              "RMSE mean", "RMSE - cbf (mean, 95 % CI)"]
+    table = []
+    for m in methods_of(result):
+        if m not in t:
+            continue
+        x = t[m]
+        lw = x["lower_where_cbf_kept_red"]
+        d = x["rmse_minus_cbf"]
+        table.append([
+            m, x["n"], x["red_violated_runs"], f"{x['red_violated_feasible_steps']} / {x['red_violated_feasible_runs']}",
+            f"{x['red_kept_where_cbf_violated']} of {x['cbf_red_violated_runs']}",
+            f"{lw['blue']['method_runs']} / {lw['blue']['cbf_runs']} (of {x['cbf_kept_red_runs']})",
+            f"{lw['green']['method_runs']} / {lw['green']['cbf_runs']}",
+            f"{lw['blue']['method_depth_max']:.3f} / {lw['blue']['cbf_depth_max']:.3f}",
+            f"{lw['green']['method_depth_max']:.3f} / {lw['green']['cbf_depth_max']:.3f}",
+            fmt(x["rmse_mean"], 4),
+            "0" if m == "cbf" else f"{d['mean']:+.4f} [{d['ci'][0]:+.4f}, {d['ci'][1]:+.4f}]",
+        ])
+    return f"\n### {title}\n\n" + md_table(header, table)
 
 
 def claims(summary: dict[str, Any]) -> dict[str, Any]:
@@ -271,7 +401,7 @@ def summary_markdown(result: dict[str, Any]) -> str:
               "d_min red", "d_min blue", "d_min green", "δmax blue", "δmax green", "infeasible steps"]
     table = []
     for sc in [*scen, "all"]:
-        for m in ("cbf", "hcbf"):
+        for m in methods_of(result):
             s = summ.get(sc, {}).get(m)
             if not s:
                 continue
@@ -287,7 +417,7 @@ def summary_markdown(result: dict[str, Any]) -> str:
     parts.append(md_table(header, table))
     parts.append("\nd_min cells: mean / median (m). δmax: mean over runs. Infeasible steps: the filter's "
                  "primary QP had no solution and it used its fallback.\n")
-    fb = [(sc, m, summ[sc][m]) for sc in scen for m in ("cbf", "hcbf") if m in summ.get(sc, {})]
+    fb = [(sc, m, summ[sc][m]) for sc in scen for m in methods_of(result) if m in summ.get(sc, {})]
     n_fb = sum(s["fallback_steps"] for _, _, s in fb)
     n_sp = sum(s["fallback_steps_lp_feasible"] for _, _, s in fb)
     m_sp = max((s["fallback_lp_margin_max"] for _, _, s in fb), default=0.0)
@@ -295,7 +425,7 @@ def summary_markdown(result: dict[str, Any]) -> str:
                  f"problem feasible in {n_sp} of them (spurious fallbacks"
                  + (f", largest LP margin {m_sp:.1e} m/s" if n_sp else "") + ").\n")
     details = result["summary"]["details"]
-    for m in ("hcbf", "cbf"):
+    for m in methods_of(result):
         red = [(r, d) for r, d in zip(result["rows"], details) if r["method"] == m and r["violated"]["red"]]
         if red:
             listed = ", ".join(f"{r['scenario']} seed {r['seed']} ({d['fallback_steps']} fallback steps, "
@@ -304,7 +434,8 @@ def summary_markdown(result: dict[str, Any]) -> str:
     parts.append(f"\n## Beside the paper (means: ours over {result['summary']['n_seeds']} seeds, the paper's over its "
                  "10 runs)\n\n")
     paper = result["summary"]["paper"]
-    header = ["scenario", "method", "RMSE ours", "RMSE paper", "d_min ours (min over spheres)", "d_min paper",
+    header = ["scenario", "method", "RMSE ours", "RMSE paper", "d_min ours (min over spheres)",
+              "centre distance ours (min over spheres)", "d_min paper",
               "δmax blue ours", "δmax blue paper", "δmax green ours", "δmax green paper"]
     table = []
     for sc in scen:
@@ -315,11 +446,15 @@ def summary_markdown(result: dict[str, Any]) -> str:
                 continue
             table.append([
                 sc, m, fmt(s["rmse"]["mean"], 3), fmt(p["rmse_mean"], 3), fmt(s["d_min_any"]["mean"], 3),
-                fmt(p["d_min_mean"], 3),
+                fmt(s["d_centre_any"]["mean"], 3), fmt(p["d_min_mean"], 3),
                 fmt(s["delta_max"]["blue"]["mean"], 3) if m == "hcbf" else "", fmt(p.get("delta_max_blue_mean"), 3),
                 fmt(s["delta_max"]["green"]["mean"], 3) if m == "hcbf" else "", fmt(p.get("delta_max_green_mean"), 3),
             ])
     parts.append(md_table(header, table))
+    parts.append("\nThe centre distance is the smallest distance between a sphere's centre and a robot link sphere's "
+                 "centre; it is positive even in contact (radii 0.05-0.1 m plus 0.06-0.09 m), like the paper's d_min, "
+                 "which the text does not define.\n")
+    parts.append(targets_markdown(result))
     parts.append("\n## The paper's claims on our runs\n\n")
     for key, c in result["summary"]["claims"].items():
         parts.append(f"- `{key}`: {'holds' if c['holds'] else 'does not hold'} ({c['detail']})\n")
@@ -336,6 +471,9 @@ def csv_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
             row[f"delta_max_{o}"] = r["delta_max"][o]
         for o in OBSTACLES:
             row[f"violated_{o}"] = int(r["violated"][o])
+        for o in OBSTACLES:
+            row[f"d_centre_{o}"] = r.get("d_centre", {}).get(o, float("nan"))
+        row["red_violated_feasible_steps"] = r.get("red_violated_feasible", 0)
         for s in ("ok", "relaxed", "degraded", "infeasible"):
             row[f"steps_{s}"] = d["status_counts"].get(s, 0)
         out.append(row)
@@ -354,9 +492,11 @@ def figure(result: dict[str, Any]):
     ax = axes[0]
     width = 0.12
     xs = np.arange(len(scen))
-    for j, m in enumerate(("cbf", "hcbf")):
+    methods = methods_of(result)
+    width = 0.8 / (3 * len(methods))
+    for j, m in enumerate(methods):
         for k, o in enumerate(OBSTACLES):
-            off = (j * 3 + k - 2.5) * width
+            off = (j * 3 + k - (3 * len(methods) - 1) / 2) * width
             rates, lo, hi = [], [], []
             for sc in scen:
                 v = summ.get(sc, {}).get(m, {}).get("violation", {}).get(o)
@@ -364,7 +504,7 @@ def figure(result: dict[str, Any]):
                 lo.append(v["rate"] - v["ci"][0] if v else 0)
                 hi.append(v["ci"][1] - v["rate"] if v else 0)
             ax.bar(xs + off, rates, width, yerr=[lo, hi], capsize=2, color=colors[o],
-                   alpha=0.45 if m == "cbf" else 0.95, hatch="//" if m == "cbf" else None,
+                   alpha=0.45 if m == "cbf" else 0.95, hatch={"cbf": "//", "lexicographic": ".."}.get(m),
                    label=f"{m} {o}")
     ax.set_xticks(xs, scen)
     ax.set_ylim(0, 1.05)
@@ -389,19 +529,20 @@ def figure(result: dict[str, Any]):
     ax.legend(fontsize=7)
     # (c) d_min per sphere (hcbf and cbf)
     ax = axes[2]
-    for j, m in enumerate(("cbf", "hcbf")):
+    marker = {"cbf": "^", "hcbf": "o", "lexicographic": "s"}
+    for j, m in enumerate(methods):
         for k, o in enumerate(OBSTACLES):
             for i, sc in enumerate(scen):
                 vals = [r["d_min"][o] for r in rows if r["scenario"] == sc and r["method"] == m]
-                x = i + (j * 3 + k - 2.5) * 0.12
-                ax.scatter(np.full(len(vals), x), vals, s=9, color=colors[o], marker="o" if m == "hcbf" else "^",
+                x = i + (j * 3 + k - (3 * len(methods) - 1) / 2) * (0.8 / (3 * len(methods)))
+                ax.scatter(np.full(len(vals), x), vals, s=9, color=colors[o], marker=marker.get(m, "x"),
                            alpha=0.8, label=f"{m} {o}" if i == 0 else None)
     ax.axhline(0.0, color="k", lw=0.8, ls="--")
     ax.set_xticks(range(len(scen)), scen)
     ax.set_ylabel("d_min: smallest surface distance (m)")
-    ax.set_title("d_min per sphere (▲ cbf, ● hcbf); < 0 = penetration")
+    ax.set_title("d_min per sphere (▲ cbf, ● hcbf, ■ lexicographic); < 0 = penetration")
     ax.legend(fontsize=7, ncol=2)
-    fig.suptitle(f"Table 3: plain CBF vs hierarchical CBF, {result['summary']['n_seeds']} seeds per scenario")
+    fig.suptitle(f"Table 3: {', '.join(methods)}, {result['summary']['n_seeds']} seeds per scenario")
     fig.tight_layout()
     return fig
 

@@ -58,7 +58,7 @@ finds it cannot turn away inside the one-period acceleration window (Table 3 eas
 With the current joint velocity ``dq``, the row's closing speed ``v_c = max(0, A pdot - A J dq)``
 and the row's deceleration capability ``a_r = kappa sum_i |(A J)_i| a_max_i`` (jerk likewise;
 ``kappa = braking_fraction``), the barrier is reduced by the row's jerk-limited stopping distance
-(``shared.robot.braking.stop_distance``)::
+(``shared.robot.braking.stop_distance_from_cruise``)::
 
     h'_ij = h_ij - d_stop(v_c; a_r, j_r)        (~ v_c^2 / (2 a_r))
 
@@ -839,5 +839,5 @@ def braking_reduction(
     out = np.zeros(rows.lower.shape[0])
     ok = (v_c > 0) & (a_r > 1e-9) & rows.actuated[:body]
     if ok.any():
-        out[:body][ok] = braking.stop_distance(v_c[ok], 0.0, a_r[ok], j_r[ok])
+        out[:body][ok] = braking.stop_distance_from_cruise(v_c[ok], a_r[ok], j_r[ok])
     return out

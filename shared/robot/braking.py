@@ -31,7 +31,7 @@ import numpy as np
 
 from shared.robot import limits
 
-__all__ = ["StopProfile", "settle_reach", "stop_distance", "stop_profile", "stop_time"]
+__all__ = ["StopProfile", "settle_reach", "stop_distance", "stop_distance_from_cruise", "stop_profile", "stop_time"]
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,22 @@ def stop_time(v, a=0.0, a_max=limits.A_MAX, j_max=limits.J_MAX) -> np.ndarray:
 def stop_distance(v, a=0.0, a_max=limits.A_MAX, j_max=limits.J_MAX) -> np.ndarray:
     """Signed distance (rad) each joint covers during its fastest stop."""
     return stop_profile(v, a, a_max, j_max).distance()
+
+
+def stop_distance_from_cruise(v, a_max=limits.A_MAX, j_max=limits.J_MAX) -> np.ndarray:
+    """:func:`stop_distance` for a motion at zero acceleration, in closed form (fast, vectorised).
+
+    The stop's acceleration profile is then symmetric in time, so ``v(t) + v(T - t) = |v|`` and
+    the distance is ``|v| T / 2`` with ``T = |v| / a_max + a_max / j_max`` when the peak reaches
+    ``a_max`` (``|v| >= a_max^2 / j_max``) and ``T = 2 sqrt(|v| / j_max)`` before. Signed like ``v``.
+    """
+    v = np.asarray(v, dtype=float)
+    a_max = np.asarray(a_max, dtype=float)
+    j_max = np.asarray(j_max, dtype=float)
+    speed = np.abs(v)
+    full = speed >= a_max**2 / j_max
+    T = np.where(full, speed / a_max + a_max / j_max, 2.0 * np.sqrt(speed / j_max))
+    return np.sign(v) * speed * T / 2.0
 
 
 def settle_reach(window_s, a_max=limits.A_MAX, j_max=limits.J_MAX) -> np.ndarray:

@@ -69,3 +69,10 @@ def test_bad_limits_and_inputs_are_errors():
         braking.stop_time(1.0, 0.0, 0.0, J)
     with pytest.raises(ValueError):
         braking.stop_time(np.nan, 0.0, A, J)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True, database=None)
+@given(st.floats(-3.0, 3.0), st.floats(0.05, 20.0), st.floats(10.0, 10000.0))
+def test_closed_form_from_cruise_equals_the_profile(v, a_max, j_max):
+    np.testing.assert_allclose(braking.stop_distance_from_cruise(v, a_max, j_max),
+                               braking.stop_distance(v, 0.0, a_max, j_max), rtol=1e-9, atol=1e-12)
