@@ -56,6 +56,8 @@ class StepRecord:
     qdot_safe: np.ndarray
     obstacles: SphereObstacles
     result: FilterResult
+    #: Kinematics of the state after the step (``q``), for callbacks that need positions.
+    kin: Any = None
 
 
 @dataclass
@@ -173,6 +175,7 @@ class ClosedLoop:
             qdot_safe=result.qdot,
             obstacles=truth,
             result=result,
+            kin=self.kin,
         )
 
 

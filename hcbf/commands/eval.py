@@ -1,4 +1,6 @@
-"""``hcbf eval table3|table1|fig10|fig11|coverage|timeseries|all``: reproduce the paper's experiments.
+"""``hcbf eval table3|table1|fig10|fig11|coverage|timeseries|scenarios|fidelity|fast_hand|all``.
+
+The paper's experiments, plus issue 12's (every filter mode: ``cbf``, ``hcbf``, ``lexicographic``).
 
 Each experiment prints a progress bar, then writes JSON + CSV + Markdown + PNG into ``--out``
 (each file atomically: an interrupted run never leaves a half-written file). ``all`` runs every
@@ -57,6 +59,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = esub.add_parser("coverage", help="Fig. 3: numerical coverage test of QP feasibility")
     q.add_argument("--samples", type=_positive_int, default=None, help="obstacle configurations per set (default 2000)")
     common(q)
+    q = esub.add_parser("scenarios", help="issue 12: head sweep, leaning person, squeeze; every method, two set-ups")
+    q.add_argument("--seeds", dest="scenario_seeds", type=_positive_int, default=None, help="runs per cell (default 5)")
+    common(q)
+    q = esub.add_parser("fidelity", help="issue 12: gamma sweep, equal radii, two priority-0 spheres with caps")
+    q.add_argument("--seeds", dest="fidelity_seeds", type=_positive_int, default=None,
+                   help="seeds per scenario (default 10)")
+    common(q)
+    q = esub.add_parser("fast_hand", help="a fast hand: old margin rule vs reaction-time margin")
+    common(q)
     q = esub.add_parser("timeseries", help="Figs. 7-9: distances, joint velocities and positions of one run")
     q.add_argument("--duration", type=_positive_float, default=None, help="seconds (default 40)")
     common(q)
@@ -88,6 +99,10 @@ def _config(args: argparse.Namespace) -> dict:
         over.setdefault("fig11", {})["duration"] = duration
     if exp == "timeseries" and duration is not None:
         over.setdefault("timeseries", {})["duration"] = duration
+    if getattr(args, "scenario_seeds", None) is not None:
+        over.setdefault("scenarios", {})["seeds"] = args.scenario_seeds
+    if getattr(args, "fidelity_seeds", None) is not None:
+        over.setdefault("fidelity", {})["seeds"] = args.fidelity_seeds
     if exp == "coverage" and getattr(args, "samples", None) is not None:
         over.setdefault("coverage", {})["samples"] = args.samples
     if args.jobs is not None:

@@ -32,14 +32,18 @@ def fr3_ee_model(radius: float) -> RobotModel:
 
 def table2_scenario(name: str, seed: int, cfg: dict[str, Any]) -> Scenario:
     """``builtin_scenario(name, seed)`` (Table 2 start positions and Eq. 17 constants) with the
-    open choices of the ``table3`` config section applied (duration, dt, task, radii, safety)."""
+    open choices of the ``table3`` config section applied (duration, dt, task, radii, priorities,
+    safety)."""
     base = builtin_scenario(name, seed, duration=float(cfg["duration"]), dt=float(cfg["dt"]))
     raw = base.to_dict()
     raw["trajectory"] = copy.deepcopy(cfg["trajectory"])
     radii = cfg.get("radii") or {}
+    priorities = cfg.get("priorities") or {}
     for o in raw["obstacles"]:
         if o["name"] in radii:
             o["radius"] = float(radii[o["name"]])
+        if o["name"] in priorities:
+            o["priority"] = int(priorities[o["name"]])
     safety = dict(raw["safety"])
     safety.update(copy.deepcopy(cfg.get("safety") or {}))
     raw["safety"] = safety

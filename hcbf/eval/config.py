@@ -115,6 +115,8 @@ DEFAULTS: dict[str, Any] = {
         # gamma 1.0 / performance weight 200 and the lower (green) weight 250 for the hand.
         "safety": {"gamma": 1.0, "beta": {1: 250.0}, "performance_weight": 200.0, "epsilon": 0.0},
         "roi_distance": 0.6,  # paper: instances with d < 0.6 m or v_rel < 0 are averaged
+        # paper: the hierarchical filter; ours (issue 12): the same runs with the other methods too
+        "methods": ["hcbf", "cbf", "lexicographic"],
     },
     # ------------------------------------------------------------------------------------
     "fig10": {
@@ -172,6 +174,50 @@ DEFAULTS: dict[str, Any] = {
         "radii": {name: radius for name, _prio, radius in TABLE2_SPHERES},
         "safety": {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0},
         "nominal_speed": 0.5,  # rad/s scale of the random performance command
+    },
+    # ------------------------------------------------------------------------------------
+    # Issue 12: scenarios of our own where priority matters (hcbf.eval.scenarios).
+    "scenarios": {
+        "names": ["head_sweep", "leaning", "squeeze"],
+        "methods": ["cbf", "hcbf", "lexicographic"],
+        "seeds": 5,  # ours: runs per cell; each seed shifts every part's waypoints by <= jitter
+        "first_seed": 0,
+        "jitter": 0.03,  # m
+        "duration": 15.0,  # s
+        "dt": 0.01,
+        # the measurement the issue starts from: the paper's weights
+        "safety": {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0},
+        "setups": {
+            "paper": {"geometry": "paper", "epsilon": 0.0, "perception": {}},
+            # the services' geometry and margin, a 30 Hz camera 50 ms late with 3 mm noise
+            "fr3_hand": {"geometry": "fr3_hand", "epsilon": 0.02,
+                         "perception": {"rate_hz": 30.0, "latency_s": 0.05, "noise_m": 0.003}},
+        },
+    },
+    # ------------------------------------------------------------------------------------
+    # Issue 12: the fidelity follow-ups of the independent read of results.md (hcbf.eval.fidelity),
+    # each a Table 3 variant (same scenarios and task) with fewer seeds than Table 3.
+    "fidelity": {
+        "seeds": 10,
+        "methods": ["cbf", "hcbf", "lexicographic"],
+        # the paper states gamma 1.0; the RMSE ordering of the methods may depend on it
+        "gammas": [0.5, 1.0, 2.0, 4.0],
+        # equal radii: the blue/green ordering without the radius difference (ours: blue's 0.07)
+        "equal_radius": 0.07,
+        # two priority-0 spheres (red and blue) and a capped green: exercises the secondary stage
+        "two_heads": {"priorities": {"red": 0, "blue": 0, "green": 1}, "delta_max": {1: 0.05}},
+    },
+    # ------------------------------------------------------------------------------------
+    # Issue 9 / 12: a fast hand (priority 0) seen by a 30 Hz camera with latency; the old margin
+    # rule (legacy) against the reaction-time margin, with and without the acceleration-aware
+    # barrier (hcbf.eval.fast_hand, built on hcbf/scenarios/fast_hand.yaml).
+    "fast_hand": {
+        "speeds": [1.0, 1.5, 2.0],  # m/s of the approach
+        "latencies": [0.05, 0.1],  # s
+        "stop_x": [0.40, 0.50],  # where the hand stops (m; the robot's hand is near x = 0.47)
+        "margins": ["legacy", "reaction"],
+        "braking": [False, True],
+        "method": "hcbf",
     },
     # ------------------------------------------------------------------------------------
     # Figs. 7-9: one long run with the simulated person, plus the same run with nobody there.

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from hcbf.eval import fig11 as fig11_mod
-from hcbf.eval import metrics, reference, table1, table3
+from hcbf.eval import hierarchy, metrics, reference, table1, table3
 from hcbf.eval import coverage as coverage_mod
 from hcbf.eval import fig10 as fig10_mod
 from hcbf.eval import timeseries as timeseries_mod
@@ -66,6 +66,9 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
 
     red_rate = red_hc / hc["n"] if hc["n"] else 0.0
     red_verdict = True if red_hc == 0 else (None if red_rate <= 0.02 else False)
+    # Does "never violates red" hold only at the paper's size?
+    red_small = hc_small["violation"]["red"]["count"]
+    red_note = f" (at {n3} seeds only: {n_big} seeds find {red_hc})" if red_small == 0 and red_hc > 0 else ""
     paper3 = reference.table3_summary()
     rmse_order_ours = all(s3[s]["hcbf"]["rmse"]["mean"] > s3[s]["cbf"]["rmse"]["mean"] for s in scen)
     rmse_order_paper = all(paper3[s]["hcbf"]["rmse_mean"] > paper3[s]["cbf"]["rmse_mean"] for s in scen)
@@ -82,14 +85,16 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
         return f"{100 * r['rate']:.1f} %"
 
     claims = [
-        ("Table 3: the hierarchical CBF never violates red (priority 0)",
+        ("Table 3: the hierarchical CBF never violates red (priority 0)" + red_note,
          "stated in Section 4.1 (red cells are not recoverable from the text)",
          both(lambda h, c: f"red violated in {h['violation']['red']['count']} of {h['n']} runs"), red_verdict),
         ("Table 3: with relaxation, violations are limited to blue / green",
          "stated in Section 4.1",
          both(lambda h, c: f"{h['violation']['blue']['count'] + h['violation']['green']['count']} blue/green, "
                            f"{h['violation']['red']['count']} red"), red_verdict),
-        ("Table 3: the plain CBF violates constraints, including red",
+        ("Table 3: the plain CBF violates constraints, including red"
+         + (f" (needs {n_big} seeds: none at {n3})" if cb_small["violation"]["red"]["count"] == 0 and cbf_red > 0
+            else ""),
          "stated in Section 4.1",
          both(lambda h, c: f"{sum(c['violation'][o]['count'] for o in table3.OBSTACLES)} violations "
                            f"({c['violation']['red']['count']} red) in {c['n']} runs"),
@@ -97,12 +102,13 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
         ("Table 3 data (not a claim of the text): mean RMSE with relaxation above without, every scenario",
          "yes" if rmse_order_paper else "no",
          "yes" if rmse_order_ours else "no", rmse_order_ours == rmse_order_paper),
-        ("Table 1: head stays farther from the end effector than the hand",
+        ("Table 1: head stays farther from the end effector than the hand (partly built into the simulated "
+         "person's design)",
          f"{hf['paper']}/{hf['paper_of']} runs", f"{hf['ours']}/{hf['of']} runs",
          hf["ours"] >= 0.8 * hf["of"]),
         ("Table 1: the strict head barrier is never violated", "(not reported; implied)",
          f"{t1['claims']['head_never_violated']['violations']} violations", t1["claims"]["head_never_violated"]["holds"]),
-        ("Fig. 10: hand hull larger than head hull", f"{reference.FIG10_HULL['hand']:.4f} vs {reference.FIG10_HULL['head']:.4f}",
+        ("Fig. 10: hand hull larger than head hull (depends on the simulated person's design)", f"{reference.FIG10_HULL['hand']:.4f} vs {reference.FIG10_HULL['head']:.4f}",
          f"{f10['parts']['hand']['hull_area_roi']:.4f} vs {f10['parts']['head']['hull_area_roi']:.4f} (ROI); "
          f"{f10['parts']['hand']['hull_area_all']:.4f} vs {f10['parts']['head']['hull_area_all']:.4f} (all)",
          bool(c10["hand_hull_larger_roi"] and c10["hand_hull_larger_all"])),
@@ -174,6 +180,11 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
     parts.append(f"![Fig. 8]({rel}/timeseries_velocities.png)\n\n")
     parts.append(f"![Fig. 9]({rel}/timeseries_positions.png)\n\n")
     parts.append(_demote(timeseries_mod.markdown(ts)))
+
+    # -- Hierarchy (issue 12) ---------------------------------------------------------------------------
+    from services.safety.config import FilterSection
+
+    parts.append(hierarchy.markdown(results, FilterSection().mode))
 
     # -- Differences -------------------------------------------------------------------------------
     radii = cfg["table3"]["radii"]
@@ -295,7 +306,9 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
     rows = []
     cmd = {"table3": f"hcbf eval table3 --seeds {n_big} --out DIR", "table1": "hcbf eval table1 --out DIR",
            "fig10": "hcbf eval fig10 --out DIR", "fig11": "hcbf eval fig11 --out DIR",
-           "coverage": "hcbf eval coverage --out DIR", "timeseries": "hcbf eval timeseries --out DIR"}
+           "coverage": "hcbf eval coverage --out DIR", "timeseries": "hcbf eval timeseries --out DIR",
+           "scenarios": "hcbf eval scenarios --out DIR", "fidelity": "hcbf eval fidelity --out DIR",
+           "fast_hand": "hcbf eval fast_hand --out DIR"}
     for name, t in timings.items():
         rows.append([f"`{cmd.get(name, name)}`", f"{t:.0f} s"])
     parts.append(md_table(["command", "wall time here"], rows))

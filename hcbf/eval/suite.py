@@ -10,7 +10,7 @@ from typing import Any
 
 from hcbf.eval.output import Bundle
 
-EXPERIMENTS = ("table3", "table1", "fig10", "fig11", "coverage", "timeseries")
+EXPERIMENTS = ("table3", "table1", "fig10", "fig11", "coverage", "timeseries", "scenarios", "fidelity", "fast_hand")
 
 
 def _module(name: str):

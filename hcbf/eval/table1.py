@@ -93,13 +93,14 @@ def run_person(task: dict[str, Any]) -> dict[str, Any]:
     scenario = person_scenario(t1, human, task["trajectory"], task["seed"], task["traj_index"])
     model = fr3_ee_model(float(t1["ee_radius"]))
     rec = _Recorder(model.compute(scenario.q0).ee_position, scenario.dt)
-    res = run_simulation(scenario, "hcbf", seed=task["seed"], on_step=rec, model=model)
+    res = run_simulation(scenario, task.get("method", "hcbf"), seed=task["seed"], on_step=rec, model=model)
     ee = np.array(rec.ee)
     v_ee = np.array(rec.v_ee)
     pos = np.array(rec.pos)  # (T, 2, 3): head, hand
     vel = np.array(rec.vel)
     out: dict[str, Any] = {
         "trajectory": task["name"],
+        "method": task.get("method", "hcbf"),
         "run": task["run"],
         "seed": task["seed"],
         "delta_max": float(res.delta_max.get("1", 0.0)),
@@ -188,8 +189,46 @@ def run(cfg: dict[str, Any], cache: dict[str, Any] | None = None) -> dict[str, A
         "max_speed_head": max(r["head_speed_max"] for r in rows),
         "max_speed_hand": max(r["hand_speed_max"] for r in rows),
     }
+    # The same runs with the other methods (issue 12): head / hand per method, pooled.
+    by_method = {"hcbf": method_summary(rows)}
+    for m in [m for m in cfg["table1"].get("methods", ["hcbf"]) if m != "hcbf"]:
+        tasks = [t | {"method": m} for t in person_tasks(cfg, runs_n)]
+        other = parallel_map(run_person, tasks, cfg["jobs"], f"table1 {m} runs")
+        by_method[m] = method_summary([{k: v for k, v in r.items() if k != "series"} for r in other])
     return {"rows": rows, "summary": summary, "claims": claims, "paper": reference.table1_summary(),
+            "by_method": by_method,
             "config": {"table1": cfg["table1"], "human": cfg["human"]}, "_runs": runs}
+
+
+def method_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Pooled over trajectories and runs: head / hand d_rel, violations, closest approach, RMSE."""
+    return {
+        "runs": len(rows),
+        **{f: _stats([r[f] for r in rows]) for f in ("head_d_rel", "hand_d_rel", "delta_max", "rmse")},
+        "head_violations": sum(r["head_violated"] for r in rows),
+        "hand_violations": sum(r["hand_violated"] for r in rows),
+        "head_surface_min": min(r["head_surface_min"] for r in rows),
+        "hand_surface_min": min(r["hand_surface_min"] for r in rows),
+        "head_farther_runs": sum(1 for r in rows if np.isfinite(r["head_d_rel"]) and np.isfinite(r["hand_d_rel"])
+                                 and r["head_d_rel"] > r["hand_d_rel"]),
+    }
+
+
+def methods_markdown(result: dict[str, Any]) -> str:
+    """Table 1's runs with every method (same person, same seeds)."""
+    bm = result.get("by_method") or {}
+    header = ["method", "runs", "head d_rel mean", "hand d_rel mean", "head farther than hand", "head violated runs",
+              "hand violated runs", "closest head surface (m)", "closest hand surface (m)", "hand δmax mean",
+              "RMSE mean"]
+    table = []
+    for m in ("cbf", "hcbf", "lexicographic"):
+        x = bm.get(m)
+        if x:
+            table.append([m, x["runs"], fmt(x["head_d_rel"]["mean"], 3), fmt(x["hand_d_rel"]["mean"], 3),
+                          f"{x['head_farther_runs']}/{x['runs']}", x["head_violations"], x["hand_violations"],
+                          fmt(x["head_surface_min"], 3), fmt(x["hand_surface_min"], 3),
+                          fmt(x["delta_max"]["mean"], 3), fmt(x["rmse"]["mean"], 4)])
+    return "\n### Table 1's runs with every method\n\n" + md_table(header, table)
 
 
 # -- rendering ---------------------------------------------------------------------------------
@@ -286,6 +325,6 @@ def bundle(result: dict[str, Any]) -> Bundle:
     b = Bundle()
     b.json["table1.json"] = data
     b.text["table1.csv"] = csv_text([{k: v for k, v in r.items() if not isinstance(v, dict)} for r in result["rows"]])
-    b.text["table1.md"] = markdown(result)
+    b.text["table1.md"] = markdown(result) + methods_markdown(result)
     b.png["table1.png"] = figure_png(figure(result))
     return b

@@ -61,6 +61,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
         "fallback_steps_lp_feasible": audit.feasible,
         "fallback_lp_margin_max": audit.margin_max,
         "strict_violated_steps": audit.strict_violated,
+        "solve_us": dict(res.solve_us),
         "stages": dict(audit.stages),
     }
     return {"row": row, "detail": detail}
@@ -134,7 +135,7 @@ class _FallbackAudit:
                     self.strict_violated_feasible += 1
         self.q = rec.q.copy()
         self.dq = rec.dq.copy()
-        self.kin = self.model.compute(self.q)
+        self.kin = rec.kin if rec.kin is not None else self.model.compute(self.q)
         if self.names:
             d = np.linalg.norm(self.kin.sphere_positions[None, :, :] - obs.positions[:, None, :], axis=2).min(axis=1)
             for n, v in zip(obs.names, d.tolist()):
@@ -208,6 +209,8 @@ def summarize(rows: list[dict], details: list[dict], level: float = 0.95) -> dic
             "red_violated_feasible_runs": sum(r.get("red_violated_feasible", 0) > 0 for r in rs),
             "strict_violated_steps": sum(d.get("strict_violated_steps", 0) for d in ds),
             "stage_steps": _sum_counts([d.get("stages", {}) for d in ds]),
+            "solve_us_median_mean": _stats([d["solve_us"]["median"] for d in ds if "solve_us" in d])["mean"],
+            "solve_us_p99_max": max((d["solve_us"]["p99"] for d in ds if "solve_us" in d), default=float("nan")),
         }
     return out
 

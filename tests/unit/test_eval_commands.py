@@ -35,17 +35,22 @@ def test_table3_schema_and_determinism_across_jobs(tmp_path):
     data = json.loads((a / "table3.json").read_text())
     assert set(data) == {"rows", "summary"}
     rows = data["rows"]
-    assert len(rows) == 3 * 2 * 2
+    methods = ("cbf", "hcbf", "lexicographic")
+    assert len(rows) == 3 * 2 * len(methods)
     for r in rows:
-        assert set(r) == {"scenario", "method", "seed", "rmse", "d_min", "delta_max", "violated"}
-        assert r["scenario"] in ("easy", "medium", "hard") and r["method"] in ("cbf", "hcbf")
+        assert set(r) == {"scenario", "method", "seed", "rmse", "d_min", "delta_max", "violated", "d_centre",
+                          "red_violated_feasible"}
+        assert r["scenario"] in ("easy", "medium", "hard") and r["method"] in methods
+        # a centre distance is at least the surface distance plus the two radii
+        assert all(r["d_centre"][o] >= r["d_min"][o] for o in r["d_min"])
+        assert isinstance(r["red_violated_feasible"], int) and r["red_violated_feasible"] >= 0
         assert isinstance(r["seed"], int) and isinstance(r["rmse"], float)
         assert set(r["d_min"]) == {"red", "blue", "green"}
         assert set(r["delta_max"]) == {"blue", "green"}
         assert set(r["violated"]) == {"red", "blue", "green"}
         assert all(isinstance(v, bool) for v in r["violated"].values())
     assert {(r["scenario"], r["method"], r["seed"]) for r in rows} == {
-        (s, m, k) for s in ("easy", "medium", "hard") for m in ("cbf", "hcbf") for k in (0, 1)}
+        (s, m, k) for s in ("easy", "medium", "hard") for m in methods for k in (0, 1)}
     summ = data["summary"]["by_scenario"]
     v = summ["hard"]["hcbf"]["violation"]["red"]
     assert 0.0 <= v["ci"][0] <= v["rate"] <= v["ci"][1] <= 1.0
@@ -53,7 +58,7 @@ def test_table3_schema_and_determinism_across_jobs(tmp_path):
     # deterministic given the seeds, whatever the number of worker processes
     assert json.loads((b / "table3.json").read_text())["rows"] == rows
     md = (a / "table3.md").read_text()
-    assert "| seed |" in md and "Wilson" in md and "Beside the paper" in md
+    assert "| seed |" in md and "Wilson" in md and "Beside the paper" in md and "Issue 12 targets" in md
     assert (a / "table3.csv").read_text().count("\n") == 1 + len(rows)
 
 
@@ -120,11 +125,17 @@ def test_all_writes_report_figures_and_data(tmp_path):
         "fig11": {"duration": 0.5},
         "coverage": {"samples": 10},
         "timeseries": {"duration": 0.5},
+        "scenarios": {"seeds": 1, "duration": 0.5, "names": ["squeeze"]},
+        "fidelity": {"seeds": 1, "gammas": [1.0]},
+        "fast_hand": {"speeds": [1.5], "latencies": [0.1], "stop_x": [0.45], "braking": [True]},
     }))
     out = tmp_path / "docs"
     assert _eval("all", "--config", str(cfg), "--out", str(out)) == 0
     text = (out / "results.md").read_text()
-    for needle in ("Which claims reproduce", "Table 3", "Table 1", "Fig. 10", "Fig. 11", "coverage", "Why our numbers"):
+    for needle in ("Which claims reproduce", "Table 3", "Table 1", "Fig. 10", "Fig. 11", "coverage", "Why our numbers",
+                   "Hierarchy: plain CBF, weighted (paper) and lexicographic", "The services' default mode",
+                   "Scenarios of our own", "Baseline gamma sweep", "Equal radii", "secondary stage",
+                   "old margin rule vs reaction-time margin", "Table 1's runs with every method"):
         assert needle in text
     assert "Table 3 over 2 seeds" in text
     pngs = {p.name for p in (out / "figures").glob("*.png")}
@@ -134,7 +145,7 @@ def test_all_writes_report_figures_and_data(tmp_path):
         assert p.stat().st_size < 300_000, p
         assert f"figures/{p.name}" in text
     assert {"table3.json", "table3_2seeds.json", "table1.json", "fig10.json", "fig11.json", "coverage.json",
-            "timeseries.json"} <= _files(out / "data")
+            "timeseries.json", "scenarios.json", "fidelity.json", "fast_hand.json"} <= _files(out / "data")
     # the default-size table is the first seeds of the larger run
     small = json.loads((out / "data" / "table3.json").read_text())["rows"]
     large = json.loads((out / "data" / "table3_2seeds.json").read_text())["rows"]
