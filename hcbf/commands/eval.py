@@ -71,6 +71,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = esub.add_parser("timeseries", help="Figs. 7-9: distances, joint velocities and positions of one run")
     q.add_argument("--duration", type=_positive_float, default=None, help="seconds (default 40)")
     common(q)
+    q = esub.add_parser("report", help="results.md again from the data of an earlier 'all' (no runs)")
+    q.add_argument("--data-dir", default=None, help="the data of 'all' (default OUT/data)")
+    common(q)
     q = esub.add_parser("all", help="every experiment with its defaults, plus results.md")
     q.add_argument("--seeds", type=_positive_int, default=None, help="Table 3 seeds per scenario (default 10)")
     q.add_argument("--data-dir", default=None, help="where the JSON/CSV/Markdown tables go (default OUT/data)")
@@ -124,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
         if args.experiment == "all":
             data_dir = Path(args.data_dir) if args.data_dir else out / "data"
             written = suite.run_all(cfg, out, data_dir)
+        elif args.experiment == "report":
+            written = suite.render_from_data(cfg, out, Path(args.data_dir) if args.data_dir else out / "data")
         else:
             written = suite.run_experiment(args.experiment, cfg, out)
     except KeyboardInterrupt:

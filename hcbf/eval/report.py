@@ -138,6 +138,9 @@ def results_markdown(results: dict[str, Any], cfg: dict[str, Any], timings: dict
         "robot model; no transport). Every parameter the paper leaves open is a documented choice in "
         "[`hcbf/eval/config.py`](../hcbf/eval/config.py); the paper's Table 1 and Table 3 are transcribed in "
         "[`hcbf/eval/reference.py`](../hcbf/eval/reference.py). Runs are deterministic given their seeds.\n\n")
+    note = (cfg.get("report") or {}).get("note")
+    if note:
+        parts.append(f"**{note}**\n\n")
     parts.append("## Which claims reproduce\n\n")
     parts.append(md_table(["claim", "paper", "ours", "verdict"],
                           [[c, p, o, f"**{_verdict(v)}**"] for c, p, o, v in claims]))

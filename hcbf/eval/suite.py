@@ -67,8 +67,28 @@ def run_all(cfg: dict[str, Any], out: Path, data_dir: Path) -> list[Path]:
         total.merge(_module(name).bundle(results[name]))
     if "table3_stats" in results:
         total.merge(table3.bundle(results["table3_stats"], name=f"table3_{n_stats}seeds"))
+    total.json["timings.json"] = timings
     fig_dir = out / "figures"
     text = report.results_markdown(results, cfg, timings, fig_dir, out)
     written = total.commit(data_dir, figure_dir=fig_dir)
     written += Bundle(text={"results.md": text}).commit(out)
     return written
+
+
+def render_from_data(cfg: dict[str, Any], out: Path, data_dir: Path) -> list[Path]:
+    """``out/results.md`` again from the JSON data ``run_all`` wrote (no run): for a change of
+    the report's text, or of a default it names, without recomputing every experiment."""
+    import json
+
+    from hcbf.eval import report
+
+    results: dict[str, Any] = {}
+    for name in EXPERIMENTS:
+        results[name] = json.loads((data_dir / f"{name}.json").read_text())
+    n_stats = int((cfg.get("report") or {}).get("table3_seeds") or 0)
+    stats = data_dir / f"table3_{n_stats}seeds.json"
+    if n_stats > int(cfg["table3"]["seeds"]) and stats.exists():
+        results["table3_stats"] = json.loads(stats.read_text())
+    timings = json.loads((data_dir / "timings.json").read_text())
+    text = report.results_markdown(results, cfg, timings, out / "figures", out)
+    return Bundle(text={"results.md": text}).commit(out)
