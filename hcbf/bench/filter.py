@@ -10,6 +10,11 @@ Cases (random states from a fixed seed, each timed call being one full ``SafetyS
 * ``large``: 3 people x 20 body spheres against 7 link spheres (420 CBF rows + box). Each person
   is a standing body (head priority 0, hands priority 2, the rest priority 1) placed 0.35-1.0 m
   from the robot's base axis, facing it, with the hands reaching towards the robot.
+
+Every case runs the services' default filter mode (``services.safety.config.FilterSection``);
+the other modes are extra cases ``<case>:<mode>`` on the same states (``paper_active``,
+``fr3_hand_active`` and ``large``), so their cost is reported beside the default's. Each case
+names its ``mode``.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.safety.barrier import SphereObstacles
+from services.safety.filter import MODES
 from services.safety.step import SafetyStep
 from shared.robot.model import DEFAULT_LINK_RADII, RobotModel, fr3_link_spheres
 
@@ -31,6 +37,11 @@ class Case:
     obstacles_per_state: int
     force_active: bool
     people: bool = False
+    mode: str | None = None  # None: the services' default
+
+    @property
+    def label(self) -> str:
+        return self.name if self.mode is None else f"{self.name}:{self.mode}"
 
 
 # A standing person as 20 spheres in its own frame (x towards the robot, z up, m): head, neck,
@@ -91,8 +102,13 @@ def _random_state(rng: np.random.Generator, model: RobotModel, k: int):
 
 
 def run_case(case: Case, samples: int, seed: int) -> dict:
+    from services.safety.config import FilterSection
+
     rng = np.random.default_rng(seed)
-    step = SafetyStep(case.model)
+    cfg = FilterSection().to_filter_config()
+    if case.mode is not None:
+        cfg.mode = case.mode
+    step = SafetyStep(case.model, cfg)
     states = []
     while len(states) < samples:
         if case.people:
@@ -118,7 +134,8 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         by_stage.setdefault(result.stage, []).append(times[i])
     m = len(case.model.sphere_names)
     return {
-        "name": case.name,
+        "name": case.label,
+        "mode": cfg.mode,
         "geometry": case.model.geometry.name,
         "primitives": m,
         "constraints": m * case.obstacles_per_state,
@@ -149,5 +166,13 @@ def run(samples: int = 2000, seed: int = 0, cases: list[str] | None = None) -> d
         Case("fr3_hand", RobotModel(geometry="fr3_hand"), 3, False),
         Case("fr3_hand_active", RobotModel(geometry="fr3_hand"), 3, True),
     ]
-    selected = [c for c in all_cases if cases is None or c.name in cases]
+    from services.safety.config import FilterSection
+
+    default = FilterSection().mode
+    for base in [c for c in all_cases if c.name in ("paper_active", "fr3_hand_active", "large")]:
+        for mode in MODES:
+            if mode != default:
+                all_cases.append(Case(base.name, base.model, base.obstacles_per_state, base.force_active,
+                                      base.people, mode))
+    selected = [c for c in all_cases if cases is None or c.label in cases or (c.name in cases and c.mode is None)]
     return {"machine": machine_info(), "cases": [run_case(c, samples, seed) for c in selected]}

@@ -43,6 +43,7 @@ def test_tracking_without_obstacles():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # 12 runs of 2000 steps: a guard against hangs, not a timing assertion
 def test_hard_scenario_hcbf_never_violates_red_and_cbf_is_reported(capsys):
     report = []
     for seed in SEEDS:
