@@ -9,6 +9,8 @@ seeds, audit) with one choice changed, run for every method:
 * ``equal_radii``: red, blue and green all ``equal_radius`` (ours: 0.1 / 0.07 / 0.05 m), so any
   remaining blue/green difference in violations and relaxation comes from the weights (beta
   500 vs 250), not from the sphere sizes.
+* ``accel_aware``: the acceleration-aware barrier on level 0 (red), against the velocity-level
+  barrier of Table 3 (``gamma_1``): does braking early keep red more often?
 * ``two_heads``: red and blue both priority 0 and green priority 1 with a cap on its relaxation:
   the filter's secondary stage (the most imminent priority-0 sphere strict, the other relaxed)
   is reachable, which Table 3 never exercises; ``stage_steps`` counts it.
@@ -38,6 +40,9 @@ def variants(cfg: dict[str, Any]) -> dict[str, dict[str, Any]]:
     v = copy.deepcopy(base)
     v["radii"] = {name: float(f["equal_radius"]) for name in table3.OBSTACLES}
     out["equal_radii"] = v
+    v = copy.deepcopy(base)
+    v["safety"] = {**v["safety"], "acceleration_aware": {0: True}}
+    out["accel_aware"] = v
     v = copy.deepcopy(base)
     v["priorities"] = dict(f["two_heads"]["priorities"])
     v["safety"] = {**v["safety"], "delta_max": dict(f["two_heads"]["delta_max"])}
@@ -106,6 +111,22 @@ def markdown(result: dict[str, Any]) -> str:
                 table.append([label, m, _viol(s), fmt(s["delta_max"]["blue"]["mean"], 4),
                               fmt(s["delta_max"]["green"]["mean"], 4), fmt(s["d_min"]["blue"]["mean"], 3),
                               fmt(s["d_min"]["green"]["mean"], 3)])
+    parts.append(md_table(header, table))
+    # acceleration-aware barrier
+    parts.append("\n### The acceleration-aware barrier on red (level 0) vs the velocity-level barrier\n\n")
+    header = ["barrier", "method", "violated runs R / B / G", "deepest red (m)", "infeasible steps",
+              "red violated while LP-feasible (steps)", "RMSE mean"]
+    table = []
+    for name, label in (("gamma_1", "velocity level (Table 3)"), ("accel_aware", "acceleration-aware on red")):
+        v = vs.get(name)
+        if v is None:
+            continue
+        for m in f["methods"]:
+            s = v["summary"]["by_scenario"]["all"].get(m)
+            if s:
+                deep = max((max(0.0, -r["d_min"]["red"]) for r in v["rows"] if r["method"] == m), default=0.0)
+                table.append([label, m, _viol(s), f"{deep:.3f}", f"{100 * s['step_status_fraction']['infeasible']:.2f} %",
+                              s["red_violated_feasible_steps"], fmt(s["rmse"]["mean"], 4)])
     parts.append(md_table(header, table))
     # two heads
     th = f["two_heads"]

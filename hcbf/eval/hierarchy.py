@@ -48,8 +48,7 @@ def markdown(results: dict[str, Any], service_default: str) -> str:
              "`hcbf` is the paper's Eq. 15 (one weighted QP: relaxing a level is traded against tracking); "
              "`lexicographic` solves the levels in order (level 0 strict, then the smallest violation of each "
              "level given the ones above, then tracking; `services/safety/filter.py`); `cbf` is Eq. 14 with its "
-             "priority-blind best-effort fallback. All three use the acceleration-aware barrier on level 0 "
-             "(h reduced by the row's braking distance).\n\n"]
+             "priority-blind best-effort fallback. " + _barrier_sentence(t3) + "\n\n"]
     summ = t3["summary"]["by_scenario"]["all"]
     header = ["method", "runs", "red / blue / green violated runs", "RMSE mean", "filter median (us, mean of runs)",
               "filter p99 (us, worst run)", "steps per stage"]
@@ -64,6 +63,12 @@ def markdown(results: dict[str, Any], service_default: str) -> str:
     parts.append(table3.targets_markdown(t3, f"Issue 12 targets on Table 3 ({n} seeds)"))
     v = default_verdict(t3)
     parts.append("\n### The services' default mode\n\n")
+    parts.append(
+        "By construction (and checked by `tests/unit/test_filter_lexicographic.py` against LPs), `lexicographic` "
+        "returns the plain CBF's answer whenever Eq. 14 is feasible, so it never trades a body part for tracking; "
+        "where Eq. 14 is infeasible it keeps level 0, then gives up each lower level only by what the levels above "
+        "force. Its cost is in those cycles only: up to 2 + 2 x (levels) bounded QPs instead of one or two. The test "
+        "for making it the default (`hcbf.eval.hierarchy.default_verdict`, on the Table 3 runs above):\n\n")
     if "checks" in v:
         parts.append("".join(f"- {k}: {'yes' if ok else 'no'}\n" for k, ok in v["checks"].items()))
         parts.append(f"\nEvidence for `lexicographic` as the default: **{'yes' if v['holds'] else 'no'}** "
@@ -81,6 +86,15 @@ def markdown(results: dict[str, Any], service_default: str) -> str:
     if "fast_hand" in results:
         parts.append(_demote(fast_hand.markdown(results["fast_hand"])))
     return "".join(parts)
+
+
+def _barrier_sentence(t3: dict[str, Any]) -> str:
+    aware = (t3["summary"]["config"].get("safety") or {}).get("acceleration_aware")
+    levels = sorted(int(k) for k, v in (aware or {}).items() if v)
+    if not levels:
+        return ("The velocity-level barrier of the paper (the acceleration-aware one is a fidelity variant "
+                "below, `accel_aware`).")
+    return f"All use the acceleration-aware barrier on level(s) {levels}."
 
 
 def _demote(md: str) -> str:

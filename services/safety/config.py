@@ -31,8 +31,9 @@ class FilterSection:
     max_iter: int = 25
     max_iter_in: int = 20
     environment_gamma: float = 1.0
-    #: Acceleration-aware (braking-distance) barrier per level; default on for level 0.
-    acceleration_aware: dict = field(default_factory=lambda: {0: True})
+    #: Acceleration-aware (braking-distance) barrier per level, e.g. {0: true}; off by default
+    #: (docs/results.md: it helps against fast approaches, hurts under steady pressure).
+    acceleration_aware: dict = field(default_factory=dict)
     braking_fraction: float = 0.5
 
     def to_filter_config(self) -> FilterConfig:

@@ -52,7 +52,7 @@ Modes:
   ``beta_1 >> beta_2 >> ... >> w_perf`` (Proposition 2 as beta grows); the staged form gets that
   limit exactly, at the cost of one QP per violated level.
 
-Acceleration-aware barrier (per level, ``acceleration_aware``; default on for level 0). A
+Acceleration-aware barrier (per level, ``acceleration_aware``; default off, see below). A
 velocity-level barrier lets the arm close on a body part as fast as ``gamma h`` allows, then
 finds it cannot turn away inside the one-period acceleration window (Table 3 easy seed 67).
 With the current joint velocity ``dq``, the row's closing speed ``v_c = max(0, A pdot - A J dq)``
@@ -64,7 +64,11 @@ and the row's deceleration capability ``a_r = kappa sum_i |(A J)_i| a_max_i`` (j
 
 so the row demands separation early enough that it can still be met within the acceleration
 limit. At rest next to a slow body part the reduction is negligible (0.1 m/s, a_r 2.5 m/s^2:
-2 mm), so the paper's experiments keep their character; a fast approach starts braking sooner.
+2 mm); a fast approach starts braking sooner. Measured (docs/results.md): it keeps a 1.5 m/s
+hand seen 100 ms late off the robot where the velocity-level barrier does not, but on Table 3's
+permanently chasing spheres it makes level 0 infeasible more often (red lost in more runs):
+rows of links with little mobility along the normal get a large reduction the arm cannot
+follow. It is therefore off by default, per level on request.
 
 Because ``H`` is diagonal on ``qdot``, the box-only minimiser is ``clip(qdot_perf, lo, hi)``; when
 that point already satisfies every row with ``delta = 0`` it *is* the optimum and the QP is
@@ -163,7 +167,7 @@ class FilterConfig:
     #: Rounds of working-set growth before a stage gives up (each round is one QP).
     working_set_rounds: int = 8
     #: Acceleration-aware barrier per level (module doc): h reduced by the row's braking distance.
-    acceleration_aware: dict[int, bool] = field(default_factory=lambda: {0: True})
+    acceleration_aware: dict[int, bool] = field(default_factory=dict)
     #: Fraction kappa of a row's full deceleration capability the braking distance assumes
     #: (several rows and joints share the same acceleration budget; Jdot is neglected).
     braking_fraction: float = 0.5

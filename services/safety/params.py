@@ -12,7 +12,7 @@ section, a scenario's ``safety``, an experiment's config)::
     performance_weight: 200
     epsilon: 0.02               # margin of Eq. 11 (m)
     environment_gamma: 1.0      # static obstacles
-    acceleration_aware: {0: true}   # braking-distance barrier per level (default: level 0)
+    acceleration_aware: {0: true}   # braking-distance barrier per level (default: none)
     braking_fraction: 0.5       # share of a row's deceleration capability it may assume
     lexicographic_ratio / lexicographic_tolerance   # lexicographic mode (filter docstring)
     max_iter / max_iter_in / ...   # the solver fields of FilterConfig

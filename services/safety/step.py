@@ -8,7 +8,7 @@ and, when the current joint velocity ``dq`` and the command period ``dt`` are gi
 reachable within the acceleration limit, ``dq +- a_max dt``. With that window the filter plans
 with the velocity the robot will really take, so the bridge's rate limiter never silently
 undoes a CBF correction. The same ``dq`` (at rest when not given) and the model's ``a_max`` feed
-the filter's acceleration-aware barrier (``services.safety.filter``).
+the filter's acceleration-aware barrier where it is on (``services.safety.filter``).
 """
 
 from __future__ import annotations

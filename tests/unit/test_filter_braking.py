@@ -36,8 +36,8 @@ def test_reduction_is_the_rows_stopping_distance():
     # Point robot moving at +0.8 m/s towards a static head at +x (h = 0.2 m): v_c = 0.8,
     # a_r = 0.5 * 10 = 5 m/s^2, j_r = 2500.
     obs = SphereObstacles(np.array([[0.3, 0.0, 0.0]]), np.zeros((1, 3)), np.array([0.05]), np.array([0]))
-    filt = HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0))
-    plain = HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0, acceleration_aware={}))
+    filt = HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0, acceleration_aware={0: True}))
+    plain = HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0))  # default: velocity level
     dq = np.array([0.8, 0.0, 0.0])
     rows, _ = _rows(filt, obs, dq)
     ref, _ = _rows(plain, obs, dq)
@@ -69,9 +69,11 @@ def test_reduction_only_tightens_and_ignores_unactuated_rows():
     fixed = ~a.actuated
     assert fixed.any()
     np.testing.assert_array_equal(a.lower[fixed], b.lower[fixed])
-    # per level: only level 0 by default
-    c, _ = HierarchicalCBFFilter(5, FilterConfig()).cycle_rows(geometry, obs, dq)
+    # per level: {0: True} touches level 0 only; the default touches nothing
+    c, _ = HierarchicalCBFFilter(5, FilterConfig(acceleration_aware={0: True})).cycle_rows(geometry, obs, dq)
     np.testing.assert_array_equal(c.lower[lv != 0], b.lower[lv != 0])
+    d, _ = HierarchicalCBFFilter(5, FilterConfig()).cycle_rows(geometry, obs, dq)
+    np.testing.assert_array_equal(d.lower, b.lower)
 
 
 def _fast_hand(braking_on: bool) -> float:

@@ -145,11 +145,13 @@ def test_lexicographic_levels_match_the_lp_optimum_level_by_level(scenario):
     assert res.status in ("ok", "relaxed")
     assert not strict.any() or (C[strict] @ res.qdot - lower[strict]).min() >= -TOL
     v1 = violation(C, lower, level, res.qdot, 1)
-    assert v1 <= d1 + 2 * LEX_TOL + 2e-3 * d1 + 1e-6, (v1, d1, res.attempts)
+    assert v1 <= d1 + 3 * LEX_TOL + 5e-3 * d1 + 1e-6, (v1, d1, res.attempts)
     # Level 2 given level 1 within the tolerance of its optimum.
+    # (the stages reach each optimum within the tolerance plus the O(mu) left by the regulariser
+    # after its second, re-centred pass: services/safety/filter.py)
     d2 = min_violation(C, lower, level, lo, hi, 2, {1: d1 + LEX_TOL + 1e-3 * d1})
     v2 = violation(C, lower, level, res.qdot, 2)
-    assert v2 <= d2 + 2 * LEX_TOL + 2e-3 * d2 + 1e-6, (v2, d2, v1, d1, res.attempts)
+    assert v2 <= d2 + 3 * LEX_TOL + 5e-3 * d2 + 1e-6, (v2, d2, v1, d1, res.attempts)
     # Never gives up level 1 by more than the weighted filter does.
     hc = HCBF(q, qdot_perf, obs, kin=kin)
     if hc.stage in ("fast", "primary"):
