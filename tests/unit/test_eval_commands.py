@@ -188,7 +188,7 @@ def test_ctrl_c_stops_workers_cleanly(tmp_path):
         while time.monotonic() < deadline:
             line = proc.stderr.readline()
             seen += line
-            if "table3 runs" in line and "/120" in line and not line.lstrip().startswith("[....."):
+            if "table3 runs" in line and "/180" in line and not line.lstrip().startswith("[....."):  # 3x3x20
                 break  # at least one run finished: the pool is up and working
             if not line and proc.poll() is not None:
                 break
