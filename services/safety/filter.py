@@ -66,9 +66,9 @@ so the row demands separation early enough that it can still be met within the a
 limit. At rest next to a slow body part the reduction is negligible (0.1 m/s, a_r 2.5 m/s^2:
 2 mm); a fast approach starts braking sooner. Measured (docs/results.md): it keeps a 1.5 m/s
 hand seen 100 ms late off the robot where the velocity-level barrier does not, but on Table 3's
-permanently chasing spheres it makes level 0 infeasible more often (red lost in more runs):
-rows of links with little mobility along the normal get a large reduction the arm cannot
-follow. It is therefore off by default, per level on request.
+permanently chasing spheres it makes level 0 infeasible more often: rows of links with little
+mobility along the normal get a large reduction the arm cannot follow. It is therefore off by
+default, per level on request.
 
 Because ``H`` is diagonal on ``qdot``, the box-only minimiser is ``clip(qdot_perf, lo, hi)``; when
 that point already satisfies every row with ``delta = 0`` it *is* the optimum and the QP is
