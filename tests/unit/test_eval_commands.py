@@ -178,8 +178,11 @@ def test_keyboard_interrupt_leaves_no_files(tmp_path, monkeypatch):
 def test_ctrl_c_stops_workers_cleanly(tmp_path):
     """SIGINT to a running parallel table3: exit code 130, no output files, no stray workers."""
     out = tmp_path / "o"
+    cfg = tmp_path / "two.yaml"  # the paper's two methods: 120 runs, as before the third mode existed
+    cfg.write_text(yaml.safe_dump({"table3": {"methods": ["cbf", "hcbf"]}}))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hcbf.cli", "eval", "table3", "--seeds", "20", "--jobs", "2", "--out", str(out)],
+        [sys.executable, "-m", "hcbf.cli", "eval", "table3", "--seeds", "20", "--jobs", "2", "--config", str(cfg),
+         "--out", str(out)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )
     try:
@@ -188,7 +191,7 @@ def test_ctrl_c_stops_workers_cleanly(tmp_path):
         while time.monotonic() < deadline:
             line = proc.stderr.readline()
             seen += line
-            if "table3 runs" in line and "/180" in line and not line.lstrip().startswith("[....."):  # 3x3x20
+            if "table3 runs" in line and "/120" in line and not line.lstrip().startswith("[....."):
                 break  # at least one run finished: the pool is up and working
             if not line and proc.poll() is not None:
                 break
