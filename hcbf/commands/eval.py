@@ -1,4 +1,6 @@
-"""``hcbf eval table3|table1|fig10|fig11|coverage|timeseries|all``: reproduce the paper's experiments.
+"""``hcbf eval table3|table1|fig10|fig11|coverage|timeseries|scenarios|fidelity|fast_hand|all``.
+
+The paper's experiments, plus issue 12's (every filter mode: ``cbf``, ``hcbf``, ``lexicographic``).
 
 Each experiment prints a progress bar, then writes JSON + CSV + Markdown + PNG into ``--out``
 (each file atomically: an interrupted run never leaves a half-written file). ``all`` runs every
@@ -57,11 +59,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = esub.add_parser("coverage", help="Fig. 3: numerical coverage test of QP feasibility")
     q.add_argument("--samples", type=_positive_int, default=None, help="obstacle configurations per set (default 2000)")
     common(q)
+    q = esub.add_parser("scenarios", help="issue 12: head sweep, leaning person, squeeze; every method, two set-ups")
+    q.add_argument("--seeds", dest="scenario_seeds", type=_positive_int, default=None, help="runs per cell (default 5)")
+    common(q)
+    q = esub.add_parser("fidelity", help="issue 12: gamma sweep, equal radii, two priority-0 spheres with caps")
+    q.add_argument("--seeds", dest="fidelity_seeds", type=_positive_int, default=None,
+                   help="seeds per scenario (default 10)")
+    common(q)
+    q = esub.add_parser("fast_hand", help="a fast hand: old margin rule vs reaction-time margin")
+    common(q)
     q = esub.add_parser("timeseries", help="Figs. 7-9: distances, joint velocities and positions of one run")
     q.add_argument("--duration", type=_positive_float, default=None, help="seconds (default 40)")
     common(q)
     q = esub.add_parser("geometry", help="paper spheres vs fr3_hand capsules against the real robot; fast hand margins")
     q.add_argument("--seeds", type=_positive_int, default=None, help="seeds per Table 3 scenario (default 10)")
+    common(q)
+    q = esub.add_parser("report", help="results.md again from the data of an earlier 'all' (no runs)")
+    q.add_argument("--data-dir", default=None, help="the data of 'all' (default OUT/data)")
     common(q)
     q = esub.add_parser("all", help="every experiment with its defaults, plus results.md")
     q.add_argument("--seeds", type=_positive_int, default=None, help="Table 3 seeds per scenario (default 10)")
@@ -93,6 +107,10 @@ def _config(args: argparse.Namespace) -> dict:
         over.setdefault("fig11", {})["duration"] = duration
     if exp == "timeseries" and duration is not None:
         over.setdefault("timeseries", {})["duration"] = duration
+    if getattr(args, "scenario_seeds", None) is not None:
+        over.setdefault("scenarios", {})["seeds"] = args.scenario_seeds
+    if getattr(args, "fidelity_seeds", None) is not None:
+        over.setdefault("fidelity", {})["seeds"] = args.fidelity_seeds
     if exp == "coverage" and getattr(args, "samples", None) is not None:
         over.setdefault("coverage", {})["samples"] = args.samples
     if args.jobs is not None:
@@ -114,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
         if args.experiment == "all":
             data_dir = Path(args.data_dir) if args.data_dir else out / "data"
             written = suite.run_all(cfg, out, data_dir)
+        elif args.experiment == "report":
+            written = suite.render_from_data(cfg, out, Path(args.data_dir) if args.data_dir else out / "data")
         else:
             written = suite.run_experiment(args.experiment, cfg, out)
     except KeyboardInterrupt:
