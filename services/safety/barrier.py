@@ -33,6 +33,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from services.safety import kernels
 from shared.robot.geometry import GeometryState
 
 #: Largest priority level accepted (0 is the highest priority, e.g. the head).
@@ -146,8 +147,20 @@ def geometry_rows(
     obstacles: SphereObstacles,
     gamma: np.ndarray,
     epsilon: float = 0.0,
+    reference: bool = False,
 ) -> BarrierRows:
-    """Eq. 11-13 for every (obstacle i, primitive j) of any barrier geometry (see module doc)."""
+    """Eq. 11-13 for every (obstacle i, primitive j) of any barrier geometry (see module doc).
+
+    Runs the compiled kernel (``services.safety.kernels``) when enabled, the NumPy code below
+    otherwise (``reference=True`` forces it: the tests compare both)."""
+    if kernels.ENABLED and not reference:
+        k = len(obstacles)
+        C, lower, h, dist, normal, actuated = kernels.rows(
+            geometry.kind, geometry.a, geometry.b, geometry.radius, geometry.Jc, geometry.Jw, geometry.axes,
+            geometry.half, obstacles.positions, obstacles.velocities, obstacles.radii,
+            np.ascontiguousarray(gamma, dtype=float), float(epsilon), bool(geometry.sphere_only),
+        )
+        return BarrierRows(C, lower, h, dist, normal, np.repeat(np.arange(k), len(geometry)), actuated)
     P = obstacles.positions
     k, m, n = len(obstacles), len(geometry), geometry.Jc.shape[2]
     W = geometry.witness(P)  # (k, m, 3)

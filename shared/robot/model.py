@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 import pinocchio as pin
 
-from shared.robot import dh, limits
+from shared.robot import dh, kernels, limits
 from shared.robot.geometry import (
     BOX,
     CAPSULE,
@@ -216,6 +216,8 @@ class RobotModel:
         self._joint_ids = sorted(set(int(j) for j in joints))
         self._point_body = np.array([self._joint_ids.index(j) for j in joints], dtype=int)
         self._skew = np.zeros((len(joints), 3, 3))
+        #: Compiled kernels for compute/velocity_bounds (False: the NumPy reference path).
+        self.use_kernels = kernels.ENABLED
         self._sphere_only = bool((self.primitive_kinds == SPHERE).all())
         self._has_box = bool((self.primitive_kinds == BOX).any())
         self._zero_jw = np.zeros((self._m, 3, self.n))
@@ -223,6 +225,13 @@ class RobotModel:
     # -- limits --------------------------------------------------------------------------
     def velocity_bounds(self, q: np.ndarray, gamma_q: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
         """Admissible joint-velocity box at ``q`` (see ``shared.robot.limits``)."""
+        if self.use_kernels and type(q) is np.ndarray and q.shape == (self.n,) and q.dtype == np.float64:
+            if not np.isfinite(q).all():
+                raise ValueError("q contains non-finite values")
+            return kernels.velocity_bounds(
+                q, self.q_min, self.q_max, self.v_max, float(gamma_q), bool(self.fr3_rate_limits),
+                limits._RL_LOWER_STOP, limits._RL_UPPER_STOP, limits._RL_OFFSET, limits._RL_GAIN,
+            )
         return limits.velocity_bounds(
             q, self.q_min, self.q_max, self.v_max, gamma_q=gamma_q, rate_limits=self.fr3_rate_limits
         )
@@ -243,6 +252,14 @@ class RobotModel:
         pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
         J = data.J  # (6, n): spatial Jacobian in the world frame, [J_v; J_w]
         oMi = data.oMi
+        m = self._m
+        if self.use_kernels:
+            Hb = np.array([oMi[j].np for j in self._joint_ids])
+            J = np.ascontiguousarray(J)
+            p, Jp = kernels.points(Hb, self._point_body, self._point_offset, J, self._point_mask)
+            Jw = self._zero_jw if self._sphere_only else kernels.angular(J, self._point_mask[:m])
+            axes = None if self._sphere_only else self._axes_body @ Hb[self._point_body[:m], :3, :3].transpose(0, 2, 1)
+            return self._kinematics(q, p, Jp, Jw, axes)
         H = np.array([oMi[j].homogeneous for j in self._joint_ids])[self._point_body]
         p = (H[:, :3, :3] @ self._point_offset[:, :, None])[:, :, 0] + H[:, :3, 3]  # (m+1, 3)
         # pdot = J_v qdot + w x p with w = J_w qdot, so J_p = J_v - [p]_x J_w, masked to the
@@ -256,7 +273,6 @@ class RobotModel:
         S[:, 2, 0] = -p[:, 1]
         S[:, 2, 1] = p[:, 0]
         Jp = (J[:3] - S @ J[3:]) * self._point_mask[:, None, :]  # (2m+1, 3, n)
-        m = self._m
         if self._sphere_only:
             Jw = self._zero_jw
             axes = None
@@ -264,6 +280,10 @@ class RobotModel:
             Jw = J[3:][None, :, :] * self._point_mask[:m, None, :]
             R = H[:m, :3, :3]
             axes = self._axes_body @ R.transpose(0, 2, 1)
+        return self._kinematics(q, p, Jp, Jw, axes)
+
+    def _kinematics(self, q: np.ndarray, p: np.ndarray, Jp: np.ndarray, Jw: np.ndarray, axes) -> Kinematics:
+        m = self._m
         geometry = GeometryState(
             kind=self.primitive_kinds,
             a=p[:m],

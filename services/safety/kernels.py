@@ -1,0 +1,91 @@
+"""Compiled (numba) kernel of the barrier rows; ``barrier.geometry_rows`` is the reference.
+
+One pass over every (body part i, primitive j) pair computes the witness point (sphere centre,
+closest point of a capsule's segment, closest point of a box, or its nearest face point when the
+part is inside), the signed distance, the unit normal, ``h``, the row ``A J(w)`` and its
+right-hand side, exactly as ``services.safety.barrier.geometry_rows`` documents; the NumPy version
+is kept as the tested reference (``tests/unit/test_kernels.py``). ``ENABLED`` follows
+``shared.robot.kernels.ENABLED`` (numba present, ``HCBF_KERNELS`` not 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shared.robot.kernels import ENABLED, _jit
+
+__all__ = ["ENABLED", "rows"]
+
+_MIN_DISTANCE = 1e-9
+_UNACTUATED = 1e-9
+
+
+@_jit
+def rows(kind, A, B, R, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only):  # pragma: no cover - compiled
+    k = P.shape[0]
+    m = A.shape[0]
+    n = Jc.shape[2]
+    C = np.empty((k * m, n))
+    lower = np.empty(k * m)
+    h = np.empty((k, m))
+    dist = np.empty((k, m))
+    normal = np.empty((k, m, 3))
+    actuated = np.empty(k * m, dtype=np.bool_)
+    for i in range(k):
+        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+        for j in range(m):
+            ax, ay, az = A[j, 0], A[j, 1], A[j, 2]
+            inside = False
+            if kind[j] == 2:  # box: clamp in the box frame (rows of axes = box axes)
+                loc = np.empty(3)
+                for r in range(3):
+                    loc[r] = axes[j, r, 0] * (px - ax) + axes[j, r, 1] * (py - ay) + axes[j, r, 2] * (pz - az)
+                inside = abs(loc[0]) < half[j, 0] and abs(loc[1]) < half[j, 1] and abs(loc[2]) < half[j, 2]
+                if inside:  # the nearest face point
+                    f = 0
+                    gap = half[j, 0] - abs(loc[0])
+                    for r in range(1, 3):
+                        g = half[j, r] - abs(loc[r])
+                        if g < gap:
+                            gap, f = g, r
+                    loc[f] = half[j, f] if loc[f] >= 0 else -half[j, f]
+                else:
+                    for r in range(3):
+                        loc[r] = min(max(loc[r], -half[j, r]), half[j, r])
+                wx = ax + axes[j, 0, 0] * loc[0] + axes[j, 1, 0] * loc[1] + axes[j, 2, 0] * loc[2]
+                wy = ay + axes[j, 0, 1] * loc[0] + axes[j, 1, 1] * loc[1] + axes[j, 2, 1] * loc[2]
+                wz = az + axes[j, 0, 2] * loc[0] + axes[j, 1, 2] * loc[1] + axes[j, 2, 2] * loc[2]
+            else:  # sphere (b == a) or capsule: closest point of the segment
+                sx, sy, sz = B[j, 0] - ax, B[j, 1] - ay, B[j, 2] - az
+                l2 = sx * sx + sy * sy + sz * sz
+                t = 0.0
+                if l2 > 0.0:
+                    t = ((px - ax) * sx + (py - ay) * sy + (pz - az) * sz) / l2
+                    t = min(1.0, max(0.0, t))
+                wx, wy, wz = ax + t * sx, ay + t * sy, az + t * sz
+            dx, dy, dz = wx - px, wy - py, wz - pz
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if d > _MIN_DISTANCE:
+                nx, ny, nz = dx / d, dy / d, dz / d
+            else:
+                nx, ny, nz = 0.0, 0.0, 1.0
+            if inside:  # signed distance, normal towards the outside
+                d, nx, ny, nz = -d, -nx, -ny, -nz
+            dist[i, j] = d
+            normal[i, j, 0], normal[i, j, 1], normal[i, j, 2] = nx, ny, nz
+            hij = d - R[j] - Ro[i] - eps
+            h[i, j] = hij
+            row = i * m + j
+            # lever (w - a) x n: the witness is not the reference point of the primitive
+            rx, ry, rz = wx - ax, wy - ay, wz - az
+            cx, cy, cz = ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx
+            norm1 = 0.0
+            for c in range(n):
+                v = nx * Jc[j, 0, c] + ny * Jc[j, 1, c] + nz * Jc[j, 2, c]
+                if not sphere_only:
+                    v += cx * Jw[j, 0, c] + cy * Jw[j, 1, c] + cz * Jw[j, 2, c]
+                C[row, c] = v
+                norm1 += abs(v)
+            actuated[row] = norm1 > _UNACTUATED
+            lower[row] = -gamma[i] * hij + nx * V[i, 0] + ny * V[i, 1] + nz * V[i, 2]
+    return C, lower, h, dist, normal, actuated

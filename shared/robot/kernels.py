@@ -1,0 +1,87 @@
+"""Compiled (numba) kernels of the robot model's hot path; the NumPy code is the reference.
+
+The safety step runs every control cycle; at the paper's size the NumPy version of these few
+lines costs more than the QP (array creation, broadcasting, small temporaries). The kernels do
+the same arithmetic in loops, compiled once per environment (``cache=True``: the first import
+compiles for a few seconds, later imports load the cache).
+
+* :func:`points` - positions ``p = R_b c + t_b`` and positional Jacobians
+  ``J_p = (J_v - [p]_x J_w) * mask`` of points rigidly attached to joint bodies
+  (``shared.robot.model``);
+* :func:`velocity_bounds` - the joint-velocity box of ``shared.robot.limits.velocity_bounds``.
+
+``ENABLED`` is False when numba is missing or ``HCBF_KERNELS=0``: callers then use the NumPy
+reference, and ``tests/unit/test_kernels.py`` checks both give the same numbers.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:  # numba is a dependency; the reference path keeps a broken install usable (and testable)
+    import numba
+except ImportError:  # pragma: no cover - exercised only without numba
+    numba = None
+
+ENABLED: bool = numba is not None and os.environ.get("HCBF_KERNELS", "1") != "0"
+
+
+def _jit(fn):
+    return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
+
+
+@_jit
+def points(H, body, offsets, J, mask):  # pragma: no cover - compiled
+    P = body.shape[0]
+    n = J.shape[1]
+    p = np.empty((P, 3))
+    Jp = np.empty((P, 3, n))
+    for k in range(P):
+        b = body[k]
+        ox, oy, oz = offsets[k, 0], offsets[k, 1], offsets[k, 2]
+        x = H[b, 0, 0] * ox + H[b, 0, 1] * oy + H[b, 0, 2] * oz + H[b, 0, 3]
+        y = H[b, 1, 0] * ox + H[b, 1, 1] * oy + H[b, 1, 2] * oz + H[b, 1, 3]
+        z = H[b, 2, 0] * ox + H[b, 2, 1] * oy + H[b, 2, 2] * oz + H[b, 2, 3]
+        p[k, 0], p[k, 1], p[k, 2] = x, y, z
+        for c in range(n):
+            mk = mask[k, c]
+            wx, wy, wz = J[3, c], J[4, c], J[5, c]
+            # J_v - [p]_x J_w = J_v + J_w x p
+            Jp[k, 0, c] = (J[0, c] + wy * z - wz * y) * mk
+            Jp[k, 1, c] = (J[1, c] + wz * x - wx * z) * mk
+            Jp[k, 2, c] = (J[2, c] + wx * y - wy * x) * mk
+    return p, Jp
+
+
+@_jit
+def angular(J, mask):  # pragma: no cover - compiled
+    m = mask.shape[0]
+    n = J.shape[1]
+    Jw = np.empty((m, 3, n))
+    for k in range(m):
+        for c in range(n):
+            Jw[k, 0, c] = J[3, c] * mask[k, c]
+            Jw[k, 1, c] = J[4, c] * mask[k, c]
+            Jw[k, 2, c] = J[5, c] * mask[k, c]
+    return Jw
+
+
+@_jit
+def velocity_bounds(q, q_min, q_max, v_max, gamma_q, rate_limits, rl_lower, rl_upper, rl_offset, rl_gain):  # pragma: no cover
+    n = q.shape[0]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    for i in range(n):
+        vm = v_max[i]
+        a = min(max(gamma_q * (q_min[i] - q[i]), -vm), vm)
+        b = min(max(gamma_q * (q_max[i] - q[i]), -vm), vm)
+        if rate_limits:
+            up = min(vm, max(0.0, -rl_offset[i] + np.sqrt(max(0.0, rl_gain[i] * (rl_upper[i] - q[i])))))
+            dn = max(-vm, min(0.0, rl_offset[i] - np.sqrt(max(0.0, rl_gain[i] * (q[i] - rl_lower[i])))))
+            a = max(a, dn)
+            b = min(b, up)
+        lo[i] = min(a, b)
+        hi[i] = b
+    return lo, hi
