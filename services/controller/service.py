@@ -40,6 +40,7 @@ class ControllerService(Service):
                  *, model: RobotModel | None = None) -> None:
         super().__init__(config, stop_event)
         self.model = model if model is not None else RobotModel()
+        self.model.compute(self.model.q_mid)  # compiles (or loads) the numba kernels before the loop
         self.trajectory = config.build_trajectory()
         self.controller = PerformanceController(self.model, config.performance_config())
         self.state_timeout_ns = int(round(config.state_timeout_s * 1e9))

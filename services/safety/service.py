@@ -62,6 +62,7 @@ class SafetyService(Service):
             self.model, config.filter.to_filter_config(), environment=Environment.from_config(config.environment)
         )
         self.mode = config.filter.mode
+        self._warm_up()
         self._status_every = max(1, int(round(config.rate_hz / config.status_hz)))
         # SafetyStep's window is dq +- a_max * dt: choose dt so that it is the jerk-limited reach.
         horizon = config.accel_window_s
@@ -72,6 +73,14 @@ class SafetyService(Service):
         self.commands = 0
         self.stops = 0
         self.parts_guard = SequenceGuard()
+
+    def _warm_up(self) -> None:
+        """One filter call before the loop starts: compiles (or loads) the numba kernels, so the
+        first real cycle is not seconds late."""
+        q = self.model.q_mid
+        probe = SphereObstacles(self.model.compute(q).sphere_positions[-1:] + 0.3, np.zeros((1, 3)),
+                                np.array([0.05]), np.array([0]), ["warm-up"])
+        self.step(q, np.zeros(self.model.n), probe, dq=np.zeros(self.model.n), dt=0.004)
 
     # -- wiring ------------------------------------------------------------------------
     def setup(self, bus: Bus, keys: Keys) -> None:
