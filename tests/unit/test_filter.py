@@ -65,8 +65,9 @@ def test_rows_of_without_braking_are_the_papers_rows(fr3, pose):
     gamma = np.array([cfg.gamma_of(lv) for lv in obs.priorities])
     paper = barrier_rows(kin.sphere_positions, kin.sphere_jacobians, kin.sphere_radii, obs, gamma, cfg.epsilon)
     ours = rows_of(kin, obs, cfg)
-    np.testing.assert_array_equal(ours.C, paper.C)
-    np.testing.assert_array_equal(ours.lower, paper.lower)
+    # equal up to rounding: the filter's rows come from the compiled kernel (services.safety.kernels)
+    np.testing.assert_allclose(ours.C, paper.C, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ours.lower, paper.lower, rtol=0, atol=1e-12)
 
 
 def slack_per_obstacle(kin, obs, cfg, qdot) -> np.ndarray:
