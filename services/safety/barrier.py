@@ -202,29 +202,9 @@ def barrier_rows(
     gamma: np.ndarray,
     epsilon: float = 0.0,
 ) -> BarrierRows:
-    """Eq. 11-13 for every (obstacle i, robot sphere j); ``gamma`` is per obstacle, shape (k,)."""
-    if len(sphere_radii) and not isinstance(sphere_positions, np.ndarray):
-        sphere_positions = np.asarray(sphere_positions, dtype=float)
-    P = sphere_positions  # (m, 3)
-    m, n = P.shape[0], sphere_jacobians.shape[2]
-    k = len(obstacles)
-    diff = P[None, :, :] - obstacles.positions[:, None, :]  # (k, m, 3): p_j - p_i
-    dist = np.sqrt((diff * diff).sum(axis=2))
-    if dist.min(initial=np.inf) > _MIN_DISTANCE:
-        normal = diff / dist[..., None]
-    else:
-        safe = dist > _MIN_DISTANCE
-        normal = np.where(safe[..., None], diff / np.where(safe, dist, 1.0)[..., None], (0.0, 0.0, 1.0))
-    h = dist - sphere_radii[None, :] - obstacles.radii[:, None] - epsilon
-    # Row (i, j): (A_ij J_j) qdot >= -gamma_i h_ij + A_ij pdot_i
-    C = (normal[:, :, None, :] @ sphere_jacobians[None]).reshape(k * m, n)
-    rhs = -gamma[:, None] * h + (normal * obstacles.velocities[:, None, :]).sum(axis=2)
-    return BarrierRows(
-        C=C,
-        lower=rhs.reshape(k * m),
-        h=h,
-        distance=dist,
-        normal=normal,
-        obstacle_of_row=np.repeat(np.arange(k), m),
-        actuated=np.abs(C).sum(axis=1) > UNACTUATED_NORM,
-    )
+    """Eq. 11-13 for every (obstacle i, robot sphere j); ``gamma`` is per obstacle, shape (k,).
+
+    The paper's sphere-only form of :func:`geometry_rows` (its NumPy reference path)."""
+    P = np.asarray(sphere_positions, dtype=float).reshape(-1, 3)
+    geometry = GeometryState.spheres(P, np.asarray(sphere_jacobians, dtype=float), sphere_radii)
+    return geometry_rows(geometry, obstacles, gamma, epsilon, reference=True)

@@ -261,8 +261,6 @@ def _face_normal(w: np.ndarray, box: Box) -> np.ndarray:
     local = (w - box.center) @ box.axes.T
     gap = box.half_extents - np.abs(local)
     face = gap.argmin(axis=1)
-    out = np.zeros_like(w)
     sgn = np.sign(local[np.arange(len(w)), face])
     sgn[sgn == 0] = 1.0
-    out = box.axes[face] * sgn[:, None]
-    return out
+    return box.axes[face] * sgn[:, None]

@@ -187,10 +187,7 @@ class SafetyService(Service):
         )
         if not want_status:
             return command, None
-        min_h = {}
-        if msg is not None and msg.k:
-            for name, value in zip(msg.names, result.min_h_per_obstacle().tolist()):
-                min_h[name] = min(min_h.get(name, np.inf), value)
+        min_h = _per_name(msg.names, result.min_h_per_obstacle().tolist(), min) if msg is not None and msg.k else {}
         status = SafetyStatus(
             header=make_header(self.next_seq("status")),
             mode=self.mode,
