@@ -57,6 +57,9 @@ class StepRecord:
     obstacles: SphereObstacles  # the true obstacles (what the metrics measure)
     result: FilterResult
     margins: np.ndarray = field(default_factory=lambda: np.zeros(0))  # separation margin per obstacle
+    #: The obstacles as the filter saw them (perceived: late, noisy, inflated by the margin);
+    #: None = the true ones (ideal perception).
+    seen: SphereObstacles | None = None
     #: Kinematics of the state after the step (``q``), for callbacks that need positions.
     kin: Any = None
 
@@ -185,6 +188,7 @@ class ClosedLoop:
             result=result,
             margins=self.last_margins.copy(),
             kin=self.kin,
+            seen=obstacles,
         )
 
 

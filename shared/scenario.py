@@ -49,7 +49,7 @@ TABLE2_SPHERES = (("red", 0, 0.10), ("blue", 1, 0.07), ("green", 2, 0.05))
 #: Section 4.1: gamma 1.0 for all, beta blue 500 / green 250, performance weight 200, no margin
 #: (services.safety.params.PAPER_SAFETY).
 TABLE2_SAFETY = {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0, "delta_max": {},
-                 "epsilon": 0.0}
+                 "epsilon": 0.0, "acceleration_aware": {}}
 #: Barrier geometry of new scenarios / of the paper's built-in ones (shared.robot.geometry).
 SCENARIO_GEOMETRY = "fr3_hand"
 TABLE2_GEOMETRY = "paper"

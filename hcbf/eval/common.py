@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from shared.robot.model import RobotModel, SphereSpec, fr3_link_spheres
-from shared.scenario import Scenario, builtin_scenario, parse_scenario
+from shared.scenario import DEFAULT_Q0, Scenario, builtin_scenario, parse_scenario
 
 _MODELS: dict[Any, RobotModel] = {}
 
@@ -19,6 +19,14 @@ def fr3_model(link_radii: dict[str, float] | None = None) -> RobotModel:
     key = ("links", tuple(sorted((link_radii or {}).items())) if link_radii else None)
     if key not in _MODELS:
         _MODELS[key] = RobotModel(spheres=fr3_link_spheres(link_radii)) if link_radii else RobotModel()
+    return _MODELS[key]
+
+
+def geometry_model(geometry: str) -> RobotModel:
+    """The FR3 with a named barrier geometry (``shared.robot.geometry``); cached per process."""
+    key = ("geometry", str(geometry))
+    if key not in _MODELS:
+        _MODELS[key] = RobotModel(geometry=str(geometry))
     return _MODELS[key]
 
 
@@ -33,9 +41,13 @@ def fr3_ee_model(radius: float) -> RobotModel:
 def table2_scenario(name: str, seed: int, cfg: dict[str, Any]) -> Scenario:
     """``builtin_scenario(name, seed)`` (Table 2 start positions and Eq. 17 constants) with the
     open choices of the ``table3`` config section applied (duration, dt, task, radii, priorities,
-    safety)."""
+    safety, and ``mirror``: ``{"blue": "red"}`` starts blue opposite red about the end effector,
+    so that the two close in from both sides)."""
     base = builtin_scenario(name, seed, duration=float(cfg["duration"]), dt=float(cfg["dt"]))
     raw = base.to_dict()
+    mirror = cfg.get("mirror") or {}
+    if mirror:
+        _mirror_starts(raw, mirror)
     raw["trajectory"] = copy.deepcopy(cfg["trajectory"])
     radii = cfg.get("radii") or {}
     priorities = cfg.get("priorities") or {}
@@ -47,7 +59,31 @@ def table2_scenario(name: str, seed: int, cfg: dict[str, Any]) -> Scenario:
     safety = dict(raw["safety"])
     safety.update(copy.deepcopy(cfg.get("safety") or {}))
     raw["safety"] = safety
+    if cfg.get("geometry"):  # the filter's barrier geometry (default: Table 2's paper spheres)
+        raw["robot"] = {**raw.get("robot", {}), "geometry": str(cfg["geometry"])}
+    if cfg.get("perception"):  # the simulated camera (default: ideal)
+        raw["perception"] = copy.deepcopy(cfg["perception"])
     return parse_scenario(raw, name)
+
+
+def _mirror_starts(raw: dict[str, Any], mirror: dict[str, str]) -> None:
+    """Start each sphere ``a`` of ``mirror = {a: b}`` at ``b``'s start reflected through the end
+    effector (z kept above the table, pushed outwards until clear of the robot's spheres)."""
+    kin = RobotModel().compute(np.asarray(DEFAULT_Q0))
+    ee = kin.ee_position
+    by_name = {o["name"]: o for o in raw["obstacles"]}
+    for name, other in mirror.items():
+        if name not in by_name or other not in by_name:
+            raise ValueError(f"table3.mirror: {name!r} -> {other!r} must name spheres of {sorted(by_name)}")
+        offset = ee - np.asarray(by_name[other]["motion"]["start"], dtype=float)
+        radius = float(by_name[name]["radius"])
+        for scale in np.arange(1.0, 3.0, 0.05):
+            start = ee + scale * offset
+            start[2] = max(start[2], 0.06)
+            clearance = np.linalg.norm(kin.sphere_positions - start, axis=1) - kin.sphere_radii - radius
+            if clearance.min() > 0.02:
+                break
+        by_name[name]["motion"]["start"] = [float(v) for v in start]
 
 
 def with_motions(scenario: Scenario, factory: Callable[[], list]) -> Scenario:

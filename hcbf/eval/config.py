@@ -46,7 +46,9 @@ DEFAULTS: dict[str, Any] = {
         # ours: robot link sphere radii (m) for fr3_link2..7; null = shared.robot.model defaults.
         "link_radii": None,
         # paper: gamma 1.0, beta blue 500 / green 250, performance weight 200 (Section 4.1).
-        "safety": {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0, "epsilon": 0.0},
+        # ours: the paper's velocity-level barrier (the services' acceleration-aware one is off)
+        "safety": {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0, "epsilon": 0.0,
+                   "acceleration_aware": {}},
         # ours: confidence level of the violation-rate intervals (Wilson score interval).
         "ci_level": 0.95,
         # ours: how many seeds the Markdown table in the paper's layout shows (paper: 10).
@@ -119,7 +121,8 @@ DEFAULTS: dict[str, Any] = {
         "hand_radius": 0.06,  # ours (m): a hand around the palm
         # ours: the paper gives no beta or gamma for the experiment; we reuse Section 4.1's
         # gamma 1.0 / performance weight 200 and the lower (green) weight 250 for the hand.
-        "safety": {"gamma": 1.0, "beta": {1: 250.0}, "performance_weight": 200.0, "epsilon": 0.0},
+        "safety": {"gamma": 1.0, "beta": {1: 250.0}, "performance_weight": 200.0, "epsilon": 0.0,
+                   "acceleration_aware": {}},
         "roi_distance": 0.6,  # paper: instances with d < 0.6 m or v_rel < 0 are averaged
         # paper: the hierarchical filter; ours (issue 12): the same runs with the other methods too
         "methods": ["hcbf", "cbf", "lexicographic"],
@@ -194,8 +197,8 @@ DEFAULTS: dict[str, Any] = {
         # the measurement the issue starts from: the paper's weights
         "safety": {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight": 200.0},
         "setups": {
-            "paper": {"geometry": "paper", "epsilon": 0.0, "perception": {}},
-            # the services' geometry and margin, a 30 Hz camera 50 ms late with 3 mm noise
+            "paper": {"geometry": "paper", "epsilon": 0.0, "perception": {}, "safety": {"acceleration_aware": {}}},
+            # the services' geometry, margin and barrier, a 30 Hz camera 50 ms late with 3 mm noise
             "fr3_hand": {"geometry": "fr3_hand", "epsilon": 0.02,
                          "perception": {"rate_hz": 30.0, "latency_s": 0.05, "noise_m": 0.003}},
         },
@@ -210,8 +213,14 @@ DEFAULTS: dict[str, Any] = {
         "gammas": [0.5, 1.0, 2.0, 4.0],
         # equal radii: the blue/green ordering without the radius difference (ours: blue's 0.07)
         "equal_radius": 0.07,
-        # two priority-0 spheres (red and blue) and a capped green: exercises the secondary stage
-        "two_heads": {"priorities": {"red": 0, "blue": 0, "green": 1}, "delta_max": {1: 0.05}},
+        # two priority-0 spheres (red and blue, blue starting opposite red about the end effector so
+        # they close in from both sides) and a capped green: exercises the secondary stage
+        "two_heads": {"priorities": {"red": 0, "blue": 0, "green": 1}, "delta_max": {1: 0.01},
+                      "mirror": {"blue": "red"}},
+        # Table 3 on the services' set-up: capsule geometry, epsilon 0.02, the acceleration-aware
+        # barrier on level 0, a 30 Hz camera 50 ms late with 3 mm noise and the reaction margin
+        "fr3_hand": {"geometry": "fr3_hand", "epsilon": 0.02, "acceleration_aware": {0: True},
+                     "perception": {"rate_hz": 30.0, "latency_s": 0.05, "noise_m": 0.003}},
     },
     # ------------------------------------------------------------------------------------
     # Issue 9 / 12: a fast hand (priority 0) seen by a 30 Hz camera with latency; the old margin

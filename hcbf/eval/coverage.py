@@ -74,7 +74,7 @@ def run_chunk(task: dict[str, Any]) -> list[dict[str, Any]]:
     safety = dict(TABLE2_SAFETY)
     safety.update(cfg["safety"])
     fc = {"gamma_default": float(safety["gamma"]), "beta": {int(k): float(v) for k, v in safety["beta"].items()},
-          "performance_weight": float(safety["performance_weight"])}
+          "performance_weight": float(safety["performance_weight"]), "acceleration_aware": {}}
     steps = {m: SafetyStep(model, FilterConfig(mode=m, **fc)) for m in ("cbf", "hcbf")}
     radii = np.array([float(cfg["radii"][n]) for n in OBSTACLES])
     prios = np.array([PRIORITY[n] for n in OBSTACLES])

@@ -11,9 +11,17 @@ seeds, audit) with one choice changed, run for every method:
   500 vs 250), not from the sphere sizes.
 * ``accel_aware``: the acceleration-aware barrier on level 0 (red), against the velocity-level
   barrier of Table 3 (``gamma_1``): does braking early keep red more often?
-* ``two_heads``: red and blue both priority 0 and green priority 1 with a cap on its relaxation:
-  the filter's secondary stage (the most imminent priority-0 sphere strict, the other relaxed)
-  is reachable, which Table 3 never exercises; ``stage_steps`` counts it.
+* ``two_heads``: red and blue both priority 0 and green priority 1 with a cap on its relaxation,
+  blue starting opposite red about the end effector (``mirror``) so the two strict spheres close
+  in from both sides: the filter's secondary stage (the most imminent priority-0 sphere strict,
+  the other relaxed) is reached, which Table 3 never does; ``stage_steps`` counts it. (With
+  Table 2's random starts the two rarely conflict: the primary then fails only where one sphere
+  alone is infeasible, and the secondary, keeping that one strict, fails too.)
+* ``fr3_hand``: Table 3 on the services' set-up (capsule geometry, epsilon 0.02, the
+  acceleration-aware barrier on level 0, a 30 Hz camera 50 ms late with noise): the methods
+  compared where the barrier encloses the real robot. Table 2's spheres chase the flange, which
+  lies inside the hand's capsules, so every method is pushed much harder here than on the
+  paper's spheres (docs/geometry.md).
 """
 
 from __future__ import annotations
@@ -46,7 +54,16 @@ def variants(cfg: dict[str, Any]) -> dict[str, dict[str, Any]]:
     v = copy.deepcopy(base)
     v["priorities"] = dict(f["two_heads"]["priorities"])
     v["safety"] = {**v["safety"], "delta_max": dict(f["two_heads"]["delta_max"])}
+    v["mirror"] = dict(f["two_heads"].get("mirror") or {})
     out["two_heads"] = v
+    if f.get("fr3_hand"):
+        fh = f["fr3_hand"]
+        v = copy.deepcopy(base)
+        v["geometry"] = str(fh["geometry"])
+        v["perception"] = dict(fh.get("perception") or {})
+        v["safety"] = {**v["safety"], "epsilon": float(fh["epsilon"]),
+                       "acceleration_aware": dict(fh.get("acceleration_aware") or {})}
+        out["fr3_hand"] = v
     return out
 
 
@@ -131,8 +148,10 @@ def markdown(result: dict[str, Any]) -> str:
     # two heads
     th = f["two_heads"]
     parts.append(f"\n### Two priority-0 spheres and a cap: the secondary stage\n\n"
-                 f"Priorities {th['priorities']}, cap delta_max {th['delta_max']} on level 1. Steps per filter stage "
-                 "over all runs; red and blue are both strict (level 0).\n\n")
+                 f"Priorities {th['priorities']}, cap delta_max {th['delta_max']} on level 1, start of "
+                 f"{', '.join(f'{a} opposite {b}' for a, b in (th.get('mirror') or {}).items()) or 'Table 2'} "
+                 "(about the end effector). Steps per filter stage over all runs; red and blue are both strict "
+                 "(level 0).\n\n")
     header = ["method", "violated runs R / B / G", "RMSE mean", "stage steps", "degraded steps", "infeasible steps"]
     table = []
     v = vs["two_heads"]
@@ -144,6 +163,30 @@ def markdown(result: dict[str, Any]) -> str:
                           f"{100 * s['step_status_fraction']['degraded']:.2f} %",
                           f"{100 * s['step_status_fraction']['infeasible']:.2f} %"])
     parts.append(md_table(header, table))
+    if "fr3_hand" in vs:
+        fh = f["fr3_hand"]
+        v = vs["fr3_hand"]
+        parts.append(f"\n### Table 3 on the services' set-up (geometry {fh['geometry']}, epsilon {fh['epsilon']}, "
+                     f"acceleration-aware on {sorted(int(k) for k, x in (fh.get('acceleration_aware') or {}).items() if x)}"
+                     f", perception {fh.get('perception') or 'ideal'})\n\n"
+                     "Barrier values on the filter's capsules (h < -1 mm counts as violated); the issue-12 targets "
+                     "against the plain CBF on the same seeds.\n\n")
+        header = ["method", "violated runs R / B / G", "red violated while LP-feasible (steps)",
+                  "red kept where cbf violated it", "blue / green viol. where cbf kept red (method / cbf)",
+                  "RMSE mean", "infeasible steps"]
+        tg = v["targets"]
+        table = []
+        for m in f["methods"]:
+            s = v["summary"]["by_scenario"]["all"].get(m)
+            t = tg.get(m)
+            if s and t:
+                lw = t["lower_where_cbf_kept_red"]
+                table.append([m, _viol(s), t["red_violated_feasible_steps"],
+                              f"{t['red_kept_where_cbf_violated']} of {t['cbf_red_violated_runs']}",
+                              f"{lw['blue']['method_runs']} / {lw['blue']['cbf_runs']}, "
+                              f"{lw['green']['method_runs']} / {lw['green']['cbf_runs']} (of {t['cbf_kept_red_runs']})",
+                              fmt(s["rmse"]["mean"], 4), f"{100 * s['step_status_fraction']['infeasible']:.2f} %"])
+        parts.append(md_table(header, table))
     return "".join(parts)
 
 

@@ -92,7 +92,7 @@ def panel_scenario(cfg: dict[str, Any], panel: str):
                        {"type": "spring_damper", "start": [float(v) for v in o["start"]], **cfg["spring"]}),
         })
     safety: dict[str, Any] = {"gamma": float(cfg["gamma"]), "performance_weight": float(cfg["performance_weight"]),
-                              "epsilon": float(cfg.get("epsilon", 0.0))}
+                              "epsilon": float(cfg.get("epsilon", 0.0)), "acceleration_aware": {}}
     if panel in cfg["panels"]:
         p = cfg["panels"][panel]
         safety["beta"] = {1: float(p["beta"])}

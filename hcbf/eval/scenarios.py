@@ -13,8 +13,10 @@ waypoint by up to ``jitter`` m (uniform, per part) so a cell is several distinct
   hands (priority 1) reach further in: the arm is squeezed between them.
 
 Set-ups (``setups`` in the config): ``paper`` (the paper's sphere geometry, ideal perception,
-epsilon 0) and ``fr3_hand`` (the services' capsule geometry, epsilon 0.02, a 30 Hz camera with
-``latency_s`` and ``noise_m`` and the reaction-time margin). Weights are the paper's (beta 500 /
+epsilon 0, velocity-level barrier) and ``fr3_hand`` (the services' capsule geometry, epsilon
+0.02, a 30 Hz camera with ``latency_s`` and ``noise_m`` and the reaction-time margin, the
+services' acceleration-aware barrier on level 0). A set-up's ``safety`` is merged over the
+scenario section's. Weights are the paper's (beta 500 /
 250 against performance 200), the measurement the issue starts from. Reported per (scenario,
 set-up, method) and body part: runs with a violated barrier, the smallest barrier value h over
 the runs (m), the smallest distance to the real surface (Franka's coarse model + hand), RMSE.
@@ -87,7 +89,7 @@ def scenario_for(name: str, setup: str, seed: int, cfg: dict[str, Any]):
         "dt": float(cfg["dt"]),
         "trajectory": dict(DEFAULT_TRAJECTORY),
         "obstacles": obstacles,
-        "safety": copy.deepcopy(cfg["safety"]) | {"epsilon": float(s["epsilon"])},
+        "safety": copy.deepcopy(cfg["safety"]) | copy.deepcopy(s.get("safety") or {}) | {"epsilon": float(s["epsilon"])},
         "robot": {"geometry": s["geometry"]},
         "perception": copy.deepcopy(s.get("perception") or {}),
         "seed": int(seed),
@@ -175,8 +177,11 @@ def markdown(result: dict[str, Any]) -> str:
                 table.append([m, *cells, fmt(x["rmse_mean"], 4),
                               f"{100 * st['relaxed']:.1f} / {100 * st['degraded']:.1f} / {100 * st['infeasible']:.1f} %"])
             per = cfg["setups"][s]
+            aware = (per.get("safety") or {}).get("acceleration_aware", {0: True})
+            barrier = (f"acceleration-aware on level(s) {sorted(int(k) for k, v in aware.items() if v)}"
+                       if any(aware.values()) else "velocity-level barrier")
             parts.append(f"\n### {n}, set-up `{s}` (geometry {per['geometry']}, epsilon {per['epsilon']}, perception "
-                         f"{per.get('perception') or 'ideal'})\n\n")
+                         f"{per.get('perception') or 'ideal'}, {barrier})\n\n")
             parts.append(md_table(header, table))
     return "".join(parts)
 

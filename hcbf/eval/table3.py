@@ -29,12 +29,12 @@ LEVEL_NAME = {1: "blue", 2: "green"}
 
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
     """One (scenario, method, seed) run; module-level so worker processes can import it."""
-    from hcbf.eval.common import fr3_model, table2_scenario
+    from hcbf.eval.common import fr3_model, geometry_model, table2_scenario
     from hcbf.sim import run_simulation
 
     cfg = task["cfg"]
     scenario = table2_scenario(task["scenario"], task["seed"], cfg)
-    model = fr3_model(cfg.get("link_radii"))
+    model = geometry_model(cfg["geometry"]) if cfg.get("geometry") else fr3_model(cfg.get("link_radii"))
     audit = _FallbackAudit(model, scenario, task["method"], names=[o.name for o in scenario.obstacles])
     res = run_simulation(scenario, task["method"], seed=task["seed"], model=model, on_step=audit)
     by_name = {o["name"]: o for o in res.obstacles}
@@ -110,12 +110,12 @@ class _FallbackAudit:
         from hcbf.eval.coverage import FEASIBLE_MARGIN, lp_margin
 
         kin = self.kin  # the state the filter saw
-        obs = rec.obstacles
+        obs = rec.seen if rec.seen is not None else rec.obstacles  # ... and the obstacles it saw
         self.stages[rec.result.stage] += 1
         rows = level = None
         lo = hi = None
         if rec.result.stage not in ("fast", "primary", "lexicographic"):
-            rows, level = self.step.filter.cycle_rows(kin.geometry, obs, self.dq, self.model.a_max)
+            rows, level = self.step.cycle_rows(kin.geometry, obs, self.dq)
             lo, hi = self.step.bounds(self.q, self.dq, self.dt)
             strict = np.ones(len(rows.lower), bool) if self.method == "cbf" else level == 0
             strict &= rows.actuated
@@ -126,7 +126,7 @@ class _FallbackAudit:
                 self.margin_max = max(self.margin_max, margin)
         if rec.result.stage != "fast":
             if rows is None:
-                rows, level = self.step.filter.cycle_rows(kin.geometry, obs, self.dq, self.model.a_max)
+                rows, level = self.step.cycle_rows(kin.geometry, obs, self.dq)
                 lo, hi = self.step.bounds(self.q, self.dq, self.dt)
             red = (level == 0) & rows.actuated
             if red.any() and (rows.lower[red] - rows.C[red] @ rec.qdot_safe).max() > self.ROW_TOLERANCE:
@@ -137,8 +137,9 @@ class _FallbackAudit:
         self.dq = rec.dq.copy()
         self.kin = rec.kin if rec.kin is not None else self.model.compute(self.q)
         if self.names:
-            d = np.linalg.norm(self.kin.sphere_positions[None, :, :] - obs.positions[:, None, :], axis=2).min(axis=1)
-            for n, v in zip(obs.names, d.tolist()):
+            truth = rec.obstacles  # centre distances of the real spheres
+            d = np.linalg.norm(self.kin.sphere_positions[None, :, :] - truth.positions[:, None, :], axis=2).min(axis=1)
+            for n, v in zip(truth.names, d.tolist()):
                 if n in self.centre_min:
                     self.centre_min[n] = min(self.centre_min[n], v)
 

@@ -31,9 +31,10 @@ class FilterSection:
     max_iter: int = 25
     max_iter_in: int = 20
     environment_gamma: float = 1.0
-    #: Acceleration-aware (braking-distance) barrier per level, e.g. {0: true}; off by default
-    #: (docs/results.md: it helps against fast approaches, hurts under steady pressure).
-    acceleration_aware: dict = field(default_factory=dict)
+    #: Acceleration-aware (braking-distance) barrier per level; on for level 0 (the strict level)
+    #: by default: it keeps a fast hand off the robot where the velocity-level barrier does not
+    #: (docs/results.md, "A fast hand"); {} switches it off.
+    acceleration_aware: dict = field(default_factory=lambda: {0: True})
     braking_fraction: float = 0.5
 
     def to_filter_config(self) -> FilterConfig:

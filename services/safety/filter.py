@@ -52,23 +52,30 @@ Modes:
   ``beta_1 >> beta_2 >> ... >> w_perf`` (Proposition 2 as beta grows); the staged form gets that
   limit exactly, at the cost of one QP per violated level.
 
-Acceleration-aware barrier (per level, ``acceleration_aware``; default off, see below). A
+Acceleration-aware barrier (per level, ``acceleration_aware``; default on for level 0). A
 velocity-level barrier lets the arm close on a body part as fast as ``gamma h`` allows, then
-finds it cannot turn away inside the one-period acceleration window (Table 3 easy seed 67).
-With the current joint velocity ``dq``, the row's closing speed ``v_c = max(0, A pdot - A J dq)``
-and the row's deceleration capability ``a_r = kappa sum_i |(A J)_i| a_max_i`` (jerk likewise;
-``kappa = braking_fraction``), the barrier is reduced by the row's jerk-limited stopping distance
+finds it cannot turn away inside the acceleration window. With the current joint velocity
+``dq``, the row's escape speed ``e = sum_i |(A J)_i| v_max_i`` (the fastest it can open), its
+closing speed ``v_c = max(0, min(A pdot, e) - A J dq)`` and its deceleration capability
+``a_r = kappa sum_i |(A J)_i| a_max_i`` (jerk likewise; ``kappa = braking_fraction``), the barrier
+is reduced by the row's jerk-limited stopping distance
 (``shared.robot.braking.stop_distance_from_cruise``)::
 
     h'_ij = h_ij - d_stop(v_c; a_r, j_r)        (~ v_c^2 / (2 a_r))
 
-so the row demands separation early enough that it can still be met within the acceleration
-limit. At rest next to a slow body part the reduction is negligible (0.1 m/s, a_r 2.5 m/s^2:
-2 mm); a fast approach starts braking sooner. Measured (docs/results.md): it keeps a 1.5 m/s
-hand seen 100 ms late off the robot where the velocity-level barrier does not, but on Table 3's
-permanently chasing spheres it makes level 0 infeasible more often: rows of links with little
-mobility along the normal get a large reduction the arm cannot follow. It is therefore off by
-default, per level on request.
+so the row demands separation early enough that the robot can still reach the speed that keeps
+it (the body part's approach, or the robot's own approach braked to zero) within the
+acceleration limit: the braking term of ISO/TS 15066's separation distance, which wave 2 gives
+to the barrier (the margin covers the body part's own motion, ``services.safety.separation``).
+At rest next to a slow body part the reduction is negligible (0.1 m/s, a_r 2.5 m/s^2: 2 mm); a
+fast approach starts braking sooner. An approach faster than ``e`` cannot be outrun by any
+braking, so only its part up to ``e`` counts: counting it in full tightened rows exactly where
+they could not be kept, which made the strict level infeasible sooner without keeping it
+(Table 3 hard seed 12: red -0.030 m against -0.002 m with the velocity-level barrier; a 2 m/s
+hand: -0.050 against -0.001 m). Measured with the cap (docs/results.md): a fast hand seen late
+is kept off the robot where the velocity-level barrier lets it touch; on Table 3's chasing
+spheres red is lost in the same runs as without it (where it is LP-infeasible). The paper's
+experiments use the velocity-level barrier (``acceleration_aware: {}``).
 
 Because ``H`` is diagonal on ``qdot``, the box-only minimiser is ``clip(qdot_perf, lo, hi)``; when
 that point already satisfies every row with ``delta = 0`` it *is* the optimum and the QP is
@@ -124,6 +131,7 @@ STATUSES = ("ok", "relaxed", "degraded", "infeasible")
 #: Default joint acceleration / jerk limits of the acceleration-aware barrier (FR3, every joint).
 _A_MAX = float(limits.A_MAX.max())
 _J_MAX = float(limits.J_MAX.max())
+_V_MAX = float(limits.V_MAX.max())
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 
@@ -167,7 +175,8 @@ class FilterConfig:
     #: Rounds of working-set growth before a stage gives up (each round is one QP).
     working_set_rounds: int = 8
     #: Acceleration-aware barrier per level (module doc): h reduced by the row's braking distance.
-    acceleration_aware: dict[int, bool] = field(default_factory=dict)
+    #: On for level 0 by default; the paper's experiments switch it off (velocity-level barrier).
+    acceleration_aware: dict[int, bool] = field(default_factory=lambda: {0: True})
     #: Fraction kappa of a row's full deceleration capability the braking distance assumes
     #: (several rows and joints share the same acceleration budget; Jdot is neglected).
     braking_fraction: float = 0.5
@@ -291,11 +300,12 @@ class HierarchicalCBFFilter:
         dq: np.ndarray | None = None,
         a_max: np.ndarray | float = _A_MAX,
         j_max: np.ndarray | float = _J_MAX,
+        v_max: np.ndarray | float = _V_MAX,
     ) -> FilterResult:
         """Filter ``qdot_perf`` for a sphere-only robot model (the paper's form).
 
-        ``dq`` (current joint velocity; None = at rest), ``a_max`` and ``j_max`` feed the
-        acceleration-aware barrier."""
+        ``dq`` (current joint velocity; None = at rest), ``a_max``, ``j_max`` and ``v_max`` (the
+        joints' speed limits) feed the acceleration-aware barrier."""
         t0 = time.perf_counter_ns()
         n = self.n
         P = _finite_array("sphere_positions", sphere_positions, (None, 3))
@@ -305,7 +315,7 @@ class HierarchicalCBFFilter:
         if m and R.min() < 0:
             raise FilterInputError("sphere_radii", "must be >= 0")
         return self._solve(qdot_perf, GeometryState.spheres(P, Js, R), obstacles, qdot_lo, qdot_hi, None, t0,
-                           dq, a_max, j_max)
+                           dq, a_max, j_max, v_max)
 
     def solve_geometry(
         self,
@@ -318,6 +328,7 @@ class HierarchicalCBFFilter:
         dq: np.ndarray | None = None,
         a_max: np.ndarray | float = _A_MAX,
         j_max: np.ndarray | float = _J_MAX,
+        v_max: np.ndarray | float = _V_MAX,
     ) -> FilterResult:
         """Filter ``qdot_perf`` for any barrier geometry, plus static-obstacle rows.
 
@@ -336,7 +347,8 @@ class HierarchicalCBFFilter:
         R = _finite_array("geometry.radius", geometry.radius, (m,))
         if m and R.min() < 0:
             raise FilterInputError("geometry.radius", "must be >= 0")
-        return self._solve(qdot_perf, geometry, obstacles, qdot_lo, qdot_hi, environment, t0, dq, a_max, j_max)
+        return self._solve(qdot_perf, geometry, obstacles, qdot_lo, qdot_hi, environment, t0, dq, a_max, j_max,
+                           v_max)
 
     def cycle_rows(
         self,
@@ -345,6 +357,7 @@ class HierarchicalCBFFilter:
         dq: np.ndarray | None = None,
         a_max: np.ndarray | float = _A_MAX,
         j_max: np.ndarray | float = _J_MAX,
+        v_max: np.ndarray | float = _V_MAX,
     ) -> tuple[BarrierRows, np.ndarray]:
         """The body rows of one cycle (``C qdot >= lower``, acceleration-aware where configured)
         and the level of each row: exactly what the QP sees (also used by the LP audits)."""
@@ -354,12 +367,12 @@ class HierarchicalCBFFilter:
         level_of_row = levels[rows.obstacle_of_row]
         aware = self._braking_table[level_of_row]
         if aware.any():
-            reduction = braking_reduction(rows, obstacles, dq, a_max, j_max, self.config.braking_fraction)
+            reduction = braking_reduction(rows, obstacles, dq, a_max, j_max, self.config.braking_fraction, v_max)
             rows.lower = rows.lower + np.where(aware, gamma[rows.obstacle_of_row] * reduction, 0.0)
         return rows, level_of_row
 
     def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int,
-               dq=None, a_max=_A_MAX, j_max=_J_MAX) -> FilterResult:
+               dq=None, a_max=_A_MAX, j_max=_J_MAX, v_max=_V_MAX) -> FilterResult:
         n = self.n
         qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
         lo = _finite_array("qdot_lo", qdot_lo, (n,))
@@ -372,7 +385,7 @@ class HierarchicalCBFFilter:
             dq = _finite_array("dq", dq, (n,))
 
         levels = obstacles.priorities
-        rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max)
+        rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max, v_max)
         env_h: dict[str, float] = {}
         if environment is not None and environment.lower.size:
             # Static obstacles: appended after the body rows, level ENVIRONMENT_LEVEL (strict).
@@ -824,20 +837,26 @@ def braking_reduction(
     a_max: np.ndarray | float,
     j_max: np.ndarray | float,
     fraction: float,
+    v_max: np.ndarray | float = _V_MAX,
 ) -> np.ndarray:
     """Per body row: the distance (m) the row's closing motion needs to stop (module doc).
 
-    ``v_c = max(0, A pdot - (A J) dq)`` (``dq`` None: at rest), decelerated at
+    ``v_c = max(0, min(A pdot, e) - (A J) dq)`` (``dq`` None: at rest), decelerated at
     ``a_r = fraction * sum_i |(A J)_i| a_max_i`` with jerk ``j_r`` likewise: the fastest
-    jerk-limited stop of ``shared.robot.braking``. Unactuated rows (no joint can brake them) and
-    opening rows get 0."""
+    jerk-limited stop of ``shared.robot.braking``. ``e = sum_i |(A J)_i| v_max_i`` is the fastest
+    the row can open at the joints' speed limits: an approach faster than that cannot be outrun
+    whatever the braking, so only the part up to ``e`` counts (counting all of it tightens the
+    row the most exactly where it cannot be kept, which only makes the strict level infeasible
+    sooner: measured in docs/results.md). Unactuated rows (no joint can brake them) and opening
+    rows get 0."""
     k, m = rows.h.shape
     body = k * m
     C = rows.C[:body]
     n = C.shape[1]
-    closing_obstacle = np.einsum("kma,ka->km", rows.normal, obstacles.velocities).reshape(body)
-    v_c = closing_obstacle - (C @ dq if dq is not None else 0.0)
     absC = np.abs(C)
+    closing_obstacle = np.einsum("kma,ka->km", rows.normal, obstacles.velocities).reshape(body)
+    escape = absC @ np.broadcast_to(np.asarray(v_max, dtype=float), (n,))
+    v_c = np.minimum(closing_obstacle, escape) - (C @ dq if dq is not None else 0.0)
     a_r = fraction * absC @ np.broadcast_to(np.asarray(a_max, dtype=float), (n,))
     j_r = fraction * absC @ np.broadcast_to(np.asarray(j_max, dtype=float), (n,))
     out = np.zeros(rows.lower.shape[0])

@@ -12,14 +12,14 @@ section, a scenario's ``safety``, an experiment's config)::
     performance_weight: 200
     epsilon: 0.02               # margin of Eq. 11 (m)
     environment_gamma: 1.0      # static obstacles
-    acceleration_aware: {0: true}   # braking-distance barrier per level (default: none)
+    acceleration_aware: {0: true}   # braking-distance barrier per level (default: level 0 only)
     braking_fraction: 0.5       # share of a row's deceleration capability it may assume
     lexicographic_ratio / lexicographic_tolerance   # lexicographic mode (filter docstring)
     max_iter / max_iter_in / ...   # the solver fields of FilterConfig
 
 Defaults are ``FilterConfig``'s (docs/config.md): epsilon 0.02 m for the services, ``hcbf up``
 and new scenarios. The paper's experiments state their own values (``PAPER_SAFETY``: Section 4.1,
-epsilon 0) in the scenario, so nothing but the section decides.
+epsilon 0, velocity-level barrier) in the scenario, so nothing but the section decides.
 """
 
 from __future__ import annotations
@@ -38,6 +38,8 @@ PAPER_SAFETY: dict[str, Any] = {
     "performance_weight": 200.0,
     "delta_max": {},
     "epsilon": 0.0,
+    # the paper's barrier is velocity-level (the acceleration-aware one is ours, wave 2)
+    "acceleration_aware": {},
 }
 
 _FIELDS = {f.name for f in dataclasses.fields(FilterConfig)}

@@ -7,7 +7,8 @@ The joint box is the robot's position-dependent velocity box (``RobotModel.veloc
 and, when the current joint velocity ``dq`` and the command period ``dt`` are given, the window
 reachable within the acceleration limit, ``dq +- a_max dt``. With that window the filter plans
 with the velocity the robot will really take, so the bridge's rate limiter never silently
-undoes a CBF correction. The same ``dq`` (at rest when not given) and the model's ``a_max`` feed
+undoes a CBF correction. The same ``dq`` (at rest when not given) and the model's ``a_max`` and
+``v_max`` feed
 the filter's acceleration-aware barrier where it is on (``services.safety.filter``).
 """
 
@@ -63,6 +64,11 @@ class SafetyStep:
             lo, hi = acceleration_window(lo, hi, np.asarray(dq, dtype=float), self.model.a_max, dt)
         return lo, hi
 
+    def cycle_rows(self, geometry, obstacles: SphereObstacles, dq: np.ndarray | None = None):
+        """The body rows and their levels exactly as ``__call__`` hands them to the filter (the
+        robot's acceleration and speed limits feed the acceleration-aware barrier): for audits."""
+        return self.filter.cycle_rows(geometry, obstacles, dq, self.model.a_max, v_max=self.model.v_max)
+
     def __call__(
         self,
         q: np.ndarray,
@@ -79,7 +85,7 @@ class SafetyStep:
             cfg = self.filter.config
             env = self.environment.rows(kin.geometry, cfg.environment_gamma, cfg.epsilon)
         result = self.filter.solve_geometry(qdot_perf, kin.geometry, obstacles, lo, hi, env,
-                                            dq=dq, a_max=self.model.a_max)
+                                            dq=dq, a_max=self.model.a_max, v_max=self.model.v_max)
         if result.environment_h:
             names = self.environment.names
             result.environment_h = {names[i]: v for i, v in result.environment_h.items()}

@@ -3,8 +3,8 @@
 A short ``hard`` run (seed 0) of the four services through a loopback router, watched by the
 read-only ``StackMonitor``, against ``hcbf.sim.run_simulation`` of the same scenario: in both,
 the spheres reach the arm and red (priority 0) is never violated. Both run the paper's set-up
-(``paper`` spheres, epsilon 0: the safety service is told so with overrides), because that is
-what Table 3 claims; with the services' ``fr3_hand`` default the Table 2 spheres, placed clear of
+(``paper`` spheres, epsilon 0, velocity-level barrier: the safety service is told so with
+overrides), because that is what Table 3 claims; with the services' ``fr3_hand`` default the Table 2 spheres, placed clear of
 the paper's spheres and chasing the flange inside the hand capsule, start overlapping the hand on
 some seeds (docs/geometry.md). Numbers differ (real time, 1 kHz bridge, message passing), so only
 the qualitative outcome is compared.
@@ -27,7 +27,7 @@ def test_stack_and_in_process_agree_on_hard_seed0(tmp_path):
     from shared.bus import Bus
     from shared.scenario import builtin_scenario
 
-    paper = {"safety": ["geometry=paper", "filter.epsilon=0.0"]}
+    paper = {"safety": ["geometry=paper", "filter.epsilon=0.0", "filter.acceleration_aware={}"]}
     with Stack("hard", seed=0, overrides=paper, cell="evalstack", workdir=tmp_path / "run") as stack:
         with Bus(stack.bus_config()) as bus:
             monitor = StackMonitor(bus, stack.cell, geometry="paper")

@@ -37,7 +37,7 @@ def test_reduction_is_the_rows_stopping_distance():
     # a_r = 0.5 * 10 = 5 m/s^2, j_r = 2500.
     obs = SphereObstacles(np.array([[0.3, 0.0, 0.0]]), np.zeros((1, 3)), np.array([0.05]), np.array([0]))
     filt = HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0, acceleration_aware={0: True}))
-    plain = HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0))  # default: velocity level
+    plain = HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0, acceleration_aware={}))  # velocity level
     dq = np.array([0.8, 0.0, 0.0])
     rows, _ = _rows(filt, obs, dq)
     ref, _ = _rows(plain, obs, dq)
@@ -52,6 +52,22 @@ def test_reduction_is_the_rows_stopping_distance():
     moving = SphereObstacles(np.array([[0.3, 0.0, 0.0]]), np.array([[-0.5, 0.0, 0.0]]), np.array([0.05]), np.array([0]))
     red = braking_reduction(_rows(plain, moving, None)[0], moving, None, 10.0, 5000.0, 0.5)
     assert red[0] == pytest.approx(float(braking.stop_distance(0.5, 0.0, 5.0, 2500.0)))
+
+
+def test_an_approach_faster_than_the_row_can_open_counts_only_up_to_its_escape_speed():
+    # The point robot opens the row at most at v_max = 0.3 m/s: a head closing at 0.5 m/s cannot
+    # be outrun, so the row is reduced by the distance to reach 0.3 m/s, not 0.5 m/s.
+    moving = SphereObstacles(np.array([[0.3, 0.0, 0.0]]), np.array([[-0.5, 0.0, 0.0]]), np.array([0.05]), np.array([0]))
+    plain = HierarchicalCBFFilter(3, FilterConfig(epsilon=0.0, acceleration_aware={}))
+    rows = _rows(plain, moving, None)[0]
+    capped = braking_reduction(rows, moving, None, 10.0, 5000.0, 0.5, v_max=0.3)
+    assert capped[0] == pytest.approx(float(braking.stop_distance(0.3, 0.0, 5.0, 2500.0)))
+    fast = braking_reduction(rows, moving, None, 10.0, 5000.0, 0.5, v_max=2.0)
+    assert fast[0] == pytest.approx(float(braking.stop_distance(0.5, 0.0, 5.0, 2500.0)))
+    # the robot already opening at 0.2 m/s: only the remaining 0.1 m/s needs reaching
+    rest = braking_reduction(rows, moving, np.array([-0.2, 0.0, 0.0]), 10.0, 5000.0, 0.5, v_max=0.3)
+    assert rest[0] == pytest.approx(float(braking.stop_distance_from_cruise(np.array([0.1]), np.array([5.0]),
+                                                                             np.array([2500.0]))[0]))
 
 
 def test_reduction_only_tightens_and_ignores_unactuated_rows():
@@ -69,11 +85,11 @@ def test_reduction_only_tightens_and_ignores_unactuated_rows():
     fixed = ~a.actuated
     assert fixed.any()
     np.testing.assert_array_equal(a.lower[fixed], b.lower[fixed])
-    # per level: {0: True} touches level 0 only; the default touches nothing
+    # per level: {0: True} (the default) touches level 0 only; {} touches nothing
     c, _ = HierarchicalCBFFilter(5, FilterConfig(acceleration_aware={0: True})).cycle_rows(geometry, obs, dq)
     np.testing.assert_array_equal(c.lower[lv != 0], b.lower[lv != 0])
     d, _ = HierarchicalCBFFilter(5, FilterConfig()).cycle_rows(geometry, obs, dq)
-    np.testing.assert_array_equal(d.lower, b.lower)
+    np.testing.assert_array_equal(d.lower, c.lower)
 
 
 def _fast_hand(braking_on: bool) -> float:

@@ -106,7 +106,7 @@ def violation(C, lower, level, qdot, lv) -> float:
 @given(scenarios())
 def test_lexicographic_levels_match_the_lp_optimum_level_by_level(scenario):
     q, kin, obs, qdot_perf = scenario
-    rows, level = LEX.filter.cycle_rows(kin.geometry, obs)
+    rows, level = LEX.cycle_rows(kin.geometry, obs)
     # Rows no joint can change never constrain the filter (barrier module doc): not the LP either.
     C, lower, level = rows.C[rows.actuated], rows.lower[rows.actuated], level[rows.actuated]
     lo, hi = MODEL.velocity_bounds(q)

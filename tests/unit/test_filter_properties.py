@@ -79,8 +79,8 @@ def scenarios(draw, max_obstacles=4, max_speed=0.5):
 
 def rows_and_box(kin, obs, cfg=FilterConfig()):
     """The rows the filter solves (robot at rest: ``dq`` not given) and the joint box."""
-    rows, level = STEPS["hcbf"].filter.cycle_rows(kin.geometry, obs) if cfg == FilterConfig() else \
-        SafetyStep(MODEL, cfg).filter.cycle_rows(kin.geometry, obs)
+    rows, level = STEPS["hcbf"].cycle_rows(kin.geometry, obs) if cfg == FilterConfig() else \
+        SafetyStep(MODEL, cfg).cycle_rows(kin.geometry, obs)
     lo, hi = MODEL.velocity_bounds(kin.q)
     return rows, level, lo, hi
 
@@ -300,7 +300,6 @@ def test_answer_independent_of_history(scenario):
 # the same guarantees with the services' geometry (capsules) and a static table
 # ---------------------------------------------------------------------------------------------
 
-from services.safety.barrier import geometry_rows  # noqa: E402
 from services.safety.environment import Environment  # noqa: E402
 
 HAND = RobotModel(geometry="fr3_hand")
@@ -338,10 +337,8 @@ def test_capsules_and_table_strict_level_holds_whenever_feasible(scenario):
     and finiteness always hold; unactuated rows never make a feasible cycle infeasible."""
     q, kin, obs, qdot_perf = scenario
     cfg = HAND_STEP.config
-    gamma = np.array([cfg.gamma_of(lv) for lv in obs.priorities])
-    rows = geometry_rows(kin.geometry, obs, gamma, cfg.epsilon)
+    rows, level = HAND_STEP.cycle_rows(kin.geometry, obs)  # what the filter solves (braking on level 0)
     env = TABLE.rows(kin.geometry, cfg.environment_gamma, cfg.epsilon)
-    level = obs.priorities[rows.obstacle_of_row]
     strict = (level == 0) & rows.actuated
     C = np.vstack([rows.C[strict], env.C[env.actuated]])
     lower = np.concatenate([rows.lower[strict], env.lower[env.actuated]])
