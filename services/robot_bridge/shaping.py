@@ -23,7 +23,16 @@ only place the bridge enforces the FR3's motion limits. Per joint and per period
 
 Why ruckig: it is the jerk-limited online generator franky itself runs on the robot's 1 kHz
 loop, it is time-optimal and replans from any state, and one update of seven joints costs a
-few microseconds here (``hcbf bench bridge``). Should it ever return an error or a non-finite
+few microseconds here (``hcbf bench bridge``).
+
+Cost per period (issue 13): the box of step 1 is computed by a compiled kernel
+(``shared.robot.kernels.shaping_bounds``: the NumPy reference's operations in the same order,
+bit for bit the same numbers, ~2 us instead of ~100-130 us of small-array NumPy), and a period
+that is already at its target with zero acceleration is *held* without calling ruckig (ruckig
+would return that very state; the snap below makes it exact). Both are checked against the
+reference path (``use_kernels = False``, ``hold_fast_path = False``) bit for bit in
+``tests/unit/test_shaping.py``; the box is still evaluated every period, so a target that
+the shrinking box cuts is never held. Should it ever return an error or a non-finite
 value, the stage falls back to the analytic braking profile towards zero (counted in
 ``fallbacks``): never a jump, never a non-finite command.
 
@@ -38,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
-from shared.robot import braking, limits
+from shared.robot import braking, kernels, limits
 
 __all__ = ["MotionShaper", "ShapedSample", "ShapingLimits"]
 
@@ -122,6 +131,15 @@ class MotionShaper:
         #: Periods in which ruckig failed and the analytic braking profile was used instead.
         self.fallbacks = 0
         self.steps = 0
+        #: Periods that held the state (already at the target, acceleration zero: no ruckig call).
+        self.holds = 0
+        #: The compiled ``target_bounds`` (``shared.robot.kernels.shaping_bounds``, the same
+        #: numbers as the NumPy reference, ~2 us instead of ~100 us); False: the reference.
+        self.use_kernels = kernels.ENABLED
+        #: Skip ruckig when the state already is the target (the result is that same state).
+        self.hold_fast_path = True
+        if self.use_kernels:
+            self.target_bounds()  # compile (or load the cache) now, not in the first period
 
     def reset(self, q: np.ndarray, velocity: np.ndarray | None = None, acceleration: np.ndarray | None = None) -> None:
         """Restart from the measured position ``q`` (at rest unless ``velocity`` is given)."""
@@ -147,6 +165,16 @@ class MotionShaper:
 
     def target_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """The velocity box a target is clipped to this period (see the module docstring)."""
+        if self.use_kernels:
+            return kernels.shaping_bounds(
+                self.position, self.velocity, self.acceleration, self._a_max, self._j_max, self._v_max,
+                float(self.limits.velocity_margin), bool(self.limits.position_limits), limits.Q_MIN, limits.Q_MAX,
+                limits.V_MAX, limits._RL_LOWER_STOP, limits._RL_UPPER_STOP, limits._RL_OFFSET, limits._RL_GAIN,
+            )
+        return self.target_bounds_reference()
+
+    def target_bounds_reference(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`target_bounds` in NumPy (``shared.robot.braking``, ``shared.robot.limits``)."""
         margin = self.limits.velocity_margin
         hi = np.maximum(0.0, self._v_max - margin)
         lo = -hi
@@ -167,6 +195,17 @@ class MotionShaper:
             t = self._zero
         lo, hi = self.target_bounds()
         t = np.clip(t, lo, hi)
+        if self.hold_fast_path and not self.acceleration.any() and bool((t == self.velocity).all()):
+            # Already at the target with zero acceleration: ruckig's answer (after the snap
+            # below) is exactly this state, so hold it without asking (tests/unit/test_shaping.py
+            # checks the two paths give the same stream, bit for bit).
+            v = t
+            a = np.zeros(self.n)
+            self.holds += 1
+            self.position = self.position + v * self.dt
+            self.velocity, self.acceleration = v, a
+            self.steps += 1
+            return ShapedSample(v.copy(), a.copy(), self.position.copy(), t.copy())
         inp = self._inp
         inp.current_position = self.position.tolist()
         inp.current_velocity = self.velocity.tolist()

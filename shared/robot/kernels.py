@@ -85,3 +85,65 @@ def velocity_bounds(q, q_min, q_max, v_max, gamma_q, rate_limits, rl_lower, rl_u
         lo[i] = min(a, b)
         hi[i] = b
     return lo, hi
+
+
+
+@_jit
+def shaping_bounds(position, velocity, acceleration, a_max, j_max, v_max, margin, position_limits,
+                   q_min, q_max, rl_vmax, rl_lower, rl_upper, rl_offset, rl_gain):  # pragma: no cover - compiled
+    """``MotionShaper.target_bounds`` (``services.robot_bridge.shaping``): the velocity box of
+    the next target. ``shared.robot.braking.stop_distance`` (stop_profile, then
+    StopProfile.evaluate at its duration) and ``shared.robot.limits.
+    position_dependent_velocity_limits`` per joint, in the reference's operation order."""
+    n = position.shape[0]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    for i in range(n):
+        h = max(0.0, v_max[i] - margin)
+        low = -h
+        if position_limits:
+            am = a_max[i]
+            jm = j_max[i]
+            v = velocity[i]
+            a = min(max(acceleration[i], -am), am)
+            v_settle = v + a * abs(a) / (2 * jm)
+            d = 1.0 if v_settle > 0 else (-1.0 if v_settle < 0 else 0.0)
+            vf = d * v
+            af = d * a
+            peak = min(np.sqrt(max(0.0, jm * vf + af * af / 2)), am)
+            if d == 0:  # already settling at v = 0: only bring a to zero
+                t1 = abs(a) / jm
+                t2 = 0.0
+                t3 = 0.0
+                j1 = -np.sign(a) * jm
+            else:
+                t1 = max(0.0, (af + peak) / jm)
+                t3 = peak / jm
+                t2 = max(0.0, (vf + (af * af - 2 * (peak * peak)) / (2 * jm)) / am) if peak >= am else 0.0
+                j1 = -d * jm
+            left = max(t1 + t2 + t3, 0.0)
+            p = 0.0
+            for k in range(3):
+                if k == 0:
+                    dur, jk = t1, j1
+                elif k == 1:
+                    dur, jk = t2, 0.0
+                else:
+                    dur, jk = t3, d * jm
+                dt = min(left, dur)
+                p = p + v * dt + a * (dt * dt) / 2 + jk * dt**3 / 6
+                v = v + a * dt + jk * (dt * dt) / 2
+                a = a + jk * dt
+                left = left - dt
+            q_stop = position[i] + p
+            up = min(rl_vmax[i], max(0.0, -rl_offset[i] + np.sqrt(max(0.0, rl_gain[i] * (rl_upper[i] - q_stop)))))
+            dn = max(-rl_vmax[i], min(0.0, rl_offset[i] - np.sqrt(max(0.0, rl_gain[i] * (q_stop - rl_lower[i])))))
+            h = min(h, max(0.0, up - margin))
+            low = max(low, min(0.0, dn + margin))
+            if q_stop >= q_max[i]:
+                h = 0.0
+            if q_stop <= q_min[i]:
+                low = 0.0
+        lo[i] = low
+        hi[i] = h
+    return lo, hi

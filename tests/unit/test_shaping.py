@@ -75,3 +75,54 @@ def test_limits_are_never_above_the_fr3():
         ShapingLimits.fr3(max_acceleration=11.0)
     with pytest.raises(ValueError, match="max_jerk"):
         ShapingLimits.fr3(max_jerk=5001.0)
+
+
+def _pair(q0=Q0):
+    fast, ref = MotionShaper(LIM), MotionShaper(LIM)
+    ref.use_kernels = False
+    ref.hold_fast_path = False
+    fast.reset(q0)
+    ref.reset(q0)
+    return fast, ref
+
+
+def _same_stream(targets, q0=Q0):
+    fast, ref = _pair(q0)
+    for t in targets:
+        a, b = fast.step(t), ref.step(t)
+        for name in ("velocity", "acceleration", "position", "target"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert fast.fallbacks == ref.fallbacks
+    return fast
+
+
+@pytest.mark.skipif(not MotionShaper(LIM).use_kernels, reason="numba kernels disabled (HCBF_KERNELS=0 or no numba)")
+def test_compiled_target_bounds_equal_the_reference_bit_for_bit():
+    rng = np.random.default_rng(3)
+    shaper = MotionShaper(LIM)
+    for k in range(20_000):
+        shaper.position = rng.uniform(limits.Q_MIN - 0.1, limits.Q_MAX + 0.1)
+        shaper.velocity = rng.uniform(-1, 1, 7) * LIM.v_max * (k % 3 != 0)
+        shaper.acceleration = rng.uniform(-1, 1, 7) * LIM.a_max * (k % 4 != 0)
+        shaper.velocity[k % 7] = 0.0
+        lo, hi = shaper.target_bounds()
+        lo_ref, hi_ref = shaper.target_bounds_reference()
+        assert np.array_equal(lo, lo_ref) and np.array_equal(hi, hi_ref), (shaper.position, shaper.velocity)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(segment, min_size=1, max_size=8))
+def test_held_periods_and_kernels_give_the_reference_stream_bit_for_bit(segments):
+    """The hold fast path (no ruckig call at the target) and the compiled bounds change no bit
+    of the stream: the same commands, accelerations and positions as ruckig + NumPy."""
+    targets = [None if t is None else np.array(t) for n, t in segments for _ in range(n)]
+    _same_stream(targets + [None] * 300)
+
+
+def test_a_steady_target_is_held_without_ruckig_and_a_new_one_is_followed():
+    near = np.array([2.6, 1.7, 2.8, -0.3, 2.7, 4.4, 2.9])  # close to the upper limits: the box shrinks
+    targets = [np.full(7, 0.3)] * 400 + [np.full(7, -0.2)] * 400 + [None] * 400
+    fast = _same_stream(targets)
+    assert fast.holds > 600 and fast.at_rest
+    fast = _same_stream([limits.V_MAX.copy()] * 800 + [None] * 600, q0=near)
+    assert fast.at_rest
