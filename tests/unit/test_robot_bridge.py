@@ -367,6 +367,38 @@ def test_bridge_stops_by_itself_when_qdot_safe_goes_stale(bridge):
     assert bridge.backend.violations == {}
 
 
+def test_a_held_command_is_used_up_to_the_watchdog_and_never_after(bridge):
+    """Missed control deadline, period by period: the shaping stage holds the last command
+    (without a ruckig call) while it is fresh (at most ``watchdog_s`` since arrival and its
+    state at most ``max_state_age_s`` old), and from the first period past that it brakes: no
+    later period repeats the command, every moving joint slows down monotonically to rest."""
+    qdot = np.array([0.4, 0.0, -0.3, 0.0, 0.5, 0.0, 0.2])
+    periods(bridge, 150, Inbound(safe_cmd(qdot), bridge.clock.now), refresh=True)
+    t_last = bridge.clock.now - MS  # arrival of the last command
+    assert np.array_equal(bridge.shaper.velocity, qdot)  # reached and held
+    holds = bridge.shaper.holds
+    # ``periods(refresh=True)`` computes each command from a state 5 ms old: the state-age rule
+    # expires first here (50 - 5 ms after arrival), the arrival rule at 50 ms.
+    fresh_ns = min(int(round(bridge.config.watchdog_s * 1e9)), int(round(bridge.config.max_state_age_s * 1e9)) - 5 * MS)
+    speeds = []
+    for _ in range(200):
+        bridge.step(bridge.clock.now)
+        age = bridge.clock.now - t_last
+        v = bridge.shaper.velocity.copy()
+        if age <= fresh_ns:
+            assert np.array_equal(v, qdot), f"command not held at age {age / 1e6} ms"
+        else:
+            assert not np.array_equal(v, qdot), f"command repeated past the watchdog at {age / 1e6} ms"
+            speeds.append(np.abs(v))
+        bridge.clock.advance(MS)
+    assert bridge.shaper.holds > holds  # the held periods did not call ruckig
+    speeds = np.array(speeds)
+    moving = qdot != 0
+    assert np.all(speeds[0, moving] < np.abs(qdot[moving]))  # braking from the first period past it
+    assert np.all(np.diff(speeds[:, moving], axis=0) <= 0)  # monotone, no re-acceleration
+    assert not np.any(speeds[-1]) and bridge.shaper.at_rest and bridge.mode == "stopped"
+
+
 def test_bridge_ignores_commands_from_other_sources_and_bad_shapes(bridge, caplog):
     caplog.set_level(logging.WARNING, logger="hcbf")
     now = bridge.clock.now
