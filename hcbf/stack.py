@@ -310,6 +310,13 @@ class StackMonitor:
     #: Distances against this barrier geometry (preset or file); "" = the real robot's surface
     #: (Franka's coarse FR3 + hand model), whatever geometry the safety service uses.
     geometry: str = ""
+    #: Compute the robot-person distances on every body-part message (``d_min``...). The
+    #: pipeline benchmark turns it off: kinematics on the transport thread would delay the
+    #: ``qdot_safe`` samples it times (its callbacks run one after the other).
+    distances: bool = True
+    #: Per first command of each body-part message: (body-part stamp -> safety's command stamp,
+    #: command stamp -> arrival here), ms; the two hops of ``latency_ms``.
+    hops_ms: deque = field(default_factory=lambda: deque(maxlen=200_000))
 
     def __post_init__(self) -> None:
         from hcbf.sim import reference_model
@@ -364,6 +371,8 @@ class StackMonitor:
             self._last_parts_stamp = msg.body_parts_stamp_ns
             with self._lock:
                 self.latency_ms.append((wall - msg.body_parts_stamp_ns) / 1e6)
+                self.hops_ms.append(((msg.header.stamp_ns - msg.body_parts_stamp_ns) / 1e6,
+                                     (wall - msg.header.stamp_ns) / 1e6))
 
     def _on_state(self, rec) -> None:
         from shared.wire import RobotState
@@ -382,7 +391,7 @@ class StackMonitor:
             return
         self.last_parts = msg
         state = self.last_state
-        if state is None or not msg.k:
+        if state is None or not msg.k or not self.distances:
             return
         kin = self.model.compute(state.q)
         surface = kin.geometry.surface_distance(msg.positions, msg.radii).min(axis=1)
@@ -408,6 +417,15 @@ class StackMonitor:
         with self._lock:
             values = list(self.latency_ms)
         return sample_summary(values)
+
+    def hops_summary(self) -> dict[str, dict[str, float]]:
+        """``latency_ms`` split at safety's command stamp (same clock: one machine)."""
+        with self._lock:
+            hops = list(self.hops_ms)
+        return {
+            "parts_to_command": sample_summary(h[0] for h in hops),
+            "command_to_arrival": sample_summary(h[1] for h in hops),
+        }
 
     def status_line(self, rates: dict[str, float]) -> str:
         status = self.last_status

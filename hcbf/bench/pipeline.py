@@ -4,11 +4,20 @@ Latency is measured from a body-part message's source timestamp (perception stam
 it produces the frame) to the arrival, through the router, of the ``qdot_safe`` computed from
 it, at a subscriber on the same router as the bridge. It therefore includes perception's
 publish, two router hops, the safety service's wait for its next cycle (up to one period at
-``rate_hz``), the filter, and decoding.
+``rate_hz``; it wakes early on a new body-part message), the filter, and decoding. It ends at
+the *arrival* of the command, not at its application: the bridge applies it at its next 1 kHz
+period (at most 1 ms later) through the jerk-limited shaping stage.
+
+Also reported: ``hops_ms`` (the latency split at safety's command stamp: ``parts_to_command`` =
+perception's publish, the first router hop, safety's wake-up and the filter;
+``command_to_arrival`` = encode, the second router hop, decode), ``cpu_pct`` (CPU of each
+process over the measured window, % of one core) and ``load_avg`` (the machine's 1-minute load
+at the start and the end: other jobs on the cores show up here, and in the tail).
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from hcbf.bench.machine import machine_info
@@ -20,15 +29,23 @@ def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: f
         secure: bool = True) -> dict:
     with Stack(scenario, seed=seed, cell="bench", insecure=not secure) as stack:
         with Bus(stack.bus_config()) as bus:
-            monitor = StackMonitor(bus, stack.cell)
+            monitor = StackMonitor(bus, stack.cell, distances=False)
             time.sleep(warmup)
             monitor.latency_ms.clear()
+            monitor.hops_ms.clear()
+            pids = {name: p.proc.pid for name, p in stack.processes.items() if p.proc is not None}
+            pids["router"] = stack.router.proc.pid
+            pids["bench"] = os.getpid()
+            cpu0 = {name: _cpu_s(pid) for name, pid in pids.items()}
+            load0 = _load1()
             start_counts = dict(monitor.counts)
             t0 = time.monotonic()
             time.sleep(duration)
             elapsed = time.monotonic() - t0
+            cpu = {name: round(100.0 * (_cpu_s(pid) - cpu0[name]) / elapsed, 1) for name, pid in pids.items()}
             rates = monitor.rates(start_counts, elapsed)
             latency = monitor.latency_summary()
+            hops = monitor.hops_summary()
             monitor.close()
         codes = stack.stop()
     return {
@@ -37,6 +54,27 @@ def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: f
         "secure": secure,
         "duration_s": elapsed,
         "latency_ms": latency,
+        "hops_ms": hops,
+        "cpu_pct": cpu,
+        "load_avg": {"start": load0, "end": _load1()},
         "rates_hz": rates,
         "services": {name: {"exit_code": code} for name, code in codes.items()},
     }
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (0 if it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def _load1() -> float:
+    try:
+        with open("/proc/loadavg") as fh:
+            return float(fh.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return float("nan")
