@@ -23,18 +23,18 @@ only place the bridge enforces the FR3's motion limits. Per joint and per period
 
 Why ruckig: it is the jerk-limited online generator franky itself runs on the robot's 1 kHz
 loop, it is time-optimal and replans from any state, and one update of seven joints costs a
-few microseconds here (``hcbf bench bridge``).
+few microseconds here (``hcbf bench bridge``). Should it ever return an error or a non-finite
+value, the stage falls back to the analytic braking profile towards zero (counted in
+``fallbacks``): never a jump, never a non-finite command.
 
 Cost per period (issue 13): the box of step 1 is computed by a compiled kernel
 (``shared.robot.kernels.shaping_bounds``: the NumPy reference's operations in the same order,
 bit for bit the same numbers, ~2 us instead of ~100-130 us of small-array NumPy), and a period
 that is already at its target with zero acceleration is *held* without calling ruckig (ruckig
-would return that very state; the snap below makes it exact). Both are checked against the
+would return that very state; the arrival snap in ``step`` makes it exact). Both are checked against the
 reference path (``use_kernels = False``, ``hold_fast_path = False``) bit for bit in
 ``tests/unit/test_shaping.py``; the box is still evaluated every period, so a target that
-the shrinking box cuts is never held. Should it ever return an error or a non-finite
-value, the stage falls back to the analytic braking profile towards zero (counted in
-``fallbacks``): never a jump, never a non-finite command.
+the shrinking box cuts is never held.
 
 ``position`` integrates the commanded velocity (libfranka's ``q_d``: the robot checks its
 velocity limits against it), starting from the measured position at :meth:`reset`.
@@ -115,6 +115,10 @@ class MotionShaper:
         self._v_max = np.asarray(shaping.v_max, dtype=float)
         self._a_max = np.asarray(shaping.a_max, dtype=float)
         self._j_max = np.asarray(shaping.j_max, dtype=float)
+        for name, value in (("a_max", self._a_max), ("j_max", self._j_max)):
+            # Checked once here (the braking model checks it on every call; the kernel does not).
+            if value.shape != (n,) or not (np.all(np.isfinite(value)) and np.all(value > 0)):
+                raise ValueError(f"{name} must be {n} finite values > 0, got {value!r}")
         self._otg = ruckig.Ruckig(n, self.dt)
         self._inp = ruckig.InputParameter(n)
         self._out = ruckig.OutputParameter(n)

@@ -126,3 +126,11 @@ def test_a_steady_target_is_held_without_ruckig_and_a_new_one_is_followed():
     assert fast.holds > 600 and fast.at_rest
     fast = _same_stream([limits.V_MAX.copy()] * 800 + [None] * 600, q0=near)
     assert fast.at_rest
+
+
+@pytest.mark.parametrize("field", ["a_max", "j_max"])
+def test_a_shaper_with_a_non_positive_or_non_finite_limit_is_refused_at_construction(field):
+    for bad in (np.zeros(7), np.full(7, np.nan), np.ones(3)):
+        kw = {"v_max": LIM.v_max, "a_max": LIM.a_max, "j_max": LIM.j_max, field: bad}
+        with pytest.raises(ValueError, match=field):
+            MotionShaper(ShapingLimits(**kw))
