@@ -26,10 +26,20 @@ from shared.bus import Bus
 
 
 def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: float = 3.0,
-        secure: bool = True) -> dict:
+        secure: bool = True, ready_timeout: float = 90.0) -> dict:
+    """``warmup`` counts from the first latency sample (the loop closed), which must arrive
+    within ``ready_timeout`` seconds of the start (a loaded machine starts the stack slowly)."""
     with Stack(scenario, seed=seed, cell="bench", insecure=not secure) as stack:
         with Bus(stack.bus_config()) as bus:
             monitor = StackMonitor(bus, stack.cell, distances=False)
+            t_start = time.monotonic()
+            while not monitor.latency_ms:
+                if time.monotonic() - t_start > ready_timeout:
+                    dead = {n: p.tail(5) for n, p in stack.processes.items() if not p.alive}
+                    raise RuntimeError(f"no qdot_safe computed from a body-part message within {ready_timeout} s"
+                                       f"{f'; exited: {dead}' if dead else ''}")
+                time.sleep(0.05)
+            startup = time.monotonic() - t_start
             time.sleep(warmup)
             monitor.latency_ms.clear()
             monitor.hops_ms.clear()
@@ -53,6 +63,7 @@ def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: f
         "scenario": scenario,
         "secure": secure,
         "duration_s": elapsed,
+        "startup_s": startup,
         "latency_ms": latency,
         "hops_ms": hops,
         "cpu_pct": cpu,

@@ -8,16 +8,16 @@ import pytest
 
 from hcbf.bench.pipeline import run
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
 
 @pytest.mark.parametrize("secure", [True, False])
 def test_pipeline_bench_reports_secure_latency_hops_and_cpu(secure, tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))  # certificates for this test only
-    result = run(duration=2.0, warmup=2.0, secure=secure)
+    result = run(duration=2.0, warmup=1.0, secure=secure)
     assert result["secure"] is secure
     lat = result["latency_ms"]
-    assert lat["samples"] > 0
+    assert lat["samples"] > 0 and result["startup_s"] > 0
     assert 0 < lat["median"] <= lat["p99"] <= lat["max"]
     hops = result["hops_ms"]
     assert set(hops) == {"parts_to_command", "command_to_arrival"}
