@@ -101,7 +101,8 @@ def _random_state(rng: np.random.Generator, model: RobotModel, k: int):
     return q, kin, qdot_perf, obstacles
 
 
-def run_case(case: Case, samples: int, seed: int) -> dict:
+def build(case: Case, samples: int, seed: int) -> tuple[SafetyStep, list]:
+    """The case's safety step (services' default config, the case's mode) and its states."""
     from services.safety.config import FilterSection
 
     rng = np.random.default_rng(seed)
@@ -121,6 +122,12 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
             if r.stage == "fast":
                 continue
         states.append((q, qdot_perf, obstacles))
+    return step, states
+
+
+def run_case(case: Case, samples: int, seed: int) -> dict:
+    step, states = build(case, samples, seed)
+    cfg = step.config
     for q, qdot_perf, obstacles in states[: min(50, samples)]:  # warm-up: allocate QP objects
         step(q, qdot_perf, obstacles)
     times = np.empty(samples)
@@ -152,13 +159,14 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
     }
 
 
-def run(samples: int = 2000, seed: int = 0, cases: list[str] | None = None) -> dict:
-    from hcbf.bench.machine import machine_info
+def all_cases() -> list[Case]:
+    """Every case: the services' default mode, then the other modes as extra cases."""
+    from services.safety.config import FilterSection
 
     paper = RobotModel()
     large_radii = {"fr3_link1": 0.09, **DEFAULT_LINK_RADII}
     large = RobotModel(spheres=fr3_link_spheres(large_radii))
-    all_cases = [
+    cases = [
         Case("paper", paper, 3, False),
         Case("paper_active", paper, 3, True),
         Case("large", large, 3 * len(_BODY), False, people=True),
@@ -166,13 +174,21 @@ def run(samples: int = 2000, seed: int = 0, cases: list[str] | None = None) -> d
         Case("fr3_hand", RobotModel(geometry="fr3_hand"), 3, False),
         Case("fr3_hand_active", RobotModel(geometry="fr3_hand"), 3, True),
     ]
-    from services.safety.config import FilterSection
-
     default = FilterSection().mode
-    for base in [c for c in all_cases if c.name in ("paper_active", "fr3_hand_active", "large")]:
+    for base in [c for c in cases if c.name in ("paper_active", "fr3_hand_active", "large")]:
         for mode in MODES:
             if mode != default:
-                all_cases.append(Case(base.name, base.model, base.obstacles_per_state, base.force_active,
-                                      base.people, mode))
-    selected = [c for c in all_cases if cases is None or c.label in cases or (c.name in cases and c.mode is None)]
-    return {"machine": machine_info(), "cases": [run_case(c, samples, seed) for c in selected]}
+                cases.append(Case(base.name, base.model, base.obstacles_per_state, base.force_active,
+                                  base.people, mode))
+    return cases
+
+
+def select(cases: list[str] | None = None) -> list[Case]:
+    """The cases named (a label ``name:mode``, or a bare name for its default-mode case)."""
+    return [c for c in all_cases() if cases is None or c.label in cases or (c.name in cases and c.mode is None)]
+
+
+def run(samples: int = 2000, seed: int = 0, cases: list[str] | None = None) -> dict:
+    from hcbf.bench.machine import machine_info
+
+    return {"machine": machine_info(), "cases": [run_case(c, samples, seed) for c in select(cases)]}
