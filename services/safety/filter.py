@@ -261,6 +261,26 @@ class _Problem:
     performance_weight: float | None = None
 
 
+class _Workspace:
+    """Preallocated padded QP data of one ProxSuite object (``(nv, bucket)`` key), filled in place.
+
+    ``k`` is the number of rows the last fill used: rows ``k..bucket`` hold the padding
+    (``0 qdot >= -inf``). ``H`` (``2 I``) and ``upper`` (``+inf``) never change."""
+
+    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "k", "max_iter")
+
+    def __init__(self, nv: int, bucket: int) -> None:
+        self.H = 2.0 * np.eye(nv)
+        self.C = np.zeros((bucket, nv))
+        self.lower = np.full(bucket, -np.inf)
+        self.upper = np.full(bucket, np.inf)
+        self.g = np.zeros(nv)
+        self.l_box = np.zeros(nv)  # [qdot_lo; 0]
+        self.u_box = np.zeros(nv)  # [qdot_hi; cap / c]
+        self.k = 0
+        self.max_iter = -1
+
+
 class HierarchicalCBFFilter:
     """The safety QP, transport-free. ``solve`` is one control cycle."""
 
@@ -270,7 +290,7 @@ class HierarchicalCBFFilter:
         self.config.validate()
         # One ProxSuite object per problem shape, created on first use and updated afterwards.
         self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
-        self._identity2: dict[int, np.ndarray] = {}
+        self._ws: dict[tuple[int, int], _Workspace] = {}
         cfg = self.config
         levels = range(MAX_LEVEL + 1)
         self._gamma_table = np.array([cfg.gamma_of(lv) for lv in levels])
@@ -700,81 +720,103 @@ class HierarchicalCBFFilter:
         """
         cfg = self.config
         n = self.n
-        n_groups = problem.group_weight.size
+        weights = problem.group_weight
+        n_groups = weights.size
         nv = n + n_groups
         k = len(idx)
         bucket = max(4, 1 << int(k - 1).bit_length())
-        perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
-        c = np.sqrt(perf / problem.group_weight)
-        H = self._identity2.get(nv)
-        if H is None:
-            H = self._identity2[nv] = 2.0 * np.eye(nv)
-        g = np.zeros(nv)
-        g[:n] = -2.0 * qdot_perf
-        C = np.zeros((bucket, nv))
-        C[:k, :n] = rows.C[idx]
-        lower = np.full(bucket, -np.inf)
-        lower[:k] = rows.lower[idx]
+        key = (nv, bucket)
+        ws = self._ws.get(key)
+        if ws is None:
+            ws = self._ws[key] = _Workspace(nv, bucket)
+        C, lower, g, l_box, u_box = ws.C, ws.lower, ws.g, ws.l_box, ws.u_box
+        # Fill the preallocated padded problem in place; rows past k are padding (0, -inf).
+        Ck = rows.C[idx]
+        sq = np.einsum("ij,ij->i", Ck, Ck)
         if n_groups:
+            perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
+            c = np.sqrt(perf / weights)
             groups = problem.group_of_row[idx]
             sel = np.flatnonzero(groups >= 0)
-            C[sel, n + groups[sel]] = c[groups[sel]]
-        norms = np.sqrt((C[:k] * C[:k]).sum(axis=1))
+            gsel = groups[sel]
+            cg = c[gsel]
+            sq[sel] += cg * cg
+        norms = np.sqrt(sq)
         norms[norms < 1e-12] = 1.0
-        C[:k] /= norms[:, None]
-        lower[:k] /= norms
-        upper = np.full(bucket, np.inf)
-        l_box = np.concatenate([lo, np.zeros(n_groups)])
-        u_box = np.concatenate([hi, problem.group_cap / c])
+        np.divide(Ck, norms[:, None], out=C[:k, :n])
+        np.divide(rows.lower[idx], norms, out=lower[:k])
+        if n_groups:
+            C[:k, n:] = 0.0
+            C[sel, n + gsel] = cg / norms[sel]
+            np.divide(problem.group_cap, c, out=u_box[n:])
+        if ws.k > k:
+            C[k : ws.k] = 0.0
+            lower[k : ws.k] = -np.inf
+        ws.k = k
+        np.multiply(qdot_perf, -2.0, out=g[:n])
+        l_box[:n] = lo
+        u_box[:n] = hi
 
-        key = (nv, bucket)
-        t = time.perf_counter_ns()
-        qp = self._qps.get(key)
-        if qp is None:
-            dense = proxsuite.proxqp.dense
-            # H is diagonal; the primal-dual LDLT backend measured fastest for these sizes.
-            qp = dense.QP(nv, 0, bucket, True, dense.HessianType.Diagonal, dense.DenseBackend.PrimalDualLDLT)
-            s = qp.settings
-            s.max_iter = cfg.max_iter
-            s.max_iter_in = cfg.max_iter_in
-            s.eps_abs = cfg.eps_abs
-            s.eps_rel = 0.0
-            # Without the duality-gap test ProxSuite can stop early at a point with wrong
-            # multipliers on inactive rows (seen at small performance weights: answers off by
-            # 1e-2 rad/s); with it the answer no longer depends on the cost scaling.
-            s.check_duality_gap = True
-            s.eps_duality_gap_abs = cfg.eps_abs
-            s.eps_duality_gap_rel = 0.0
-            # ProxSuite's primal-infeasibility test fired spuriously on small padded working
-            # sets whose answer satisfied every row (9 of 4000 coverage samples); a truly
-            # infeasible problem ends at the iteration cap anyway (facts.md), so the test is
-            # switched off and only PROXQP_SOLVED counts.
-            s.eps_primal_inf = 1e-300
-            s.initial_guess = (
-                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-                if cfg.warm_start
-                else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-            )
-            s.verbose = False
-            qp.init(H, g, None, None, C, lower, upper, l_box, u_box, compute_preconditioner=False)
-            self._qps[key] = qp
-        else:
-            qp.update(H, g, None, None, C, lower, upper, l_box, u_box, update_preconditioner=False)
         # The last resort is feasible by construction, so a larger cap there only costs time
         # on the rare problems that converge slowly (seen: 72 outer iterations), instead of
         # ending in a stop.
         # The lexicographic stages weigh one level 1e6 x its regulariser: the same conditioning
         # makes ProxSuite's ALM take more outer iterations (seen: 69), so they get the same cap.
-        long = problem.stage == "last_resort" or problem.stage.startswith("lex")
-        qp.settings.max_iter = cfg.max_iter * (4 if long else 1)
+        stage = problem.stage
+        long = stage == "last_resort" or stage.startswith("lex")
+        max_iter = cfg.max_iter * (4 if long else 1)
+        t = time.perf_counter_ns()
+        qp = self._qps.get(key)
+        if qp is None:
+            qp = self._qps[key] = self._new_qp(nv, bucket)
+            qp.settings.max_iter = ws.max_iter = max_iter
+            qp.init(ws.H, g, None, None, C, lower, ws.upper, l_box, u_box, compute_preconditioner=False)
+        else:
+            if ws.max_iter != max_iter:
+                qp.settings.max_iter = ws.max_iter = max_iter
+            # H (2 I) and the upper row bounds (inf) never change: None keeps ProxSuite's copy.
+            qp.update(None, g, None, None, C, lower, None, l_box, u_box, update_preconditioner=False)
         qp.solve()
         ns = time.perf_counter_ns() - t
-        info = qp.results.info
-        x = np.array(qp.results.x, dtype=float)
+        results = qp.results
+        info = results.info
+        x = np.array(results.x, dtype=float)
         if x.shape == (nv,):
-            x[n:] *= c
-        solved = info.status == _SOLVED and x.shape == (nv,) and bool(np.isfinite(x).all())
+            if n_groups:
+                x[n:] *= c
+            solved = info.status == _SOLVED and bool(np.isfinite(x).all())
+        else:
+            solved = False
         return x, solved, int(info.iter), ns
+
+    def _new_qp(self, nv: int, bucket: int):
+        cfg = self.config
+        dense = proxsuite.proxqp.dense
+        # H is diagonal; the primal-dual LDLT backend measured fastest for these sizes.
+        qp = dense.QP(nv, 0, bucket, True, dense.HessianType.Diagonal, dense.DenseBackend.PrimalDualLDLT)
+        s = qp.settings
+        s.max_iter = cfg.max_iter
+        s.max_iter_in = cfg.max_iter_in
+        s.eps_abs = cfg.eps_abs
+        s.eps_rel = 0.0
+        # Without the duality-gap test ProxSuite can stop early at a point with wrong
+        # multipliers on inactive rows (seen at small performance weights: answers off by
+        # 1e-2 rad/s); with it the answer no longer depends on the cost scaling.
+        s.check_duality_gap = True
+        s.eps_duality_gap_abs = cfg.eps_abs
+        s.eps_duality_gap_rel = 0.0
+        # ProxSuite's primal-infeasibility test fired spuriously on small padded working
+        # sets whose answer satisfied every row (9 of 4000 coverage samples); a truly
+        # infeasible problem ends at the iteration cap anyway (facts.md), so the test is
+        # switched off and only PROXQP_SOLVED counts.
+        s.eps_primal_inf = 1e-300
+        s.initial_guess = (
+            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            if cfg.warm_start
+            else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+        )
+        s.verbose = False
+        return qp
 
     def _status(self, stage: str, rows: BarrierRows, qdot: np.ndarray) -> str:
         """``degraded`` / ``infeasible`` by stage, else ``relaxed`` if any row is violated."""
