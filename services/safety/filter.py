@@ -102,6 +102,7 @@ from typing import Literal
 import numpy as np
 import proxsuite
 
+from services.safety import kernels
 from services.safety.barrier import (
     MAX_LEVEL,
     BarrierRows,
@@ -126,6 +127,7 @@ _A_MAX = float(limits.A_MAX.max())
 _J_MAX = float(limits.J_MAX.max())
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+_NO_GROUPS = np.zeros(0)
 
 
 @dataclass
@@ -291,6 +293,9 @@ class HierarchicalCBFFilter:
         # One ProxSuite object per problem shape, created on first use and updated afterwards.
         self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
         self._ws: dict[tuple[int, int], _Workspace] = {}
+        self._ones: dict[int, np.ndarray] = {}
+        #: Compiled QP bookkeeping (False: the NumPy reference path; ``services.safety.kernels``).
+        self.use_kernels = kernels.ENABLED
         cfg = self.config
         levels = range(MAX_LEVEL + 1)
         self._gamma_table = np.array([cfg.gamma_of(lv) for lv in levels])
@@ -425,9 +430,12 @@ class HierarchicalCBFFilter:
         iterations = 0
         qp_ns = 0
         imminent = -1
+        # Largest C_i qdot over the box, per row (the stages' row-wise infeasibility test).
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        reach = rows.C @ mid + np.abs(rows.C) @ half
         stages = self._stages(rows, levels, level_of_row, obstacles)
         if self.config.mode == "lexicographic":
-            lex = self._lexicographic(rows, level_of_row, working, qdot_perf, lo, hi, attempts)
+            lex = self._lexicographic(rows, level_of_row, working, qdot_perf, lo, hi, attempts, reach)
             iterations, qp_ns = lex[3], lex[4]
             if lex[0] is not None:
                 qdot, stage, status = lex[0], lex[1], lex[2]
@@ -436,7 +444,7 @@ class HierarchicalCBFFilter:
             # The staged solve failed at its first level: the hcbf chain (its weighted primary
             # first: the staged answer is lost, which status degraded says).
         for problem in stages:
-            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
+            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi, reach)
             iterations += iters
             qp_ns += ns
             if solved:
@@ -467,7 +475,8 @@ class HierarchicalCBFFilter:
 
     # -- lexicographic -----------------------------------------------------------------------
     def _lexicographic(self, rows: BarrierRows, level_of_row: np.ndarray, working: np.ndarray,
-                       qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str]):
+                       qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str],
+                       reach: np.ndarray | None = None):
         """The staged solves of ``lexicographic`` mode (module doc).
 
         Returns ``(qdot, stage, status, iterations, qp_ns)``; ``qdot`` is None when the first
@@ -479,12 +488,12 @@ class HierarchicalCBFFilter:
 
         def run(problem: _Problem, refine: bool = False):
             nonlocal iterations, qp_ns
-            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
+            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi, reach)
             iterations += iters
             qp_ns += ns
             if solved and refine:
                 # Second pass, regulariser centred at the first answer (module doc).
-                again, ok, iters, ns = self._solve_working_set(problem, rows, working, qdot, lo, hi)
+                again, ok, iters, ns = self._solve_working_set(problem, rows, working, qdot, lo, hi, reach)
                 iterations += iters
                 qp_ns += ns
                 if ok:
@@ -646,6 +655,7 @@ class HierarchicalCBFFilter:
         qdot_perf: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
+        reach: np.ndarray | None = None,
     ) -> tuple[np.ndarray, bool, int, int]:
         """Solve ``problem`` over a growing working set of rows (exact constraint generation).
 
@@ -655,14 +665,33 @@ class HierarchicalCBFFilter:
         proves the full problem infeasible. ``working`` is updated in place so the next fallback
         stage starts from what this one learnt. Far rows, the vast majority with hundreds of
         body spheres, never enter the QP.
+
+        ``reach`` (per row, the largest ``C_i qdot`` over the box) skips a stage that cannot
+        succeed: a strict row with ``reach_i < lower_i - check_tolerance`` is broken by every
+        velocity of the box beyond the check tolerance, so no answer of the stage could pass
+        the strict-row test below (the stage fails exactly as its QPs would, without their
+        iteration-capped solves: the common cause of a fallback, e.g. an obstacle inside the
+        margin that the box cannot leave fast enough).
         """
         n = self.n
-        tol = self.config.check_tolerance * 0.1
+        cfg = self.config
+        tol = cfg.check_tolerance * 0.1
         iterations = 0
         qp_ns = 0
-        relaxed = problem.group_of_row >= 0
+        group_of_row = problem.group_of_row
+        relaxed = group_of_row >= 0
         active = problem.active
-        for _ in range(self.config.working_set_rounds):
+        if reach is not None:
+            # A strict row that no velocity in the box satisfies (by more than the check
+            # tolerance) fails every answer of this stage: no QP is tried (row-wise Farkas).
+            strict = ~relaxed if active is None else ~relaxed & active
+            if (strict & (reach < rows.lower - cfg.check_tolerance)).any():
+                return np.clip(np.zeros(n), lo, hi), False, 0, 0
+        use_kernels = self.use_kernels
+        if use_kernels:
+            active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
+            qdot = np.empty(n)
+        for _ in range(cfg.working_set_rounds):
             idx = np.flatnonzero(working if active is None else working & active)
             x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi)
             iterations += iters
@@ -678,26 +707,43 @@ class HierarchicalCBFFilter:
                     delta = np.clip(x[n:], 0.0, problem.group_cap)
                     slack = rows.C @ qdot - rows.lower
                     if delta.size:
-                        slack[relaxed] += delta[problem.group_of_row[relaxed]]
+                        slack[relaxed] += delta[group_of_row[relaxed]]
                     if active is not None:
                         slack = slack[active]
-                    if slack.size and slack.min() >= -self.config.check_tolerance:
+                    if slack.size and slack.min() >= -cfg.check_tolerance:
                         return qdot, True, iterations, qp_ns
                 return x[:n], False, iterations, qp_ns
+            if use_kernels:
+                grew, strict_min = kernels.check_answer(x, rows.C, rows.lower, group_of_row, active_mask, working,
+                                                        lo, hi, tol, qdot)
+                if not grew:
+                    # Strict rows must hold (ProxSuite's tolerance applies to the scaled problem).
+                    return qdot, bool(strict_min >= -cfg.check_tolerance), iterations, qp_ns
+                continue
             qdot = np.clip(x[:n], lo, hi)  # removes solver-tolerance excursions from the box
             slack = rows.C @ qdot - rows.lower
             if problem.group_weight.size:
-                slack[relaxed] += x[n + problem.group_of_row[relaxed]]
+                slack[relaxed] += x[n + group_of_row[relaxed]]
             violated = slack < -tol
             if active is not None:
                 violated &= active
             if not (violated & ~working).any():
                 # Strict rows must hold (ProxSuite's tolerance applies to the scaled problem).
                 strict = ~relaxed if active is None else ~relaxed & active
-                strict_ok = not strict.any() or slack[strict].min() >= -self.config.check_tolerance
+                strict_ok = not strict.any() or slack[strict].min() >= -cfg.check_tolerance
                 return qdot, bool(strict_ok), iterations, qp_ns
             working |= violated
         return np.zeros(n), False, iterations, qp_ns
+
+    def _all_rows(self, count: int) -> np.ndarray:
+        """A read-only all-True mask of ``count`` rows (cached: the kernels take a mask)."""
+        mask = self._ones.get(count)
+        if mask is None:
+            if len(self._ones) > 64:
+                self._ones.clear()
+            mask = self._ones[count] = np.ones(count, dtype=bool)
+            mask.flags.writeable = False
+        return mask
 
     def _solve_qp(
         self,
@@ -731,27 +777,32 @@ class HierarchicalCBFFilter:
             ws = self._ws[key] = _Workspace(nv, bucket)
         C, lower, g, l_box, u_box = ws.C, ws.lower, ws.g, ws.l_box, ws.u_box
         # Fill the preallocated padded problem in place; rows past k are padding (0, -inf).
-        Ck = rows.C[idx]
-        sq = np.einsum("ij,ij->i", Ck, Ck)
         if n_groups:
             perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
             c = np.sqrt(perf / weights)
-            groups = problem.group_of_row[idx]
-            sel = np.flatnonzero(groups >= 0)
-            gsel = groups[sel]
-            cg = c[gsel]
-            sq[sel] += cg * cg
-        norms = np.sqrt(sq)
-        norms[norms < 1e-12] = 1.0
-        np.divide(Ck, norms[:, None], out=C[:k, :n])
-        np.divide(rows.lower[idx], norms, out=lower[:k])
-        if n_groups:
-            C[:k, n:] = 0.0
-            C[sel, n + gsel] = cg / norms[sel]
             np.divide(problem.group_cap, c, out=u_box[n:])
-        if ws.k > k:
-            C[k : ws.k] = 0.0
-            lower[k : ws.k] = -np.inf
+        if self.use_kernels:
+            kernels.fill_qp(rows.C, rows.lower, idx, problem.group_of_row, c if n_groups else _NO_GROUPS, C, lower,
+                            ws.k)
+        else:
+            Ck = rows.C[idx]
+            sq = (Ck * Ck).sum(axis=1)
+            if n_groups:
+                groups = problem.group_of_row[idx]
+                sel = np.flatnonzero(groups >= 0)
+                gsel = groups[sel]
+                cg = c[gsel]
+                sq[sel] += cg * cg
+            norms = np.sqrt(sq)
+            norms[norms < 1e-12] = 1.0
+            np.divide(Ck, norms[:, None], out=C[:k, :n])
+            np.divide(rows.lower[idx], norms, out=lower[:k])
+            if n_groups:
+                C[:k, n:] = 0.0
+                C[sel, n + gsel] = cg / norms[sel]
+            if ws.k > k:
+                C[k : ws.k] = 0.0
+                lower[k : ws.k] = -np.inf
         ws.k = k
         np.multiply(qdot_perf, -2.0, out=g[:n])
         l_box[:n] = lo

@@ -1,4 +1,6 @@
-"""Compiled (numba) kernel of the barrier rows; ``barrier.geometry_rows`` is the reference.
+"""Compiled (numba) kernels of the filter: the barrier rows and the per-QP bookkeeping.
+
+:func:`rows` - the barrier rows; ``barrier.geometry_rows`` is the reference.
 
 One pass over every (body part i, primitive j) pair computes the witness point (sphere centre,
 closest point of a capsule's segment, closest point of a box, or its nearest face point when the
@@ -6,6 +8,10 @@ part is inside), the signed distance, the unit normal, ``h``, the row ``A J(w)``
 right-hand side, exactly as ``services.safety.barrier.geometry_rows`` documents; the NumPy version
 is kept as the tested reference (``tests/unit/test_kernels.py``). ``ENABLED`` follows
 ``shared.robot.kernels.ENABLED`` (numba present, ``HCBF_KERNELS`` not 0).
+
+:func:`fill_qp` and :func:`check_answer` - the padded, normalised QP rows of one working-set
+round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
+``_solve_working_set``, whose NumPy code is the reference the kernels are compared against).
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "rows"]
+__all__ = ["ENABLED", "check_answer", "fill_qp", "rows"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -89,3 +95,70 @@ def rows(kind, A, B, R, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only): 
             actuated[row] = norm1 > _UNACTUATED
             lower[row] = -gamma[i] * hij + nx * V[i, 0] + ny * V[i, 1] + nz * V[i, 2]
     return C, lower, h, dist, normal, actuated
+
+
+@_jit
+def fill_qp(Crows, lower_rows, idx, group_of_row, c, C, lower, k_prev):  # pragma: no cover - compiled
+    """The padded, row-normalised QP rows of ``filter._solve_qp`` over the rows ``idx``, in place.
+
+    Row ``r`` is ``[C_i, c_g e_g] / norm`` (``e_g`` the unit vector of the row's relaxation
+    group, none for strict rows) with ``lower_i / norm``; rows ``len(idx)..k_prev`` (the padding
+    the previous fill used) are reset to ``0 >= -inf``."""
+    k = idx.shape[0]
+    n = Crows.shape[1]
+    nv = C.shape[1]
+    for r in range(k):
+        i = idx[r]
+        s = 0.0
+        for j in range(n):
+            v = Crows[i, j]
+            s += v * v
+        g = group_of_row[i]
+        cg = 0.0
+        if g >= 0:
+            cg = c[g]
+            s += cg * cg
+        norm = np.sqrt(s)
+        if norm < 1e-12:
+            norm = 1.0
+        for j in range(n):
+            C[r, j] = Crows[i, j] / norm
+        for j in range(n, nv):
+            C[r, j] = 0.0
+        if g >= 0:
+            C[r, n + g] = cg / norm
+        lower[r] = lower_rows[i] / norm
+    for r in range(k, k_prev):
+        for j in range(nv):
+            C[r, j] = 0.0
+        lower[r] = -np.inf
+
+
+@_jit
+def check_answer(x, Crows, lower_rows, group_of_row, active, working, lo, hi, tol, qdot):  # pragma: no cover
+    """The working-set test of ``filter._solve_working_set`` on a solved QP's answer ``x``.
+
+    ``qdot = clip(x[:n], lo, hi)`` (written to ``qdot``); per active row the slack
+    ``C_i qdot - lower_i (+ delta_g(i))``. Rows with slack < -``tol`` not yet in ``working`` are
+    added to it. Returns ``(grew, smallest slack of an active strict row)`` (``inf``: none)."""
+    n = qdot.shape[0]
+    for j in range(n):
+        qdot[j] = min(max(x[j], lo[j]), hi[j])
+    grew = False
+    strict_min = np.inf
+    for i in range(Crows.shape[0]):
+        if not active[i]:
+            continue
+        s = 0.0
+        for j in range(n):
+            s += Crows[i, j] * qdot[j]
+        s -= lower_rows[i]
+        g = group_of_row[i]
+        if g >= 0:
+            s += x[n + g]
+        elif s < strict_min:
+            strict_min = s
+        if s < -tol and not working[i]:
+            working[i] = True
+            grew = True
+    return grew, strict_min
