@@ -64,7 +64,7 @@ def _finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray
                 raise
             raise FilterInputError(name, f"not numeric ({exc})") from None
     got = arr.shape
-    if len(got) != len(shape) or any(s is not None and s != a for s, a in zip(shape, got)):
+    if got != shape and (len(got) != len(shape) or any(s is not None and s != a for s, a in zip(shape, got))):
         want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
         raise FilterInputError(name, f"expected shape {want}, got {arr.shape}")
     if not np.isfinite(arr).all():

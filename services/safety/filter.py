@@ -294,6 +294,7 @@ class HierarchicalCBFFilter:
         self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
         self._ws: dict[tuple[int, int], _Workspace] = {}
         self._ones: dict[int, np.ndarray] = {}
+        self._layouts: dict = {}  # (levels, rows) -> primary / last-resort problems (``_stages``)
         #: Compiled QP bookkeeping (False: the NumPy reference path; ``services.safety.kernels``).
         self.use_kernels = kernels.ENABLED
         cfg = self.config
@@ -420,10 +421,12 @@ class HierarchicalCBFFilter:
             rows.lower = np.where(fixed, -np.inf, rows.lower)
 
         # Fast path: the clipped performance command already satisfies every row.
-        q_clip = np.clip(qdot_perf, lo, hi)
+        q_clip = np.minimum(np.maximum(qdot_perf, lo), hi)  # np.clip, without its overhead
         working = rows.C @ q_clip < rows.lower
         if not working.any():
-            return self._finish(self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"]),
+            # Every row holds (C q >= lower): no relaxation used at any level.
+            return self._finish(self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"],
+                                             all_hold=True),
                                 environment, unactuated)
 
         attempts: list[str] = []
@@ -450,10 +453,12 @@ class HierarchicalCBFFilter:
             if solved:
                 imminent = problem.imminent
                 attempts.append(f"{problem.stage}:solved")
-                status = self._status(problem.stage, rows, qdot)
+                viol = rows.lower - rows.C @ qdot
+                status = self._status(problem.stage, rows, qdot, viol)
                 if self.config.mode == "lexicographic" and problem.stage == "primary":
                     status = "degraded"
-                res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
+                res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts,
+                                   viol)
                 res.imminent = imminent
                 return self._finish(res, environment, unactuated)
             attempts.append(f"{problem.stage}:not-solved")
@@ -581,19 +586,56 @@ class HierarchicalCBFFilter:
 
     # -- stages ----------------------------------------------------------------------------
     def _stages(self, rows: BarrierRows, levels: np.ndarray, level_of_row: np.ndarray, obstacles: SphereObstacles):
-        """Yield the problems of the fallback chain, built lazily (most cycles need one)."""
+        """Yield the problems of the fallback chain, built lazily (most cycles need one).
+
+        The primary and last-resort problems depend only on the cycle's layout (the obstacles'
+        levels and the row count), so they are cached per layout; the secondary depends on
+        the rows (its imminent obstacle) and is built when it is reached."""
         cfg = self.config
-        present = np.unique(levels).tolist()
+        key = (levels.tobytes(), level_of_row.shape[0])
+        layout = self._layouts.get(key)
+        if layout is None:
+            if len(self._layouts) > 256:
+                self._layouts.clear()
+            layout = self._layouts[key] = self._layout(levels, level_of_row)
+        primary, last_resort, groups, weights, n_relaxed, has_caps = layout
+        yield primary
+        if cfg.mode == "cbf":
+            yield last_resort
+            return
+
+        # Secondary: the most imminent level-0 obstacle stays strict; other level-0 obstacles
+        # are relaxed (one shared delta, heavy weight); lower levels lose their caps.
+        top = np.flatnonzero(levels == 0)
+        if len(top) > 1 or (len(top) >= 1 and has_caps):
+            imminent = self._most_imminent(rows, obstacles, top)
+            sec_groups = groups.copy()
+            others = (level_of_row == 0) & (rows.obstacle_of_row != imminent)
+            sec_groups[others] = n_relaxed
+            yield _Problem(
+                "secondary",
+                sec_groups,
+                np.append(weights, cfg.fallback_top_weight),
+                np.full(n_relaxed + 1, np.inf),
+                imminent,
+            )
+        yield last_resort
+
+    def _layout(self, levels: np.ndarray, level_of_row: np.ndarray):
+        """The primary and last-resort problems of a layout (see ``_stages``), and what the
+        secondary needs: ``(primary, last_resort, its groups, its weights, #groups, any cap)``."""
+        cfg = self.config
+        present = sorted(set(levels.tolist()))
         inf = np.inf
         env = level_of_row == ENVIRONMENT_LEVEL  # static obstacles: strict in every stage
         body_level = np.where(env, 0, level_of_row)
         if cfg.mode == "cbf":
-            yield _Problem("primary", np.full(level_of_row.shape, -1), np.zeros(0), np.zeros(0))
+            primary = _Problem("primary", np.full(level_of_row.shape, -1), np.zeros(0), np.zeros(0))
             # Priority-blind best effort: one delta shared by every body row.
-            yield _Problem(
+            last_resort = _Problem(
                 "last_resort", np.where(env, -1, 0), np.array([cfg.fallback_top_weight]), np.array([inf])
             )
-            return
+            return primary, last_resort, primary.group_of_row, primary.group_weight, 0, False
 
         relaxed_levels = [lv for lv in present if lv > 0]
         lut = np.full(MAX_LEVEL + 1, -1)
@@ -601,25 +643,7 @@ class HierarchicalCBFFilter:
         groups = np.where(env, -1, lut[body_level])
         weights = self._beta_table[relaxed_levels]
         caps = self._cap_table[relaxed_levels]
-        yield _Problem("primary", groups, weights, caps)
-
-        # Secondary: the most imminent level-0 obstacle stays strict; other level-0 obstacles
-        # are relaxed (one shared delta, heavy weight); lower levels lose their caps.
-        top = np.flatnonzero(levels == 0)
-        has_caps = bool(np.any(np.isfinite(caps)))
-        if len(top) > 1 or (len(top) >= 1 and has_caps):
-            imminent = self._most_imminent(rows, obstacles, top)
-            sec_groups = groups.copy()
-            g_top = len(relaxed_levels)
-            others = (level_of_row == 0) & (rows.obstacle_of_row != imminent)
-            sec_groups[others] = g_top
-            yield _Problem(
-                "secondary",
-                sec_groups,
-                np.append(weights, cfg.fallback_top_weight),
-                np.full(len(relaxed_levels) + 1, inf),
-                imminent,
-            )
+        primary = _Problem("primary", groups, weights, caps)
 
         # Last resort: every level relaxed, weights strictly decreasing with priority.
         lr_weights = []
@@ -629,22 +653,29 @@ class HierarchicalCBFFilter:
             lr_weights.append(w)
         lut = np.full(MAX_LEVEL + 1, -1)
         lut[present] = np.arange(len(present))
-        yield _Problem(
+        last_resort = _Problem(
             "last_resort",
             np.where(env, -1, lut[body_level]),
             np.array(lr_weights),
             np.full(len(present), inf),
         )
+        for problem in (primary, last_resort):  # shared between cycles: never written to
+            for arr in (problem.group_of_row, problem.group_weight, problem.group_cap):
+                arr.flags.writeable = False
+        return primary, last_resort, groups, weights, len(relaxed_levels), bool(np.isfinite(caps).any())
 
     @staticmethod
     def _most_imminent(rows: BarrierRows, obstacles: SphereObstacles, candidates: np.ndarray) -> int:
-        """Index of the candidate obstacle with the smallest time to contact (robot at rest)."""
+        """Index of the candidate obstacle with the smallest time to contact (robot at rest);
+        ties by the smallest h, then the lowest index."""
         h = rows.h[candidates]  # (c, m)
-        closing = np.einsum("cma,ca->cm", rows.normal[candidates], obstacles.velocities[candidates])
-        with np.errstate(divide="ignore"):
-            ttc = np.where(h <= 0, 0.0, np.where(closing > 1e-9, h / np.maximum(closing, 1e-9), np.inf))
-        key = np.lexsort((h.min(axis=1), ttc.min(axis=1)))
-        return int(candidates[key[0]])
+        closing = np.matmul(rows.normal[candidates], obstacles.velocities[candidates][:, :, None])[:, :, 0]
+        ttc = np.full(h.shape, np.inf)
+        approaching = closing > 1e-9
+        ttc[approaching] = h[approaching] / closing[approaching]
+        ttc[h <= 0] = 0.0
+        keys = list(zip(ttc.min(axis=1).tolist(), h.min(axis=1).tolist()))
+        return int(candidates[min(range(len(keys)), key=keys.__getitem__)])
 
     # -- QP ------------------------------------------------------------------------------
     def _solve_working_set(
@@ -869,13 +900,16 @@ class HierarchicalCBFFilter:
         s.verbose = False
         return qp
 
-    def _status(self, stage: str, rows: BarrierRows, qdot: np.ndarray) -> str:
-        """``degraded`` / ``infeasible`` by stage, else ``relaxed`` if any row is violated."""
+    def _status(self, stage: str, rows: BarrierRows, qdot: np.ndarray, viol: np.ndarray | None = None) -> str:
+        """``degraded`` / ``infeasible`` by stage, else ``relaxed`` if any row is violated.
+
+        ``viol`` is ``lower - C qdot`` when the caller has it."""
         if stage == "secondary":
             return "degraded"
         if stage == "last_resort":
             return "infeasible"
-        viol = rows.lower - rows.C @ qdot
+        if viol is None:
+            viol = rows.lower - rows.C @ qdot
         return "relaxed" if viol.size and viol.max() > self.config.relaxed_tolerance else "ok"
 
     def _result(
@@ -889,14 +923,25 @@ class HierarchicalCBFFilter:
         qp_ns: int,
         t0: int,
         attempts: list[str],
+        viol: np.ndarray | None = None,
+        all_hold: bool = False,
     ) -> FilterResult:
-        deltas: dict[int, float] = {}
+        """The cycle's result; ``viol`` (``lower - C qdot``) when the caller has it; ``all_hold``
+        when every row is known to hold (the fast path: every level's relaxation is 0)."""
         k, m = rows.h.shape
-        if k * m:
-            body = slice(0, k * m)
-            per_obstacle = np.maximum(rows.lower[body] - rows.C[body] @ qdot, 0.0).reshape(k, -1).max(axis=1)
-            for lv, value in zip(level_of_row[: k * m : m].tolist(), per_obstacle.tolist()):
-                deltas[lv] = max(deltas.get(lv, 0.0), value)
+        body = k * m
+        if not body:
+            deltas: dict[int, float] = {}
+        elif all_hold:
+            deltas = dict.fromkeys(level_of_row[:body:m].tolist(), 0.0)
+        else:
+            if viol is None:
+                viol = rows.lower - rows.C @ qdot
+            per_obstacle = viol[:body].reshape(k, m).max(axis=1).tolist()
+            deltas = {}
+            for lv, value in zip(level_of_row[:body:m].tolist(), per_obstacle):
+                value = value if value > 0.0 else 0.0
+                deltas[lv] = value if value > deltas.get(lv, 0.0) else deltas.get(lv, 0.0)
         return FilterResult(
             qdot=qdot,
             status=status,
