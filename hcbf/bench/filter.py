@@ -15,6 +15,14 @@ Every case runs the services' default filter mode (``services.safety.config.Filt
 the other modes are extra cases ``<case>:<mode>`` on the same states (``paper_active``,
 ``fr3_hand_active`` and ``large``), so their cost is reported beside the default's. Each case
 names its ``mode``.
+
+Per case: ``median_us`` / ``p99_us`` / ``max_us`` of the whole step; ``stages`` (calls per
+filter stage) and ``stage_us`` (per stage: ``median``, ``p99`` and the median
+``python_overhead``); ``python_overhead_us``, the median over all calls of the step's wall time
+minus the time inside ProxSuite's init/update/solve calls (``FilterResult.qp_us``);
+``alloc_bytes_per_call`` and ``alloc_peak_bytes`` from separate, untimed tracemalloc passes over
+the same states after the timed one (:func:`_allocations`: net growth per call, 0 without
+growth, and the largest transient peak of one call).
 """
 
 from __future__ import annotations
@@ -125,20 +133,61 @@ def build(case: Case, samples: int, seed: int) -> tuple[SafetyStep, list]:
     return step, states
 
 
+def _allocations(step: SafetyStep, states: list, passes_of: int = 500) -> tuple[float, int]:
+    """``(net bytes per call, largest peak of one call)`` from tracemalloc, untimed.
+
+    Two passes over the first ``passes_of`` states under tracemalloc: the first settles what a
+    call replaces (caches, free lists: allocated before tracing, replaced during it), the
+    second is measured. Net: traced memory after the second pass minus before it, per call (0
+    when a call keeps nothing: no growth). Peak: per call of the second pass, the traced peak
+    during the call above the level before it (its transient working memory), the largest.
+    Traced are the Python heap and NumPy's buffers, not ProxSuite's or numba's own C
+    allocations."""
+    import gc
+    import tracemalloc
+
+    states = states[:passes_of]
+    gc.collect()
+    tracemalloc.start()
+    try:
+        for q, qdot_perf, obstacles in states:
+            step(q, qdot_perf, obstacles)
+        gc.collect()
+        start = tracemalloc.get_traced_memory()[0]
+        peak = 0
+        for q, qdot_perf, obstacles in states:
+            before = tracemalloc.get_traced_memory()[0]
+            tracemalloc.reset_peak()
+            step(q, qdot_perf, obstacles)
+            peak = max(peak, tracemalloc.get_traced_memory()[1] - before)
+        gc.collect()
+        end = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    return (end - start) / max(1, len(states)), int(peak)
+
+
 def run_case(case: Case, samples: int, seed: int) -> dict:
+    """Time one case. Per call: the wall time of the whole ``SafetyStep`` call (``times``) and
+    its ``python_overhead``: that time minus the time inside ProxSuite (``FilterResult.qp_us``:
+    its init/update and solve calls; 0 on the fast path), i.e. everything the step does in
+    Python and the compiled kernels (kinematics, box, rows, QP set-up, checks, result)."""
     step, states = build(case, samples, seed)
     cfg = step.config
     for q, qdot_perf, obstacles in states[: min(50, samples)]:  # warm-up: allocate QP objects
         step(q, qdot_perf, obstacles)
     times = np.empty(samples)
+    overhead = np.empty(samples)
     stages: dict[str, int] = {}
-    by_stage: dict[str, list[float]] = {}
+    by_stage: dict[str, list[int]] = {}
     for i, (q, qdot_perf, obstacles) in enumerate(states):
         t0 = time.perf_counter_ns()
         result = step(q, qdot_perf, obstacles)
         times[i] = (time.perf_counter_ns() - t0) / 1e3
+        overhead[i] = times[i] - result.qp_us
         stages[result.stage] = stages.get(result.stage, 0) + 1
-        by_stage.setdefault(result.stage, []).append(times[i])
+        by_stage.setdefault(result.stage, []).append(i)
+    alloc_net, alloc_peak = _allocations(step, states)
     m = len(case.model.sphere_names)
     return {
         "name": case.label,
@@ -152,9 +201,17 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         "median_us": float(np.median(times)),
         "p99_us": float(np.percentile(times, 99)),
         "max_us": float(times.max()),
+        "python_overhead_us": float(np.median(overhead)),
+        "alloc_bytes_per_call": float(alloc_net),
+        "alloc_peak_bytes": alloc_peak,
         "stages": stages,
         "stage_us": {
-            k: {"median": float(np.median(v)), "p99": float(np.percentile(v, 99))} for k, v in sorted(by_stage.items())
+            k: {
+                "median": float(np.median(times[v])),
+                "p99": float(np.percentile(times[v], 99)),
+                "python_overhead": float(np.median(overhead[v])),
+            }
+            for k, v in sorted(by_stage.items())
         },
     }
 

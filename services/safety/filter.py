@@ -235,7 +235,7 @@ class FilterResult:
     deltas: dict[int, float]  # relaxation actually used per priority level (>= 0)
     iterations: int  # ProxSuite iterations over all solves of this cycle
     solve_us: float  # wall time of the whole filter call
-    qp_us: float  # wall time inside ProxSuite
+    qp_us: float  # wall time inside ProxSuite (its init/update and solve calls)
     attempts: list[str] = field(default_factory=list)  # stages tried, with their outcome
     imminent: int = -1  # obstacle index raised in the secondary stage, if any
     #: Smallest barrier value per static obstacle (name -> h), empty without an environment.
@@ -847,15 +847,17 @@ class HierarchicalCBFFilter:
         stage = problem.stage
         long = stage == "last_resort" or stage.startswith("lex")
         max_iter = cfg.max_iter * (4 if long else 1)
-        t = time.perf_counter_ns()
+        # ``ns`` (FilterResult.qp_us) is the time inside ProxSuite's init/update and solve calls.
         qp = self._qps.get(key)
         if qp is None:
             qp = self._qps[key] = self._new_qp(nv, bucket)
             qp.settings.max_iter = ws.max_iter = max_iter
+            t = time.perf_counter_ns()
             qp.init(ws.H, g, None, None, C, lower, ws.upper, l_box, u_box, compute_preconditioner=False)
         else:
             if ws.max_iter != max_iter:
                 qp.settings.max_iter = ws.max_iter = max_iter
+            t = time.perf_counter_ns()
             # H (2 I) and the upper row bounds (inf) never change: None keeps ProxSuite's copy.
             qp.update(None, g, None, None, C, lower, None, l_box, u_box, update_preconditioner=False)
         qp.solve()

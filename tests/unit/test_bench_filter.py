@@ -20,3 +20,22 @@ def test_cases_name_their_mode_and_extra_modes_are_cases():
         assert case["mode"] == m
         assert case["samples"] == 4 and case["max_us"] >= case["median_us"] > 0
         assert sum(case["stages"].values()) == 4 and "fast" not in case["stages"]  # every state is active
+
+
+def test_case_reports_overhead_allocations_and_stage_times():
+    out = run(samples=6, seed=1, cases=["paper", "paper_active"])
+    assert [c["name"] for c in out["cases"]] == ["paper", "paper_active"]
+    for case in out["cases"]:
+        assert case["mode"] == FilterSection().mode
+        assert case["max_us"] >= case["p99_us"] >= case["median_us"] > 0
+        # the step's time outside ProxSuite: positive, never more than the slowest call
+        assert 0 < case["python_overhead_us"] <= case["max_us"]
+        # tracemalloc: nothing kept per call beyond noise (no growth), a bounded transient peak
+        assert isinstance(case["alloc_bytes_per_call"], float) and abs(case["alloc_bytes_per_call"]) < 1024
+        assert isinstance(case["alloc_peak_bytes"], int) and 0 < case["alloc_peak_bytes"] < 10_000_000
+        assert set(case["stage_us"]) == set(case["stages"])
+        for stage in case["stage_us"].values():
+            assert set(stage) == {"median", "p99", "python_overhead"}
+            assert stage["p99"] >= stage["median"] > 0 and 0 < stage["python_overhead"] <= stage["p99"]
+        if "fast" in case["stage_us"]:  # no QP on the fast path: all of it is overhead
+            assert case["stage_us"]["fast"]["python_overhead"] == case["stage_us"]["fast"]["median"]
