@@ -159,6 +159,12 @@ class FilterConfig:
     #: of every call (about 1 ms per failing solve here).
     max_iter: int = 25
     max_iter_in: int = 20
+    #: Each primary / secondary solve first runs at most this many outer iterations (most
+    #: problems are solved by then: 97% of the bench's). If not solved, a Farkas certificate
+    #: from its dual iterate may prove the strict rows infeasible in the box (the stage then
+    #: fails without the rest of the cap); otherwise the solve continues from its iterate
+    #: (warm start) up to ``max_iter`` (``_solve_qp``). >= max_iter: off.
+    probe_iter: int = 12
     eps_abs: float = 1.0e-7
     #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
     warm_start: bool = False
@@ -208,7 +214,7 @@ class FilterConfig:
             raise ValueError(f"safety.epsilon must be >= 0, got {self.epsilon}")
         if not (np.isfinite(self.fallback_level_ratio) and self.fallback_level_ratio > 1):
             raise ValueError(f"safety.fallback_level_ratio must be finite and > 1, got {self.fallback_level_ratio}")
-        for name in ("max_iter", "max_iter_in", "working_set_rounds"):
+        for name in ("max_iter", "max_iter_in", "probe_iter", "working_set_rounds"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"safety.{name} must be a whole number >= 1, got {value!r}")
@@ -295,6 +301,11 @@ class HierarchicalCBFFilter:
         self._ws: dict[tuple[int, int], _Workspace] = {}
         self._ones: dict[int, np.ndarray] = {}
         self._layouts: dict = {}  # (levels, rows) -> primary / last-resort problems (``_stages``)
+        self._initial_guess = (
+            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            if self.config.warm_start
+            else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+        )
         #: Compiled QP bookkeeping (False: the NumPy reference path; ``services.safety.kernels``).
         self.use_kernels = kernels.ENABLED
         cfg = self.config
@@ -847,16 +858,21 @@ class HierarchicalCBFFilter:
         stage = problem.stage
         long = stage == "last_resort" or stage.startswith("lex")
         max_iter = cfg.max_iter * (4 if long else 1)
+        # The probe (FilterConfig.probe_iter) only where infeasibility is the common way to
+        # fail: the primary and secondary stages. The last resort (feasible by construction)
+        # and the lexicographic stages (after a solved stage; ill-conditioned) run their cap in
+        # one go, so their answers do not depend on the probe.
+        first = min(cfg.probe_iter, max_iter) if stage in ("primary", "secondary") else max_iter
         # ``ns`` (FilterResult.qp_us) is the time inside ProxSuite's init/update and solve calls.
         qp = self._qps.get(key)
         if qp is None:
             qp = self._qps[key] = self._new_qp(nv, bucket)
-            qp.settings.max_iter = ws.max_iter = max_iter
+            qp.settings.max_iter = ws.max_iter = first
             t = time.perf_counter_ns()
             qp.init(ws.H, g, None, None, C, lower, ws.upper, l_box, u_box, compute_preconditioner=False)
         else:
-            if ws.max_iter != max_iter:
-                qp.settings.max_iter = ws.max_iter = max_iter
+            if ws.max_iter != first:
+                qp.settings.max_iter = ws.max_iter = first
             t = time.perf_counter_ns()
             # H (2 I) and the upper row bounds (inf) never change: None keeps ProxSuite's copy.
             qp.update(None, g, None, None, C, lower, None, l_box, u_box, update_preconditioner=False)
@@ -864,6 +880,21 @@ class HierarchicalCBFFilter:
         ns = time.perf_counter_ns() - t
         results = qp.results
         info = results.info
+        iterations = int(info.iter)
+        if info.status != _SOLVED and first < max_iter:
+            if self._certified_infeasible(np.array(results.z), problem, rows, idx, lo, hi):
+                return np.array(results.x, dtype=float) * np.nan, False, iterations, ns
+            # Not proven infeasible: carry on from the iterate (x, y, z) up to the full cap.
+            settings = qp.settings
+            settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            settings.max_iter = ws.max_iter = max_iter - first
+            t = time.perf_counter_ns()
+            qp.solve()
+            ns += time.perf_counter_ns() - t
+            settings.initial_guess = self._initial_guess
+            results = qp.results
+            info = results.info
+            iterations += int(info.iter)
         x = np.array(results.x, dtype=float)
         if x.shape == (nv,):
             if n_groups:
@@ -871,7 +902,39 @@ class HierarchicalCBFFilter:
             solved = info.status == _SOLVED and bool(np.isfinite(x).all())
         else:
             solved = False
-        return x, solved, int(info.iter), ns
+        return x, solved, iterations, ns
+
+    def _certified_infeasible(self, z: np.ndarray, problem: _Problem, rows: BarrierRows, idx: np.ndarray,
+                              lo: np.ndarray, hi: np.ndarray) -> bool:
+        """True if the dual iterate ``z`` of an unsolved QP proves its strict rows infeasible.
+
+        Farkas: with multipliers ``w >= 0`` on the (unnormalised) strict rows ``C_i qdot >=
+        lower_i`` of the QP, every ``qdot`` of the box has ``w^T C qdot <= reach(C^T w)`` (the
+        largest value of that linear function over the box). If ``reach < w^T lower -
+        check_tolerance * sum(w)``, no velocity of the box satisfies these rows even within the
+        check tolerance, so no answer of this stage could pass its strict-row test: the stage
+        fails exactly as the rest of the iteration cap would have ended. ``w`` comes from
+        ProxSuite's multipliers of the rows' lower bounds (``-z``, scaled back by the row
+        norms), but the test itself is exact and independent of the solver's accuracy."""
+        k = len(idx)
+        if z.shape[0] < k:
+            return False
+        lower = rows.lower[idx]
+        strict = (problem.group_of_row[idx] < 0) & np.isfinite(lower)
+        y = np.where(strict, -z[:k], 0.0)
+        y[~(y > 0)] = 0.0  # also drops NaN
+        if not y.any():
+            return False
+        Ck = rows.C[idx]
+        norms = np.sqrt((Ck * Ck).sum(axis=1))
+        norms[norms < 1e-12] = 1.0
+        w = y / norms
+        w /= w.sum()
+        if not np.isfinite(w).all():
+            return False
+        s = Ck.T @ w
+        reach = s @ (0.5 * (lo + hi)) + np.abs(s) @ (0.5 * (hi - lo))
+        return bool(reach < w[strict] @ lower[strict] - self.config.check_tolerance)
 
     def _new_qp(self, nv: int, bucket: int):
         cfg = self.config
@@ -894,11 +957,7 @@ class HierarchicalCBFFilter:
         # infeasible problem ends at the iteration cap anyway (facts.md), so the test is
         # switched off and only PROXQP_SOLVED counts.
         s.eps_primal_inf = 1e-300
-        s.initial_guess = (
-            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            if cfg.warm_start
-            else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-        )
+        s.initial_guess = self._initial_guess
         s.verbose = False
         return qp
 
