@@ -130,6 +130,11 @@ _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 _NO_GROUPS = np.zeros(0)
 
 
+def _exact(arr, shape: tuple[int, ...]) -> bool:
+    """``arr`` is already what ``_finite_array`` returns (float64 ndarray of this shape)."""
+    return type(arr) is np.ndarray and arr.dtype == np.float64 and arr.shape == shape
+
+
 @dataclass
 class FilterConfig:
     """Parameters of the hierarchical CBF filter (defaults: the paper's Section 4.1)."""
@@ -365,14 +370,22 @@ class HierarchicalCBFFilter:
         if not isinstance(geometry, GeometryState):
             raise FilterInputError("geometry", "must be a GeometryState")
         m, n = len(geometry), self.n
-        _finite_array("geometry.a", geometry.a, (m, 3))
-        _finite_array("geometry.b", geometry.b, (m, 3))
-        _finite_array("geometry.Jc", geometry.Jc, (m, 3, n))
-        if not geometry.sphere_only:
-            _finite_array("geometry.Jw", geometry.Jw, (m, 3, n))
-        R = _finite_array("geometry.radius", geometry.radius, (m,))
-        if m and R.min() < 0:
-            raise FilterInputError("geometry.radius", "must be >= 0")
+        a, b, Jc, Jw, R = geometry.a, geometry.b, geometry.Jc, geometry.Jw, geometry.radius
+        checked = (
+            self.use_kernels
+            and _exact(a, (m, 3)) and _exact(b, (m, 3)) and _exact(Jc, (m, 3, n)) and _exact(R, (m,))
+            and (geometry.sphere_only or _exact(Jw, (m, 3, n)))
+            and kernels.geometry_finite(a, b, Jc, Jc if geometry.sphere_only else Jw, R)
+        )
+        if not checked:  # the NumPy checks, which name what is wrong
+            _finite_array("geometry.a", a, (m, 3))
+            _finite_array("geometry.b", b, (m, 3))
+            _finite_array("geometry.Jc", Jc, (m, 3, n))
+            if not geometry.sphere_only:
+                _finite_array("geometry.Jw", Jw, (m, 3, n))
+            R = _finite_array("geometry.radius", R, (m,))
+            if m and R.min() < 0:
+                raise FilterInputError("geometry.radius", "must be >= 0")
         return self._solve(qdot_perf, geometry, obstacles, qdot_lo, qdot_hi, environment, t0, dq, a_max, j_max)
 
     def cycle_rows(
@@ -398,11 +411,15 @@ class HierarchicalCBFFilter:
     def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int,
                dq=None, a_max=_A_MAX, j_max=_J_MAX) -> FilterResult:
         n = self.n
-        qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
-        lo = _finite_array("qdot_lo", qdot_lo, (n,))
-        hi = _finite_array("qdot_hi", qdot_hi, (n,))
-        if (lo > hi).any():
-            raise FilterInputError("qdot_lo", "must be <= qdot_hi")
+        if (self.use_kernels and _exact(qdot_perf, (n,)) and _exact(qdot_lo, (n,)) and _exact(qdot_hi, (n,))
+                and kernels.vectors_ok(qdot_perf, qdot_lo, qdot_hi)):
+            lo, hi = qdot_lo, qdot_hi
+        else:  # the NumPy checks, which name what is wrong
+            qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
+            lo = _finite_array("qdot_lo", qdot_lo, (n,))
+            hi = _finite_array("qdot_hi", qdot_hi, (n,))
+            if (lo > hi).any():
+                raise FilterInputError("qdot_lo", "must be <= qdot_hi")
         if not isinstance(obstacles, SphereObstacles):
             raise FilterInputError("obstacles", "must be a SphereObstacles")
         if dq is not None:

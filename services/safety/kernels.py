@@ -20,7 +20,7 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "check_answer", "fill_qp", "rows"]
+__all__ = ["ENABLED", "check_answer", "fill_qp", "geometry_finite", "rows", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -162,3 +162,33 @@ def check_answer(x, Crows, lower_rows, group_of_row, active, working, lo, hi, to
             working[i] = True
             grew = True
     return grew, strict_min
+
+
+@_jit
+def geometry_finite(a, b, Jc, Jw, radius):  # pragma: no cover - compiled
+    """True if every entry of the geometry's arrays is finite and every radius >= 0 (the
+    filter's input check in one pass; on False the caller's NumPy checks name the entry)."""
+    m = a.shape[0]
+    for j in range(m):
+        r = radius[j]
+        if not (np.isfinite(r) and r >= 0.0):
+            return False
+        for c in range(3):
+            if not (np.isfinite(a[j, c]) and np.isfinite(b[j, c])):
+                return False
+    for J in (Jc, Jw):
+        for j in range(J.shape[0]):
+            for c in range(J.shape[1]):
+                for i in range(J.shape[2]):
+                    if not np.isfinite(J[j, c, i]):
+                        return False
+    return True
+
+
+@_jit
+def vectors_ok(qdot_perf, lo, hi):  # pragma: no cover - compiled
+    """True if ``qdot_perf``, ``lo`` and ``hi`` are finite and ``lo <= hi``."""
+    for i in range(lo.shape[0]):
+        if not (np.isfinite(qdot_perf[i]) and np.isfinite(lo[i]) and np.isfinite(hi[i]) and lo[i] <= hi[i]):
+            return False
+    return True

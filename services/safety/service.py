@@ -75,12 +75,14 @@ class SafetyService(Service):
         self.parts_guard = SequenceGuard()
 
     def _warm_up(self) -> None:
-        """One filter call before the loop starts: compiles (or loads) the numba kernels, so the
-        first real cycle is not seconds late."""
+        """Filter calls before the loop starts: compile (or load) the numba kernels, so the
+        first real cycle is not seconds late: one on the fast path, one through the QP (a part
+        on the last primitive: its row is violated at rest)."""
         q = self.model.q_mid
-        probe = SphereObstacles(self.model.compute(q).sphere_positions[-1:] + 0.3, np.zeros((1, 3)),
-                                np.array([0.05]), np.array([0]), ["warm-up"])
-        self.step(q, np.zeros(self.model.n), probe, dq=np.zeros(self.model.n), dt=0.004)
+        last = self.model.compute(q).sphere_positions[-1:]
+        for offset in (0.3, 0.0):
+            probe = SphereObstacles(last + offset, np.zeros((1, 3)), np.array([0.05]), np.array([0]), ["warm-up"])
+            self.step(q, np.zeros(self.model.n), probe, dq=np.zeros(self.model.n), dt=0.004)
 
     # -- wiring ------------------------------------------------------------------------
     def setup(self, bus: Bus, keys: Keys) -> None:

@@ -55,3 +55,33 @@ def test_rows_equal_the_reference(geometry) -> None:
         fast, ref = geometry_rows(g, obs, gamma, 0.02), geometry_rows(g, obs, gamma, 0.02, reference=True)
         for f in ("C", "lower", "h", "distance", "normal", "actuated", "obstacle_of_row"):
             np.testing.assert_allclose(getattr(fast, f), getattr(ref, f), atol=1e-12, err_msg=f)
+
+
+@pytest.mark.parametrize("field, index, value", [
+    ("a", (1, 2), np.nan), ("b", (0, 0), np.inf), ("Jc", (2, 1, 3), -np.inf), ("Jw", (3, 0, 6), np.nan),
+    ("radius", (4,), -0.01), ("radius", (0,), np.nan),
+])
+def test_compiled_input_check_rejects_what_the_reference_rejects(field, index, value) -> None:
+    from services.safety.barrier import FilterInputError, SphereObstacles
+    from services.safety.filter import HierarchicalCBFFilter
+
+    model = RobotModel(geometry="fr3_hand")  # capsules: Jw is checked too
+    q = model.q_mid
+    g = model.compute(q).geometry
+    setattr(g, field, getattr(g, field).copy())
+    getattr(g, field)[index] = value
+    lo, hi = model.velocity_bounds(q)
+    obs = SphereObstacles(np.array([[0.5, 0.0, 0.5]]), np.zeros((1, 3)), np.array([0.1]), np.array([0]))
+    for use_kernels in (True, False):
+        filt = HierarchicalCBFFilter(7)
+        filt.use_kernels = use_kernels
+        with pytest.raises(FilterInputError) as info:
+            filt.solve_geometry(np.zeros(7), g, obs, lo, hi)
+        assert info.value.field.startswith(f"geometry.{field}"), info.value.field
+    for bad in ("qdot_perf", "qdot_lo"):
+        args = dict(qdot_perf=np.zeros(7), qdot_lo=lo.copy(), qdot_hi=hi)
+        args[bad][3] = np.nan
+        filt = HierarchicalCBFFilter(7)
+        with pytest.raises(FilterInputError) as info:
+            filt.solve_geometry(args["qdot_perf"], model.compute(q).geometry, obs, args["qdot_lo"], args["qdot_hi"])
+        assert info.value.field.startswith(bad)
