@@ -127,8 +127,6 @@ _A_MAX = float(limits.A_MAX.max())
 _J_MAX = float(limits.J_MAX.max())
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-_NO_GROUPS = np.zeros(0)
-
 
 def _exact(arr, shape: tuple[int, ...]) -> bool:
     """``arr`` is already what ``_finite_array`` returns (float64 ndarray of this shape)."""
@@ -280,7 +278,7 @@ class _Workspace:
     ``k`` is the number of rows the last fill used: rows ``k..bucket`` hold the padding
     (``0 qdot >= -inf``). ``H`` (``2 I``) and ``upper`` (``+inf``) never change."""
 
-    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "k", "max_iter")
+    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "c", "k", "max_iter")
 
     def __init__(self, nv: int, bucket: int) -> None:
         self.H = 2.0 * np.eye(nv)
@@ -290,6 +288,7 @@ class _Workspace:
         self.g = np.zeros(nv)
         self.l_box = np.zeros(nv)  # [qdot_lo; 0]
         self.u_box = np.zeros(nv)  # [qdot_hi; cap / c]
+        self.c = np.zeros(nv)  # c_g per relaxation group (the first nv - n entries)
         self.k = 0
         self.max_iter = -1
 
@@ -461,12 +460,9 @@ class HierarchicalCBFFilter:
         iterations = 0
         qp_ns = 0
         imminent = -1
-        # Largest C_i qdot over the box, per row (the stages' row-wise infeasibility test).
-        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        reach = rows.C @ mid + np.abs(rows.C) @ half
         stages = self._stages(rows, levels, level_of_row, obstacles)
         if self.config.mode == "lexicographic":
-            lex = self._lexicographic(rows, level_of_row, working, qdot_perf, lo, hi, attempts, reach)
+            lex = self._lexicographic(rows, level_of_row, working, qdot_perf, lo, hi, attempts)
             iterations, qp_ns = lex[3], lex[4]
             if lex[0] is not None:
                 qdot, stage, status = lex[0], lex[1], lex[2]
@@ -475,7 +471,7 @@ class HierarchicalCBFFilter:
             # The staged solve failed at its first level: the hcbf chain (its weighted primary
             # first: the staged answer is lost, which status degraded says).
         for problem in stages:
-            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi, reach)
+            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
             if solved:
@@ -508,8 +504,7 @@ class HierarchicalCBFFilter:
 
     # -- lexicographic -----------------------------------------------------------------------
     def _lexicographic(self, rows: BarrierRows, level_of_row: np.ndarray, working: np.ndarray,
-                       qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str],
-                       reach: np.ndarray | None = None):
+                       qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str]):
         """The staged solves of ``lexicographic`` mode (module doc).
 
         Returns ``(qdot, stage, status, iterations, qp_ns)``; ``qdot`` is None when the first
@@ -521,12 +516,12 @@ class HierarchicalCBFFilter:
 
         def run(problem: _Problem, refine: bool = False):
             nonlocal iterations, qp_ns
-            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi, reach)
+            qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
             if solved and refine:
                 # Second pass, regulariser centred at the first answer (module doc).
-                again, ok, iters, ns = self._solve_working_set(problem, rows, working, qdot, lo, hi, reach)
+                again, ok, iters, ns = self._solve_working_set(problem, rows, working, qdot, lo, hi)
                 iterations += iters
                 qp_ns += ns
                 if ok:
@@ -714,7 +709,6 @@ class HierarchicalCBFFilter:
         qdot_perf: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
-        reach: np.ndarray | None = None,
     ) -> tuple[np.ndarray, bool, int, int]:
         """Solve ``problem`` over a growing working set of rows (exact constraint generation).
 
@@ -725,10 +719,10 @@ class HierarchicalCBFFilter:
         stage starts from what this one learnt. Far rows, the vast majority with hundreds of
         body spheres, never enter the QP.
 
-        ``reach`` (per row, the largest ``C_i qdot`` over the box) skips a stage that cannot
-        succeed: a strict row with ``reach_i < lower_i - check_tolerance`` is broken by every
-        velocity of the box beyond the check tolerance, so no answer of the stage could pass
-        the strict-row test below (the stage fails exactly as its QPs would, without their
+        A stage that cannot succeed is not solved: a strict row whose largest value over the
+        box, ``reach_i = max C_i qdot``, is below ``lower_i - check_tolerance`` is broken by
+        every velocity of the box beyond the check tolerance, so no answer of the stage could
+        pass the strict-row test below (the stage fails exactly as its QPs would, without their
         iteration-capped solves: the common cause of a fallback, e.g. an obstacle inside the
         margin that the box cannot leave fast enough).
         """
@@ -740,16 +734,19 @@ class HierarchicalCBFFilter:
         group_of_row = problem.group_of_row
         relaxed = group_of_row >= 0
         active = problem.active
-        if reach is not None:
-            # A strict row that no velocity in the box satisfies (by more than the check
-            # tolerance) fails every answer of this stage: no QP is tried (row-wise Farkas).
+        use_kernels = self.use_kernels
+        # A strict row that no velocity in the box satisfies (by more than the check tolerance)
+        # fails every answer of this stage: no QP is tried (row-wise Farkas).
+        if use_kernels:
+            active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
+            if kernels.out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi, cfg.check_tolerance):
+                return np.minimum(np.maximum(np.zeros(n), lo), hi), False, 0, 0
+            qdot = np.empty(n)
+        else:
+            reach = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
             strict = ~relaxed if active is None else ~relaxed & active
             if (strict & (reach < rows.lower - cfg.check_tolerance)).any():
                 return np.clip(np.zeros(n), lo, hi), False, 0, 0
-        use_kernels = self.use_kernels
-        if use_kernels:
-            active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
-            qdot = np.empty(n)
         for _ in range(cfg.working_set_rounds):
             idx = np.flatnonzero(working if active is None else working & active)
             x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi)
@@ -835,15 +832,15 @@ class HierarchicalCBFFilter:
         if ws is None:
             ws = self._ws[key] = _Workspace(nv, bucket)
         C, lower, g, l_box, u_box = ws.C, ws.lower, ws.g, ws.l_box, ws.u_box
+        perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
         # Fill the preallocated padded problem in place; rows past k are padding (0, -inf).
-        if n_groups:
-            perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
+        if self.use_kernels:
+            c = ws.c
+            kernels.fill_qp(rows.C, rows.lower, idx, problem.group_of_row, weights, problem.group_cap, perf,
+                            qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k)
+        else:
             c = np.sqrt(perf / weights)
             np.divide(problem.group_cap, c, out=u_box[n:])
-        if self.use_kernels:
-            kernels.fill_qp(rows.C, rows.lower, idx, problem.group_of_row, c if n_groups else _NO_GROUPS, C, lower,
-                            ws.k)
-        else:
             Ck = rows.C[idx]
             sq = (Ck * Ck).sum(axis=1)
             if n_groups:
@@ -862,10 +859,10 @@ class HierarchicalCBFFilter:
             if ws.k > k:
                 C[k : ws.k] = 0.0
                 lower[k : ws.k] = -np.inf
+            np.multiply(qdot_perf, -2.0, out=g[:n])
+            l_box[:n] = lo
+            u_box[:n] = hi
         ws.k = k
-        np.multiply(qdot_perf, -2.0, out=g[:n])
-        l_box[:n] = lo
-        u_box[:n] = hi
 
         # The last resort is feasible by construction, so a larger cap there only costs time
         # on the rare problems that converge slowly (seen: 72 outer iterations), instead of
@@ -915,7 +912,7 @@ class HierarchicalCBFFilter:
         x = np.array(results.x, dtype=float)
         if x.shape == (nv,):
             if n_groups:
-                x[n:] *= c
+                x[n:] *= c[:n_groups]
             solved = info.status == _SOLVED and bool(np.isfinite(x).all())
         else:
             solved = False

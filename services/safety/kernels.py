@@ -20,7 +20,7 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "check_answer", "fill_qp", "geometry_finite", "rows", "vectors_ok"]
+__all__ = ["ENABLED", "check_answer", "fill_qp", "geometry_finite", "out_of_reach", "rows", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -98,25 +98,34 @@ def rows(kind, A, B, R, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only): 
 
 
 @_jit
-def fill_qp(Crows, lower_rows, idx, group_of_row, c, C, lower, k_prev):  # pragma: no cover - compiled
-    """The padded, row-normalised QP rows of ``filter._solve_qp`` over the rows ``idx``, in place.
+def fill_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_perf, lo, hi,
+            C, lower, g, l_box, u_box, c, k_prev):  # pragma: no cover - compiled
+    """The padded, scaled QP of ``filter._solve_qp`` over the rows ``idx``, in place.
 
-    Row ``r`` is ``[C_i, c_g e_g] / norm`` (``e_g`` the unit vector of the row's relaxation
-    group, none for strict rows) with ``lower_i / norm``; rows ``len(idx)..k_prev`` (the padding
-    the previous fill used) are reset to ``0 >= -inf``."""
+    ``c_g = sqrt(perf / weights_g)`` (into ``c``); row ``r`` is ``[C_i, c_g e_g] / norm``
+    (``e_g`` the unit vector of the row's relaxation group, none for strict rows) with
+    ``lower_i / norm``; rows ``len(idx)..k_prev`` (the padding the previous fill used) are reset
+    to ``0 >= -inf``; ``g = [-2 qdot_perf; 0]``, box ``[lo; 0] .. [hi; caps / c]``."""
     k = idx.shape[0]
     n = Crows.shape[1]
     nv = C.shape[1]
+    for q in range(nv - n):
+        c[q] = np.sqrt(perf / weights[q])
+        u_box[n + q] = caps[q] / c[q]
+    for j in range(n):
+        g[j] = -2.0 * qdot_perf[j]
+        l_box[j] = lo[j]
+        u_box[j] = hi[j]
     for r in range(k):
         i = idx[r]
         s = 0.0
         for j in range(n):
             v = Crows[i, j]
             s += v * v
-        g = group_of_row[i]
+        grp = group_of_row[i]
         cg = 0.0
-        if g >= 0:
-            cg = c[g]
+        if grp >= 0:
+            cg = c[grp]
             s += cg * cg
         norm = np.sqrt(s)
         if norm < 1e-12:
@@ -125,8 +134,8 @@ def fill_qp(Crows, lower_rows, idx, group_of_row, c, C, lower, k_prev):  # pragm
             C[r, j] = Crows[i, j] / norm
         for j in range(n, nv):
             C[r, j] = 0.0
-        if g >= 0:
-            C[r, n + g] = cg / norm
+        if grp >= 0:
+            C[r, n + grp] = cg / norm
         lower[r] = lower_rows[i] / norm
     for r in range(k, k_prev):
         for j in range(nv):
@@ -192,3 +201,20 @@ def vectors_ok(qdot_perf, lo, hi):  # pragma: no cover - compiled
         if not (np.isfinite(qdot_perf[i]) and np.isfinite(lo[i]) and np.isfinite(hi[i]) and lo[i] <= hi[i]):
             return False
     return True
+
+
+@_jit
+def out_of_reach(Crows, lower_rows, group_of_row, active, lo, hi, tol):  # pragma: no cover - compiled
+    """True if an active strict row (group < 0) has ``max over the box of C_i qdot`` below
+    ``lower_i - tol``: no velocity of the box satisfies it (``filter._solve_working_set``)."""
+    n = lo.shape[0]
+    for i in range(Crows.shape[0]):
+        if not active[i] or group_of_row[i] >= 0:
+            continue
+        reach = 0.0
+        for j in range(n):
+            v = Crows[i, j]
+            reach += v * hi[j] if v > 0.0 else v * lo[j]
+        if reach < lower_rows[i] - tol:
+            return True
+    return False
