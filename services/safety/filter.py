@@ -91,6 +91,19 @@ strict row or the box:
 
 The returned velocity is always finite and inside the box; environment rows are strict in every
 stage of every mode.
+
+Infeasible stages are recognised cheaply, without changing any outcome (a stage only ends early
+when no answer of it could pass its strict-row test, which accepts violations up to
+``check_tolerance``): a strict row whose largest value over the box is below its bound by more
+than that tolerance skips the stage's QP (row-wise Farkas); and the primary and secondary solves
+first run ``probe_iter`` outer iterations - unsolved by then, a Farkas certificate built from
+ProxSuite's dual iterate and checked exactly here ends the stage, otherwise the solve continues
+warm-started up to ``max_iter``. Most fallbacks thus cost one or two QPs instead of two or three
+iteration-capped ones.
+
+Per cycle, the padded QP is filled and each working-set answer checked by compiled kernels
+(``services.safety.kernels``; the NumPy code beside them is the reference, ``HCBF_KERNELS=0``
+or ``use_kernels = False`` selects it), into buffers preallocated per QP shape.
 """
 
 from __future__ import annotations
