@@ -85,3 +85,42 @@ def velocity_bounds(q, q_min, q_max, v_max, gamma_q, rate_limits, rl_lower, rl_u
         lo[i] = min(a, b)
         hi[i] = b
     return lo, hi
+
+
+@_jit
+def chain(q, parents, placements, axes, idx_v, out_ids):  # pragma: no cover - compiled
+    """World poses ``oMi`` (4x4) of the joints ``out_ids`` of a chain of revolute joints.
+
+    ``oMi = oMi[parent] placement_i Rot(axis_i, q[idx_v_i])`` (Rodrigues), joint 0 the
+    universe: what Pinocchio's forward kinematics gives, without exporting its SE3 objects one
+    by one (``RobotModel.compute``)."""
+    nj = parents.shape[0]
+    H = np.empty((nj, 4, 4))
+    for r in range(4):
+        for c in range(4):
+            H[0, r, c] = 1.0 if r == c else 0.0
+    M = np.empty((4, 4))
+    R = np.empty((3, 3))
+    for i in range(1, nj):
+        th = q[idx_v[i]]
+        ux, uy, uz = axes[i, 0], axes[i, 1], axes[i, 2]
+        c, s = np.cos(th), np.sin(th)
+        t = 1.0 - c
+        R[0, 0], R[0, 1], R[0, 2] = c + ux * ux * t, ux * uy * t - uz * s, ux * uz * t + uy * s
+        R[1, 0], R[1, 1], R[1, 2] = uy * ux * t + uz * s, c + uy * uy * t, uy * uz * t - ux * s
+        R[2, 0], R[2, 1], R[2, 2] = uz * ux * t - uy * s, uz * uy * t + ux * s, c + uz * uz * t
+        P = placements[i]
+        for r in range(3):  # M = placement_i [R 0; 0 1]
+            for col in range(3):
+                M[r, col] = P[r, 0] * R[0, col] + P[r, 1] * R[1, col] + P[r, 2] * R[2, col]
+            M[r, 3] = P[r, 3]
+        p = parents[i]
+        for r in range(3):  # H_i = H_parent M
+            for col in range(4):
+                v = H[p, r, 0] * M[0, col] + H[p, r, 1] * M[1, col] + H[p, r, 2] * M[2, col]
+                H[i, r, col] = v + H[p, r, 3] if col == 3 else v
+        H[i, 3, 0], H[i, 3, 1], H[i, 3, 2], H[i, 3, 3] = 0.0, 0.0, 0.0, 1.0
+    out = np.empty((out_ids.shape[0], 4, 4))
+    for k in range(out_ids.shape[0]):
+        out[k] = H[out_ids[k]]
+    return out

@@ -221,6 +221,29 @@ class RobotModel:
         self._sphere_only = bool((self.primitive_kinds == SPHERE).all())
         self._has_box = bool((self.primitive_kinds == BOX).any())
         self._zero_jw = np.zeros((self._m, 3, self.n))
+        self._chain = self._revolute_chain()
+
+    def _revolute_chain(self):
+        """The joint data of ``kernels.chain`` if every joint is revolute about a fixed axis
+        (then ``compute`` reads the joint poses from the kernel instead of Pinocchio's SE3
+        objects), else None."""
+        model = self.model
+        principal = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+        axes = np.zeros((model.njoints, 3))
+        idx_v = np.zeros(model.njoints, dtype=np.int64)
+        for i in range(1, model.njoints):
+            joint = model.joints[i]
+            name = joint.shortname()
+            if name in principal:
+                axes[i] = principal[name]
+            elif name == "JointModelRevoluteUnaligned":
+                axes[i] = np.asarray(joint.extract().axis, dtype=float)
+            else:
+                return None
+            idx_v[i] = joint.idx_v
+        placements = np.array([model.jointPlacements[i].homogeneous for i in range(model.njoints)], dtype=float)
+        parents = np.array(list(model.parents), dtype=np.int64)
+        return parents, placements, axes, idx_v, np.array(self._joint_ids, dtype=np.int64)
 
     # -- limits --------------------------------------------------------------------------
     def velocity_bounds(self, q: np.ndarray, gamma_q: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
@@ -246,7 +269,7 @@ class RobotModel:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n,):
             raise ValueError(f"q must have shape ({self.n},), got {q.shape}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise ValueError("q contains non-finite values")
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
@@ -254,7 +277,12 @@ class RobotModel:
         oMi = data.oMi
         m = self._m
         if self.use_kernels:
-            Hb = np.array([oMi[j].np for j in self._joint_ids])
+            # The joint poses from the kernel (the same product as Pinocchio's): reading
+            # Pinocchio's SE3 objects one by one costs more than computing them.
+            if self._chain is not None:
+                Hb = kernels.chain(q, *self._chain)
+            else:
+                Hb = np.array([oMi[j].np for j in self._joint_ids])
             J = np.ascontiguousarray(J)
             p, Jp = kernels.points(Hb, self._point_body, self._point_offset, J, self._point_mask)
             Jw = self._zero_jw if self._sphere_only else kernels.angular(J, self._point_mask[:m])

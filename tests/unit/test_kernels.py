@@ -85,3 +85,26 @@ def test_compiled_input_check_rejects_what_the_reference_rejects(field, index, v
         with pytest.raises(FilterInputError) as info:
             filt.solve_geometry(args["qdot_perf"], model.compute(q).geometry, obs, args["qdot_lo"], args["qdot_hi"])
         assert info.value.field.startswith(bad)
+
+
+def test_chain_kernel_gives_pinocchios_joint_poses_for_any_revolute_axis() -> None:
+    import pinocchio as pin
+
+    model = pin.Model()
+    rng = np.random.default_rng(4)
+    joints = [pin.JointModelRX(), pin.JointModelRY(), pin.JointModelRZ(), pin.JointModelRevoluteUnaligned(0.0, 0.6, 0.8)]
+    parent = 0
+    for k, joint in enumerate(joints * 2):
+        placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3))
+        parent = model.addJoint(parent if k % 3 else 0, joint, placement, f"j{k}")  # a tree, not only a chain
+    data = model.createData()
+    rm = RobotModel.__new__(RobotModel)
+    rm.model, rm._joint_ids = model, list(range(model.njoints))
+    chain = RobotModel._revolute_chain(rm)
+    assert chain is not None
+    for _ in range(20):
+        q = rng.uniform(-3, 3, model.nq)
+        pin.forwardKinematics(model, data, q)
+        H = kernels.chain(q, *chain)
+        for j in range(model.njoints):
+            np.testing.assert_allclose(H[j], data.oMi[j].homogeneous, atol=1e-12)
