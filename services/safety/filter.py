@@ -140,6 +140,8 @@ _A_MAX = float(limits.A_MAX.max())
 _J_MAX = float(limits.J_MAX.max())
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+#: ProxSuite's default initial inequality penalty (``settings.default_mu_in``).
+_PROXSUITE_MU_IN = 0.1
 
 def _exact(arr, shape: tuple[int, ...]) -> bool:
     """``arr`` is already what ``_finite_array`` returns (float64 ndarray of this shape)."""
@@ -182,6 +184,13 @@ class FilterConfig:
     #: (warm start) up to ``max_iter`` (``_solve_qp``). >= max_iter: off.
     probe_iter: int = 12
     eps_abs: float = 1.0e-7
+    #: ProxSuite's initial inequality penalty (``default_mu_in``) in the primary solves. The
+    #: problem is handed over well scaled (H = 2 I, unit rows), where 1e-3 instead of ProxSuite's
+    #: 0.1 needs fewer ALM iterations (bench QPs: median 5 instead of 9 outer, 39 instead of 58
+    #: us) at the same accuracy (against eps 1e-11 solves: median error 1e-8, max 1e-5 for
+    #: both). The other stages keep 0.1: the lexicographic stages' 1e6 weight ratio does not
+    #: converge to the staged answer with 1e-3 (tests), and the fallbacks gained nothing.
+    primary_mu_in: float = 1.0e-3
     #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
     warm_start: bool = False
     #: Accepted violation of a strict row or of the box by a "solved" answer.
@@ -234,7 +243,7 @@ class FilterConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"safety.{name} must be a whole number >= 1, got {value!r}")
-        for name in ("eps_abs", "check_tolerance", "relaxed_tolerance"):
+        for name in ("eps_abs", "check_tolerance", "relaxed_tolerance", "primary_mu_in"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"safety.{name} must be finite and > 0, got {value}")
@@ -291,7 +300,7 @@ class _Workspace:
     ``k`` is the number of rows the last fill used: rows ``k..bucket`` hold the padding
     (``0 qdot >= -inf``). ``H`` (``2 I``) and ``upper`` (``+inf``) never change."""
 
-    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "c", "k", "max_iter")
+    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "c", "k", "max_iter", "mu_in")
 
     def __init__(self, nv: int, bucket: int) -> None:
         self.H = 2.0 * np.eye(nv)
@@ -304,6 +313,7 @@ class _Workspace:
         self.c = np.zeros(nv)  # c_g per relaxation group (the first nv - n entries)
         self.k = 0
         self.max_iter = -1
+        self.mu_in = -1.0
 
 
 class HierarchicalCBFFilter:
@@ -891,15 +901,19 @@ class HierarchicalCBFFilter:
         # one go, so their answers do not depend on the probe.
         first = min(cfg.probe_iter, max_iter) if stage in ("primary", "secondary") else max_iter
         # ``ns`` (FilterResult.qp_us) is the time inside ProxSuite's init/update and solve calls.
+        mu_in = cfg.primary_mu_in if stage == "primary" else _PROXSUITE_MU_IN
         qp = self._qps.get(key)
         if qp is None:
             qp = self._qps[key] = self._new_qp(nv, bucket)
+            qp.settings.default_mu_in = ws.mu_in = mu_in
             qp.settings.max_iter = ws.max_iter = first
             t = time.perf_counter_ns()
             qp.init(ws.H, g, None, None, C, lower, ws.upper, l_box, u_box, compute_preconditioner=False)
         else:
             if ws.max_iter != first:
                 qp.settings.max_iter = ws.max_iter = first
+            if ws.mu_in != mu_in:
+                qp.settings.default_mu_in = ws.mu_in = mu_in
             t = time.perf_counter_ns()
             # H (2 I) and the upper row bounds (inf) never change: None keeps ProxSuite's copy.
             qp.update(None, g, None, None, C, lower, None, l_box, u_box, update_preconditioner=False)

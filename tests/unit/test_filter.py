@@ -575,6 +575,9 @@ def test_solve_accepts_lists_and_equal_bounds(fr3, pose):
         dict(fallback_level_ratio=0.5),
         dict(max_iter=0),
         dict(max_iter_in=0),
+        dict(probe_iter=0),
+        dict(primary_mu_in=0.0),
+        dict(primary_mu_in=float("nan")),
     ],
 )
 def test_config_validate_rejects(kwargs):
