@@ -960,6 +960,9 @@ class HierarchicalCBFFilter:
         k = len(idx)
         if z.shape[0] < k:
             return False
+        if self.use_kernels:
+            return bool(kernels.farkas(z, rows.C, rows.lower, idx, problem.group_of_row, lo, hi,
+                                       self.config.check_tolerance))
         lower = rows.lower[idx]
         strict = (problem.group_of_row[idx] < 0) & np.isfinite(lower)
         y = np.where(strict, -z[:k], 0.0)

@@ -20,7 +20,7 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "check_answer", "fill_qp", "geometry_finite", "out_of_reach", "rows", "vectors_ok"]
+__all__ = ["ENABLED", "check_answer", "farkas", "fill_qp", "geometry_finite", "out_of_reach", "rows", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -218,3 +218,39 @@ def out_of_reach(Crows, lower_rows, group_of_row, active, lo, hi, tol):  # pragm
         if reach < lower_rows[i] - tol:
             return True
     return False
+
+
+@_jit
+def farkas(z, Crows, lower_rows, idx, group_of_row, lo, hi, tol):  # pragma: no cover - compiled
+    """``filter._certified_infeasible`` (its NumPy code is the reference): True if the
+    multipliers ``-z`` of the QP rows ``idx`` (normalised rows, so ``w_i = -z_i / |C_i|`` on the
+    unnormalised ones), kept on strict rows only, prove that no velocity of the box satisfies
+    those rows within ``tol``."""
+    k = idx.shape[0]
+    n = lo.shape[0]
+    s = np.zeros(n)
+    total = 0.0
+    rhs = 0.0
+    for r in range(k):
+        i = idx[r]
+        y = -z[r]
+        if not (y > 0.0) or group_of_row[i] >= 0 or not np.isfinite(lower_rows[i]):
+            continue
+        norm = 0.0
+        for j in range(n):
+            norm += Crows[i, j] * Crows[i, j]
+        norm = np.sqrt(norm)
+        if norm < 1e-12:
+            norm = 1.0
+        w = y / norm
+        total += w
+        rhs += w * lower_rows[i]
+        for j in range(n):
+            s[j] += w * Crows[i, j]
+    if not (total > 0.0) or not np.isfinite(total):
+        return False
+    reach = 0.0
+    for j in range(n):
+        v = s[j] / total
+        reach += v * hi[j] if v > 0.0 else v * lo[j]
+    return reach < rhs / total - tol

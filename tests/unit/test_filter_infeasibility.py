@@ -7,6 +7,7 @@ certified infeasible."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.safety.barrier import BarrierRows, SphereObstacles
 from services.safety.filter import FilterConfig, HierarchicalCBFFilter, _Problem
@@ -17,8 +18,10 @@ def _rows(C: np.ndarray, lower: np.ndarray) -> BarrierRows:
     return BarrierRows(C, lower, np.zeros((k, 1)), np.zeros((k, 1)), np.zeros((k, 1, 3)), np.arange(k))
 
 
-def test_certificate_proves_a_pair_of_rows_infeasible():
+@pytest.mark.parametrize("use_kernels", [True, False])
+def test_certificate_proves_a_pair_of_rows_infeasible(use_kernels):
     filt = HierarchicalCBFFilter(3)
+    filt.use_kernels = use_kernels
     # x >= 0.5 and -x >= 0.5: each row alone is feasible in the box [-1, 1]^3, together not.
     rows = _rows(np.array([[1.0, 0, 0], [-1.0, 0, 0]]), np.array([0.5, 0.5]))
     strict = _Problem("primary", np.full(2, -1), np.zeros(0), np.zeros(0))
@@ -35,8 +38,10 @@ def test_certificate_proves_a_pair_of_rows_infeasible():
     assert not filt._certified_infeasible(z, strict, near, idx, lo, hi)
 
 
-def test_certificate_never_claims_a_feasible_system():
+@pytest.mark.parametrize("use_kernels", [True, False])
+def test_certificate_never_claims_a_feasible_system(use_kernels):
     filt = HierarchicalCBFFilter(7)
+    filt.use_kernels = use_kernels
     rng = np.random.default_rng(3)
     for _ in range(300):
         k = int(rng.integers(1, 12))
@@ -89,3 +94,22 @@ def test_numpy_reference_gives_the_kernels_results():
         a, b = fast.solve(*args), ref.solve(*args)
         assert (a.stage, a.status, a.attempts) == (b.stage, b.status, b.attempts)
         np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-9)
+
+
+def test_compiled_certificate_equals_the_reference():
+    fast, ref = HierarchicalCBFFilter(4), HierarchicalCBFFilter(4)
+    ref.use_kernels = False
+    rng = np.random.default_rng(8)
+    seen = set()
+    for _ in range(500):
+        k = int(rng.integers(1, 8))
+        rows = _rows(rng.normal(size=(k, 4)), rng.normal(scale=2.0, size=k))
+        groups = rng.integers(-1, 2, k)
+        problem = _Problem("primary", groups, np.array([500.0, 250.0]), np.array([np.inf, np.inf]))
+        z = rng.normal(size=k + 6)
+        lo, hi = -rng.uniform(0.1, 1, 4), rng.uniform(0.1, 1, 4)
+        idx = np.arange(k)
+        got = fast._certified_infeasible(z, problem, rows, idx, lo, hi)
+        assert got == ref._certified_infeasible(z, problem, rows, idx, lo, hi)
+        seen.add(got)
+    assert seen == {True, False}
