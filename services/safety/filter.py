@@ -184,13 +184,16 @@ class FilterConfig:
     #: (warm start) up to ``max_iter`` (``_solve_qp``). >= max_iter: off.
     probe_iter: int = 12
     eps_abs: float = 1.0e-7
-    #: ProxSuite's initial inequality penalty (``default_mu_in``) in the primary solves. The
-    #: problem is handed over well scaled (H = 2 I, unit rows), where 1e-3 instead of ProxSuite's
-    #: 0.1 needs fewer ALM iterations (bench QPs: median 5 instead of 9 outer, 39 instead of 58
-    #: us) at the same accuracy (against eps 1e-11 solves: median error 1e-8, max 1e-5 for
-    #: both). The other stages keep 0.1: the lexicographic stages' 1e6 weight ratio does not
-    #: converge to the staged answer with 1e-3 (tests), and the fallbacks gained nothing.
-    primary_mu_in: float = 1.0e-3
+    #: ProxSuite's initial inequality penalty (``default_mu_in``) in the primary solves
+    #: (default: ProxSuite's own, 0.1). The problem is handed over well scaled (H = 2 I, unit
+    #: rows), where 1e-3 needs fewer ALM iterations (bench QPs: median 5 instead of 9 outer,
+    #: 39 instead of 58 us; primary cycles ~15% faster) at the same accuracy (against eps 1e-11
+    #: solves: median error 1e-8, max 1e-5 for both); not the default yet: with it,
+    #: ``hcbf eval table3`` differs in the last digits between ``--jobs 1`` and ``--jobs 2``
+    #: (tests/unit/test_eval_commands.py), a history dependence not understood yet. The other
+    #: stages always use 0.1 (the lexicographic stages' 1e6 weight ratio does not reach the
+    #: staged answer with 1e-3).
+    primary_mu_in: float = _PROXSUITE_MU_IN
     #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
     warm_start: bool = False
     #: Accepted violation of a strict row or of the box by a "solved" answer.
