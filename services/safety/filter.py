@@ -98,6 +98,19 @@ strict row or the box:
 
 The returned velocity is always finite and inside the box; environment rows are strict in every
 stage of every mode.
+
+Infeasible stages are recognised cheaply, without changing any outcome (a stage only ends early
+when no answer of it could pass its strict-row test, which accepts violations up to
+``check_tolerance``): a strict row whose largest value over the box is below its bound by more
+than that tolerance skips the stage's QP (row-wise Farkas); and the primary and secondary solves
+first run ``probe_iter`` outer iterations - unsolved by then, a Farkas certificate built from
+ProxSuite's dual iterate and checked exactly here ends the stage, otherwise the solve continues
+warm-started up to ``max_iter``. Most fallbacks thus cost one or two QPs instead of two or three
+iteration-capped ones.
+
+Per cycle, the padded QP is filled and each working-set answer checked by compiled kernels
+(``services.safety.kernels``; the NumPy code beside them is the reference, ``HCBF_KERNELS=0``
+or ``use_kernels = False`` selects it), into buffers preallocated per QP shape.
 """
 
 from __future__ import annotations
@@ -109,6 +122,7 @@ from typing import Literal
 import numpy as np
 import proxsuite
 
+from services.safety import kernels
 from services.safety.barrier import (
     MAX_LEVEL,
     BarrierRows,
@@ -134,6 +148,12 @@ _J_MAX = float(limits.J_MAX.max())
 _V_MAX = float(limits.V_MAX.max())
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+#: ProxSuite's default initial inequality penalty (``settings.default_mu_in``).
+_PROXSUITE_MU_IN = 0.1
+
+def _exact(arr, shape: tuple[int, ...]) -> bool:
+    """``arr`` is already what ``_finite_array`` returns (float64 ndarray of this shape)."""
+    return type(arr) is np.ndarray and arr.dtype == np.float64 and arr.shape == shape
 
 
 @dataclass
@@ -165,7 +185,23 @@ class FilterConfig:
     #: of every call (about 1 ms per failing solve here).
     max_iter: int = 25
     max_iter_in: int = 20
+    #: Each primary / secondary solve first runs at most this many outer iterations (most
+    #: problems are solved by then: 97% of the bench's). If not solved, a Farkas certificate
+    #: from its dual iterate may prove the strict rows infeasible in the box (the stage then
+    #: fails without the rest of the cap); otherwise the solve continues from its iterate
+    #: (warm start) up to ``max_iter`` (``_solve_qp``). >= max_iter: off.
+    probe_iter: int = 12
     eps_abs: float = 1.0e-7
+    #: ProxSuite's initial inequality penalty (``default_mu_in``) in the primary solves
+    #: (default: ProxSuite's own, 0.1). The problem is handed over well scaled (H = 2 I, unit
+    #: rows), where 1e-3 needs fewer ALM iterations (bench QPs: median 5 instead of 9 outer,
+    #: 39 instead of 58 us; primary cycles ~15% faster) at the same accuracy (against eps 1e-11
+    #: solves: median error 1e-8, max 1e-5 for both); not the default yet: with it,
+    #: ``hcbf eval table3`` differs in the last digits between ``--jobs 1`` and ``--jobs 2``
+    #: (tests/unit/test_eval_commands.py), a history dependence not understood yet. The other
+    #: stages always use 0.1 (the lexicographic stages' 1e6 weight ratio does not reach the
+    #: staged answer with 1e-3).
+    primary_mu_in: float = _PROXSUITE_MU_IN
     #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
     warm_start: bool = False
     #: Accepted violation of a strict row or of the box by a "solved" answer.
@@ -215,11 +251,11 @@ class FilterConfig:
             raise ValueError(f"safety.epsilon must be >= 0, got {self.epsilon}")
         if not (np.isfinite(self.fallback_level_ratio) and self.fallback_level_ratio > 1):
             raise ValueError(f"safety.fallback_level_ratio must be finite and > 1, got {self.fallback_level_ratio}")
-        for name in ("max_iter", "max_iter_in", "working_set_rounds"):
+        for name in ("max_iter", "max_iter_in", "probe_iter", "working_set_rounds"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"safety.{name} must be a whole number >= 1, got {value!r}")
-        for name in ("eps_abs", "check_tolerance", "relaxed_tolerance"):
+        for name in ("eps_abs", "check_tolerance", "relaxed_tolerance", "primary_mu_in"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"safety.{name} must be finite and > 0, got {value}")
@@ -242,7 +278,7 @@ class FilterResult:
     deltas: dict[int, float]  # relaxation actually used per priority level (>= 0)
     iterations: int  # ProxSuite iterations over all solves of this cycle
     solve_us: float  # wall time of the whole filter call
-    qp_us: float  # wall time inside ProxSuite
+    qp_us: float  # wall time inside ProxSuite (its init/update and solve calls)
     attempts: list[str] = field(default_factory=list)  # stages tried, with their outcome
     imminent: int = -1  # obstacle index raised in the secondary stage, if any
     #: Smallest barrier value per static obstacle (name -> h), empty without an environment.
@@ -270,6 +306,28 @@ class _Problem:
     performance_weight: float | None = None
 
 
+class _Workspace:
+    """Preallocated padded QP data of one ProxSuite object (``(nv, bucket)`` key), filled in place.
+
+    ``k`` is the number of rows the last fill used: rows ``k..bucket`` hold the padding
+    (``0 qdot >= -inf``). ``H`` (``2 I``) and ``upper`` (``+inf``) never change."""
+
+    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "c", "k", "max_iter", "mu_in")
+
+    def __init__(self, nv: int, bucket: int) -> None:
+        self.H = 2.0 * np.eye(nv)
+        self.C = np.zeros((bucket, nv))
+        self.lower = np.full(bucket, -np.inf)
+        self.upper = np.full(bucket, np.inf)
+        self.g = np.zeros(nv)
+        self.l_box = np.zeros(nv)  # [qdot_lo; 0]
+        self.u_box = np.zeros(nv)  # [qdot_hi; cap / c]
+        self.c = np.zeros(nv)  # c_g per relaxation group (the first nv - n entries)
+        self.k = 0
+        self.max_iter = -1
+        self.mu_in = -1.0
+
+
 class HierarchicalCBFFilter:
     """The safety QP, transport-free. ``solve`` is one control cycle."""
 
@@ -279,7 +337,16 @@ class HierarchicalCBFFilter:
         self.config.validate()
         # One ProxSuite object per problem shape, created on first use and updated afterwards.
         self._qps: dict[tuple[int, int], proxsuite.proxqp.dense.QP] = {}
-        self._identity2: dict[int, np.ndarray] = {}
+        self._ws: dict[tuple[int, int], _Workspace] = {}
+        self._ones: dict[int, np.ndarray] = {}
+        self._layouts: dict = {}  # (levels, rows) -> primary / last-resort problems (``_stages``)
+        self._initial_guess = (
+            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            if self.config.warm_start
+            else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+        )
+        #: Compiled QP bookkeeping (False: the NumPy reference path; ``services.safety.kernels``).
+        self.use_kernels = kernels.ENABLED
         cfg = self.config
         levels = range(MAX_LEVEL + 1)
         self._gamma_table = np.array([cfg.gamma_of(lv) for lv in levels])
@@ -339,14 +406,22 @@ class HierarchicalCBFFilter:
         if not isinstance(geometry, GeometryState):
             raise FilterInputError("geometry", "must be a GeometryState")
         m, n = len(geometry), self.n
-        _finite_array("geometry.a", geometry.a, (m, 3))
-        _finite_array("geometry.b", geometry.b, (m, 3))
-        _finite_array("geometry.Jc", geometry.Jc, (m, 3, n))
-        if not geometry.sphere_only:
-            _finite_array("geometry.Jw", geometry.Jw, (m, 3, n))
-        R = _finite_array("geometry.radius", geometry.radius, (m,))
-        if m and R.min() < 0:
-            raise FilterInputError("geometry.radius", "must be >= 0")
+        a, b, Jc, Jw, R = geometry.a, geometry.b, geometry.Jc, geometry.Jw, geometry.radius
+        checked = (
+            self.use_kernels
+            and _exact(a, (m, 3)) and _exact(b, (m, 3)) and _exact(Jc, (m, 3, n)) and _exact(R, (m,))
+            and (geometry.sphere_only or _exact(Jw, (m, 3, n)))
+            and kernels.geometry_finite(a, b, Jc, Jc if geometry.sphere_only else Jw, R)
+        )
+        if not checked:  # the NumPy checks, which name what is wrong
+            _finite_array("geometry.a", a, (m, 3))
+            _finite_array("geometry.b", b, (m, 3))
+            _finite_array("geometry.Jc", Jc, (m, 3, n))
+            if not geometry.sphere_only:
+                _finite_array("geometry.Jw", Jw, (m, 3, n))
+            R = _finite_array("geometry.radius", R, (m,))
+            if m and R.min() < 0:
+                raise FilterInputError("geometry.radius", "must be >= 0")
         return self._solve(qdot_perf, geometry, obstacles, qdot_lo, qdot_hi, environment, t0, dq, a_max, j_max,
                            v_max)
 
@@ -374,11 +449,15 @@ class HierarchicalCBFFilter:
     def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int,
                dq=None, a_max=_A_MAX, j_max=_J_MAX, v_max=_V_MAX) -> FilterResult:
         n = self.n
-        qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
-        lo = _finite_array("qdot_lo", qdot_lo, (n,))
-        hi = _finite_array("qdot_hi", qdot_hi, (n,))
-        if (lo > hi).any():
-            raise FilterInputError("qdot_lo", "must be <= qdot_hi")
+        if (self.use_kernels and _exact(qdot_perf, (n,)) and _exact(qdot_lo, (n,)) and _exact(qdot_hi, (n,))
+                and kernels.vectors_ok(qdot_perf, qdot_lo, qdot_hi)):
+            lo, hi = qdot_lo, qdot_hi
+        else:  # the NumPy checks, which name what is wrong
+            qdot_perf = _finite_array("qdot_perf", qdot_perf, (n,))
+            lo = _finite_array("qdot_lo", qdot_lo, (n,))
+            hi = _finite_array("qdot_hi", qdot_hi, (n,))
+            if (lo > hi).any():
+                raise FilterInputError("qdot_lo", "must be <= qdot_hi")
         if not isinstance(obstacles, SphereObstacles):
             raise FilterInputError("obstacles", "must be a SphereObstacles")
         if dq is not None:
@@ -408,10 +487,12 @@ class HierarchicalCBFFilter:
             rows.lower = np.where(fixed, -np.inf, rows.lower)
 
         # Fast path: the clipped performance command already satisfies every row.
-        q_clip = np.clip(qdot_perf, lo, hi)
+        q_clip = np.minimum(np.maximum(qdot_perf, lo), hi)  # np.clip, without its overhead
         working = rows.C @ q_clip < rows.lower
         if not working.any():
-            return self._finish(self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"]),
+            # Every row holds (C q >= lower): no relaxation used at any level.
+            return self._finish(self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"],
+                                             all_hold=True),
                                 environment, unactuated)
 
         attempts: list[str] = []
@@ -435,10 +516,12 @@ class HierarchicalCBFFilter:
             if solved:
                 imminent = problem.imminent
                 attempts.append(f"{problem.stage}:solved")
-                status = self._status(problem.stage, rows, qdot)
+                viol = rows.lower - rows.C @ qdot
+                status = self._status(problem.stage, rows, qdot, viol)
                 if self.config.mode == "lexicographic" and problem.stage == "primary":
                     status = "degraded"
-                res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
+                res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts,
+                                   viol)
                 res.imminent = imminent
                 return self._finish(res, environment, unactuated)
             attempts.append(f"{problem.stage}:not-solved")
@@ -565,19 +648,56 @@ class HierarchicalCBFFilter:
 
     # -- stages ----------------------------------------------------------------------------
     def _stages(self, rows: BarrierRows, levels: np.ndarray, level_of_row: np.ndarray, obstacles: SphereObstacles):
-        """Yield the problems of the fallback chain, built lazily (most cycles need one)."""
+        """Yield the problems of the fallback chain, built lazily (most cycles need one).
+
+        The primary and last-resort problems depend only on the cycle's layout (the obstacles'
+        levels and the row count), so they are cached per layout; the secondary depends on
+        the rows (its imminent obstacle) and is built when it is reached."""
         cfg = self.config
-        present = np.unique(levels).tolist()
+        key = (levels.tobytes(), level_of_row.shape[0])
+        layout = self._layouts.get(key)
+        if layout is None:
+            if len(self._layouts) > 256:
+                self._layouts.clear()
+            layout = self._layouts[key] = self._layout(levels, level_of_row)
+        primary, last_resort, groups, weights, n_relaxed, has_caps = layout
+        yield primary
+        if cfg.mode == "cbf":
+            yield last_resort
+            return
+
+        # Secondary: the most imminent level-0 obstacle stays strict; other level-0 obstacles
+        # are relaxed (one shared delta, heavy weight); lower levels lose their caps.
+        top = np.flatnonzero(levels == 0)
+        if len(top) > 1 or (len(top) >= 1 and has_caps):
+            imminent = self._most_imminent(rows, obstacles, top)
+            sec_groups = groups.copy()
+            others = (level_of_row == 0) & (rows.obstacle_of_row != imminent)
+            sec_groups[others] = n_relaxed
+            yield _Problem(
+                "secondary",
+                sec_groups,
+                np.append(weights, cfg.fallback_top_weight),
+                np.full(n_relaxed + 1, np.inf),
+                imminent,
+            )
+        yield last_resort
+
+    def _layout(self, levels: np.ndarray, level_of_row: np.ndarray):
+        """The primary and last-resort problems of a layout (see ``_stages``), and what the
+        secondary needs: ``(primary, last_resort, its groups, its weights, #groups, any cap)``."""
+        cfg = self.config
+        present = sorted(set(levels.tolist()))
         inf = np.inf
         env = level_of_row == ENVIRONMENT_LEVEL  # static obstacles: strict in every stage
         body_level = np.where(env, 0, level_of_row)
         if cfg.mode == "cbf":
-            yield _Problem("primary", np.full(level_of_row.shape, -1), np.zeros(0), np.zeros(0))
+            primary = _Problem("primary", np.full(level_of_row.shape, -1), np.zeros(0), np.zeros(0))
             # Priority-blind best effort: one delta shared by every body row.
-            yield _Problem(
+            last_resort = _Problem(
                 "last_resort", np.where(env, -1, 0), np.array([cfg.fallback_top_weight]), np.array([inf])
             )
-            return
+            return primary, last_resort, primary.group_of_row, primary.group_weight, 0, False
 
         relaxed_levels = [lv for lv in present if lv > 0]
         lut = np.full(MAX_LEVEL + 1, -1)
@@ -585,25 +705,7 @@ class HierarchicalCBFFilter:
         groups = np.where(env, -1, lut[body_level])
         weights = self._beta_table[relaxed_levels]
         caps = self._cap_table[relaxed_levels]
-        yield _Problem("primary", groups, weights, caps)
-
-        # Secondary: the most imminent level-0 obstacle stays strict; other level-0 obstacles
-        # are relaxed (one shared delta, heavy weight); lower levels lose their caps.
-        top = np.flatnonzero(levels == 0)
-        has_caps = bool(np.any(np.isfinite(caps)))
-        if len(top) > 1 or (len(top) >= 1 and has_caps):
-            imminent = self._most_imminent(rows, obstacles, top)
-            sec_groups = groups.copy()
-            g_top = len(relaxed_levels)
-            others = (level_of_row == 0) & (rows.obstacle_of_row != imminent)
-            sec_groups[others] = g_top
-            yield _Problem(
-                "secondary",
-                sec_groups,
-                np.append(weights, cfg.fallback_top_weight),
-                np.full(len(relaxed_levels) + 1, inf),
-                imminent,
-            )
+        primary = _Problem("primary", groups, weights, caps)
 
         # Last resort: every level relaxed, weights strictly decreasing with priority.
         lr_weights = []
@@ -613,22 +715,29 @@ class HierarchicalCBFFilter:
             lr_weights.append(w)
         lut = np.full(MAX_LEVEL + 1, -1)
         lut[present] = np.arange(len(present))
-        yield _Problem(
+        last_resort = _Problem(
             "last_resort",
             np.where(env, -1, lut[body_level]),
             np.array(lr_weights),
             np.full(len(present), inf),
         )
+        for problem in (primary, last_resort):  # shared between cycles: never written to
+            for arr in (problem.group_of_row, problem.group_weight, problem.group_cap):
+                arr.flags.writeable = False
+        return primary, last_resort, groups, weights, len(relaxed_levels), bool(np.isfinite(caps).any())
 
     @staticmethod
     def _most_imminent(rows: BarrierRows, obstacles: SphereObstacles, candidates: np.ndarray) -> int:
-        """Index of the candidate obstacle with the smallest time to contact (robot at rest)."""
+        """Index of the candidate obstacle with the smallest time to contact (robot at rest);
+        ties by the smallest h, then the lowest index."""
         h = rows.h[candidates]  # (c, m)
-        closing = np.einsum("cma,ca->cm", rows.normal[candidates], obstacles.velocities[candidates])
-        with np.errstate(divide="ignore"):
-            ttc = np.where(h <= 0, 0.0, np.where(closing > 1e-9, h / np.maximum(closing, 1e-9), np.inf))
-        key = np.lexsort((h.min(axis=1), ttc.min(axis=1)))
-        return int(candidates[key[0]])
+        closing = np.matmul(rows.normal[candidates], obstacles.velocities[candidates][:, :, None])[:, :, 0]
+        ttc = np.full(h.shape, np.inf)
+        approaching = closing > 1e-9
+        ttc[approaching] = h[approaching] / closing[approaching]
+        ttc[h <= 0] = 0.0
+        keys = list(zip(ttc.min(axis=1).tolist(), h.min(axis=1).tolist()))
+        return int(candidates[min(range(len(keys)), key=keys.__getitem__)])
 
     # -- QP ------------------------------------------------------------------------------
     def _solve_working_set(
@@ -648,14 +757,36 @@ class HierarchicalCBFFilter:
         proves the full problem infeasible. ``working`` is updated in place so the next fallback
         stage starts from what this one learnt. Far rows, the vast majority with hundreds of
         body spheres, never enter the QP.
+
+        A stage that cannot succeed is not solved: a strict row whose largest value over the
+        box, ``reach_i = max C_i qdot``, is below ``lower_i - check_tolerance`` is broken by
+        every velocity of the box beyond the check tolerance, so no answer of the stage could
+        pass the strict-row test below (the stage fails exactly as its QPs would, without their
+        iteration-capped solves: the common cause of a fallback, e.g. an obstacle inside the
+        margin that the box cannot leave fast enough).
         """
         n = self.n
-        tol = self.config.check_tolerance * 0.1
+        cfg = self.config
+        tol = cfg.check_tolerance * 0.1
         iterations = 0
         qp_ns = 0
-        relaxed = problem.group_of_row >= 0
+        group_of_row = problem.group_of_row
+        relaxed = group_of_row >= 0
         active = problem.active
-        for _ in range(self.config.working_set_rounds):
+        use_kernels = self.use_kernels
+        # A strict row that no velocity in the box satisfies (by more than the check tolerance)
+        # fails every answer of this stage: no QP is tried (row-wise Farkas).
+        if use_kernels:
+            active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
+            if kernels.out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi, cfg.check_tolerance):
+                return np.minimum(np.maximum(np.zeros(n), lo), hi), False, 0, 0
+            qdot = np.empty(n)
+        else:
+            reach = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
+            strict = ~relaxed if active is None else ~relaxed & active
+            if (strict & (reach < rows.lower - cfg.check_tolerance)).any():
+                return np.clip(np.zeros(n), lo, hi), False, 0, 0
+        for _ in range(cfg.working_set_rounds):
             idx = np.flatnonzero(working if active is None else working & active)
             x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi)
             iterations += iters
@@ -671,26 +802,43 @@ class HierarchicalCBFFilter:
                     delta = np.clip(x[n:], 0.0, problem.group_cap)
                     slack = rows.C @ qdot - rows.lower
                     if delta.size:
-                        slack[relaxed] += delta[problem.group_of_row[relaxed]]
+                        slack[relaxed] += delta[group_of_row[relaxed]]
                     if active is not None:
                         slack = slack[active]
-                    if slack.size and slack.min() >= -self.config.check_tolerance:
+                    if slack.size and slack.min() >= -cfg.check_tolerance:
                         return qdot, True, iterations, qp_ns
                 return x[:n], False, iterations, qp_ns
+            if use_kernels:
+                grew, strict_min = kernels.check_answer(x, rows.C, rows.lower, group_of_row, active_mask, working,
+                                                        lo, hi, tol, qdot)
+                if not grew:
+                    # Strict rows must hold (ProxSuite's tolerance applies to the scaled problem).
+                    return qdot, bool(strict_min >= -cfg.check_tolerance), iterations, qp_ns
+                continue
             qdot = np.clip(x[:n], lo, hi)  # removes solver-tolerance excursions from the box
             slack = rows.C @ qdot - rows.lower
             if problem.group_weight.size:
-                slack[relaxed] += x[n + problem.group_of_row[relaxed]]
+                slack[relaxed] += x[n + group_of_row[relaxed]]
             violated = slack < -tol
             if active is not None:
                 violated &= active
             if not (violated & ~working).any():
                 # Strict rows must hold (ProxSuite's tolerance applies to the scaled problem).
                 strict = ~relaxed if active is None else ~relaxed & active
-                strict_ok = not strict.any() or slack[strict].min() >= -self.config.check_tolerance
+                strict_ok = not strict.any() or slack[strict].min() >= -cfg.check_tolerance
                 return qdot, bool(strict_ok), iterations, qp_ns
             working |= violated
         return np.zeros(n), False, iterations, qp_ns
+
+    def _all_rows(self, count: int) -> np.ndarray:
+        """A read-only all-True mask of ``count`` rows (cached: the kernels take a mask)."""
+        mask = self._ones.get(count)
+        if mask is None:
+            if len(self._ones) > 64:
+                self._ones.clear()
+            mask = self._ones[count] = np.ones(count, dtype=bool)
+            mask.flags.writeable = False
+        return mask
 
     def _solve_qp(
         self,
@@ -713,89 +861,176 @@ class HierarchicalCBFFilter:
         """
         cfg = self.config
         n = self.n
-        n_groups = problem.group_weight.size
+        weights = problem.group_weight
+        n_groups = weights.size
         nv = n + n_groups
         k = len(idx)
         bucket = max(4, 1 << int(k - 1).bit_length())
-        perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
-        c = np.sqrt(perf / problem.group_weight)
-        H = self._identity2.get(nv)
-        if H is None:
-            H = self._identity2[nv] = 2.0 * np.eye(nv)
-        g = np.zeros(nv)
-        g[:n] = -2.0 * qdot_perf
-        C = np.zeros((bucket, nv))
-        C[:k, :n] = rows.C[idx]
-        lower = np.full(bucket, -np.inf)
-        lower[:k] = rows.lower[idx]
-        if n_groups:
-            groups = problem.group_of_row[idx]
-            sel = np.flatnonzero(groups >= 0)
-            C[sel, n + groups[sel]] = c[groups[sel]]
-        norms = np.sqrt((C[:k] * C[:k]).sum(axis=1))
-        norms[norms < 1e-12] = 1.0
-        C[:k] /= norms[:, None]
-        lower[:k] /= norms
-        upper = np.full(bucket, np.inf)
-        l_box = np.concatenate([lo, np.zeros(n_groups)])
-        u_box = np.concatenate([hi, problem.group_cap / c])
-
         key = (nv, bucket)
-        t = time.perf_counter_ns()
-        qp = self._qps.get(key)
-        if qp is None:
-            dense = proxsuite.proxqp.dense
-            # H is diagonal; the primal-dual LDLT backend measured fastest for these sizes.
-            qp = dense.QP(nv, 0, bucket, True, dense.HessianType.Diagonal, dense.DenseBackend.PrimalDualLDLT)
-            s = qp.settings
-            s.max_iter = cfg.max_iter
-            s.max_iter_in = cfg.max_iter_in
-            s.eps_abs = cfg.eps_abs
-            s.eps_rel = 0.0
-            # Without the duality-gap test ProxSuite can stop early at a point with wrong
-            # multipliers on inactive rows (seen at small performance weights: answers off by
-            # 1e-2 rad/s); with it the answer no longer depends on the cost scaling.
-            s.check_duality_gap = True
-            s.eps_duality_gap_abs = cfg.eps_abs
-            s.eps_duality_gap_rel = 0.0
-            # ProxSuite's primal-infeasibility test fired spuriously on small padded working
-            # sets whose answer satisfied every row (9 of 4000 coverage samples); a truly
-            # infeasible problem ends at the iteration cap anyway (facts.md), so the test is
-            # switched off and only PROXQP_SOLVED counts.
-            s.eps_primal_inf = 1e-300
-            s.initial_guess = (
-                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-                if cfg.warm_start
-                else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-            )
-            s.verbose = False
-            qp.init(H, g, None, None, C, lower, upper, l_box, u_box, compute_preconditioner=False)
-            self._qps[key] = qp
+        ws = self._ws.get(key)
+        if ws is None:
+            ws = self._ws[key] = _Workspace(nv, bucket)
+        C, lower, g, l_box, u_box = ws.C, ws.lower, ws.g, ws.l_box, ws.u_box
+        perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
+        # Fill the preallocated padded problem in place; rows past k are padding (0, -inf).
+        if self.use_kernels:
+            c = ws.c
+            kernels.fill_qp(rows.C, rows.lower, idx, problem.group_of_row, weights, problem.group_cap, perf,
+                            qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k)
         else:
-            qp.update(H, g, None, None, C, lower, upper, l_box, u_box, update_preconditioner=False)
+            c = np.sqrt(perf / weights)
+            np.divide(problem.group_cap, c, out=u_box[n:])
+            Ck = rows.C[idx]
+            sq = (Ck * Ck).sum(axis=1)
+            if n_groups:
+                groups = problem.group_of_row[idx]
+                sel = np.flatnonzero(groups >= 0)
+                gsel = groups[sel]
+                cg = c[gsel]
+                sq[sel] += cg * cg
+            norms = np.sqrt(sq)
+            norms[norms < 1e-12] = 1.0
+            np.divide(Ck, norms[:, None], out=C[:k, :n])
+            np.divide(rows.lower[idx], norms, out=lower[:k])
+            if n_groups:
+                C[:k, n:] = 0.0
+                C[sel, n + gsel] = cg / norms[sel]
+            if ws.k > k:
+                C[k : ws.k] = 0.0
+                lower[k : ws.k] = -np.inf
+            np.multiply(qdot_perf, -2.0, out=g[:n])
+            l_box[:n] = lo
+            u_box[:n] = hi
+        ws.k = k
+
         # The last resort is feasible by construction, so a larger cap there only costs time
         # on the rare problems that converge slowly (seen: 72 outer iterations), instead of
         # ending in a stop.
         # The lexicographic stages weigh one level 1e6 x its regulariser: the same conditioning
         # makes ProxSuite's ALM take more outer iterations (seen: 69), so they get the same cap.
-        long = problem.stage == "last_resort" or problem.stage.startswith("lex")
-        qp.settings.max_iter = cfg.max_iter * (4 if long else 1)
+        stage = problem.stage
+        long = stage == "last_resort" or stage.startswith("lex")
+        max_iter = cfg.max_iter * (4 if long else 1)
+        # The probe (FilterConfig.probe_iter) only where infeasibility is the common way to
+        # fail: the primary and secondary stages. The last resort (feasible by construction)
+        # and the lexicographic stages (after a solved stage; ill-conditioned) run their cap in
+        # one go, so their answers do not depend on the probe.
+        first = min(cfg.probe_iter, max_iter) if stage in ("primary", "secondary") else max_iter
+        # ``ns`` (FilterResult.qp_us) is the time inside ProxSuite's init/update and solve calls.
+        mu_in = cfg.primary_mu_in if stage == "primary" else _PROXSUITE_MU_IN
+        qp = self._qps.get(key)
+        if qp is None:
+            qp = self._qps[key] = self._new_qp(nv, bucket)
+            qp.settings.default_mu_in = ws.mu_in = mu_in
+            qp.settings.max_iter = ws.max_iter = first
+            t = time.perf_counter_ns()
+            qp.init(ws.H, g, None, None, C, lower, ws.upper, l_box, u_box, compute_preconditioner=False)
+        else:
+            if ws.max_iter != first:
+                qp.settings.max_iter = ws.max_iter = first
+            if ws.mu_in != mu_in:
+                qp.settings.default_mu_in = ws.mu_in = mu_in
+            t = time.perf_counter_ns()
+            # H (2 I) and the upper row bounds (inf) never change: None keeps ProxSuite's copy.
+            qp.update(None, g, None, None, C, lower, None, l_box, u_box, update_preconditioner=False)
         qp.solve()
         ns = time.perf_counter_ns() - t
-        info = qp.results.info
-        x = np.array(qp.results.x, dtype=float)
+        results = qp.results
+        info = results.info
+        iterations = int(info.iter)
+        if info.status != _SOLVED and first < max_iter:
+            if self._certified_infeasible(np.array(results.z), problem, rows, idx, lo, hi):
+                return np.array(results.x, dtype=float) * np.nan, False, iterations, ns
+            # Not proven infeasible: carry on from the iterate (x, y, z) up to the full cap.
+            settings = qp.settings
+            settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            settings.max_iter = ws.max_iter = max_iter - first
+            t = time.perf_counter_ns()
+            qp.solve()
+            ns += time.perf_counter_ns() - t
+            settings.initial_guess = self._initial_guess
+            results = qp.results
+            info = results.info
+            iterations += int(info.iter)
+        x = np.array(results.x, dtype=float)
         if x.shape == (nv,):
-            x[n:] *= c
-        solved = info.status == _SOLVED and x.shape == (nv,) and bool(np.isfinite(x).all())
-        return x, solved, int(info.iter), ns
+            if n_groups:
+                x[n:] *= c[:n_groups]
+            solved = info.status == _SOLVED and bool(np.isfinite(x).all())
+        else:
+            solved = False
+        return x, solved, iterations, ns
 
-    def _status(self, stage: str, rows: BarrierRows, qdot: np.ndarray) -> str:
-        """``degraded`` / ``infeasible`` by stage, else ``relaxed`` if any row is violated."""
+    def _certified_infeasible(self, z: np.ndarray, problem: _Problem, rows: BarrierRows, idx: np.ndarray,
+                              lo: np.ndarray, hi: np.ndarray) -> bool:
+        """True if the dual iterate ``z`` of an unsolved QP proves its strict rows infeasible.
+
+        Farkas: with multipliers ``w >= 0`` on the (unnormalised) strict rows ``C_i qdot >=
+        lower_i`` of the QP, every ``qdot`` of the box has ``w^T C qdot <= reach(C^T w)`` (the
+        largest value of that linear function over the box). If ``reach < w^T lower -
+        check_tolerance * sum(w)``, no velocity of the box satisfies these rows even within the
+        check tolerance, so no answer of this stage could pass its strict-row test: the stage
+        fails exactly as the rest of the iteration cap would have ended. ``w`` comes from
+        ProxSuite's multipliers of the rows' lower bounds (``-z``, scaled back by the row
+        norms), but the test itself is exact and independent of the solver's accuracy."""
+        k = len(idx)
+        if z.shape[0] < k:
+            return False
+        if self.use_kernels:
+            return bool(kernels.farkas(z, rows.C, rows.lower, idx, problem.group_of_row, lo, hi,
+                                       self.config.check_tolerance))
+        lower = rows.lower[idx]
+        strict = (problem.group_of_row[idx] < 0) & np.isfinite(lower)
+        y = np.where(strict, -z[:k], 0.0)
+        y[~(y > 0)] = 0.0  # also drops NaN
+        if not y.any():
+            return False
+        Ck = rows.C[idx]
+        norms = np.sqrt((Ck * Ck).sum(axis=1))
+        norms[norms < 1e-12] = 1.0
+        w = y / norms
+        w /= w.sum()
+        if not np.isfinite(w).all():
+            return False
+        s = Ck.T @ w
+        reach = s @ (0.5 * (lo + hi)) + np.abs(s) @ (0.5 * (hi - lo))
+        return bool(reach < w[strict] @ lower[strict] - self.config.check_tolerance)
+
+    def _new_qp(self, nv: int, bucket: int):
+        cfg = self.config
+        dense = proxsuite.proxqp.dense
+        # H is diagonal; the primal-dual LDLT backend measured fastest for these sizes.
+        qp = dense.QP(nv, 0, bucket, True, dense.HessianType.Diagonal, dense.DenseBackend.PrimalDualLDLT)
+        s = qp.settings
+        s.max_iter = cfg.max_iter
+        s.max_iter_in = cfg.max_iter_in
+        s.eps_abs = cfg.eps_abs
+        s.eps_rel = 0.0
+        # Without the duality-gap test ProxSuite can stop early at a point with wrong
+        # multipliers on inactive rows (seen at small performance weights: answers off by
+        # 1e-2 rad/s); with it the answer no longer depends on the cost scaling.
+        s.check_duality_gap = True
+        s.eps_duality_gap_abs = cfg.eps_abs
+        s.eps_duality_gap_rel = 0.0
+        # ProxSuite's primal-infeasibility test fired spuriously on small padded working
+        # sets whose answer satisfied every row (9 of 4000 coverage samples); a truly
+        # infeasible problem ends at the iteration cap anyway (facts.md), so the test is
+        # switched off and only PROXQP_SOLVED counts.
+        s.eps_primal_inf = 1e-300
+        s.initial_guess = self._initial_guess
+        s.verbose = False
+        return qp
+
+    def _status(self, stage: str, rows: BarrierRows, qdot: np.ndarray, viol: np.ndarray | None = None) -> str:
+        """``degraded`` / ``infeasible`` by stage, else ``relaxed`` if any row is violated.
+
+        ``viol`` is ``lower - C qdot`` when the caller has it."""
         if stage == "secondary":
             return "degraded"
         if stage == "last_resort":
             return "infeasible"
-        viol = rows.lower - rows.C @ qdot
+        if viol is None:
+            viol = rows.lower - rows.C @ qdot
         return "relaxed" if viol.size and viol.max() > self.config.relaxed_tolerance else "ok"
 
     def _result(
@@ -809,14 +1044,25 @@ class HierarchicalCBFFilter:
         qp_ns: int,
         t0: int,
         attempts: list[str],
+        viol: np.ndarray | None = None,
+        all_hold: bool = False,
     ) -> FilterResult:
-        deltas: dict[int, float] = {}
+        """The cycle's result; ``viol`` (``lower - C qdot``) when the caller has it; ``all_hold``
+        when every row is known to hold (the fast path: every level's relaxation is 0)."""
         k, m = rows.h.shape
-        if k * m:
-            body = slice(0, k * m)
-            per_obstacle = np.maximum(rows.lower[body] - rows.C[body] @ qdot, 0.0).reshape(k, -1).max(axis=1)
-            for lv, value in zip(level_of_row[: k * m : m].tolist(), per_obstacle.tolist()):
-                deltas[lv] = max(deltas.get(lv, 0.0), value)
+        body = k * m
+        if not body:
+            deltas: dict[int, float] = {}
+        elif all_hold:
+            deltas = dict.fromkeys(level_of_row[:body:m].tolist(), 0.0)
+        else:
+            if viol is None:
+                viol = rows.lower - rows.C @ qdot
+            per_obstacle = viol[:body].reshape(k, m).max(axis=1).tolist()
+            deltas = {}
+            for lv, value in zip(level_of_row[:body:m].tolist(), per_obstacle):
+                value = value if value > 0.0 else 0.0
+                deltas[lv] = value if value > deltas.get(lv, 0.0) else deltas.get(lv, 0.0)
         return FilterResult(
             qdot=qdot,
             status=status,

@@ -1,4 +1,6 @@
-"""Compiled (numba) kernel of the barrier rows; ``barrier.geometry_rows`` is the reference.
+"""Compiled (numba) kernels of the filter: the barrier rows and the per-QP bookkeeping.
+
+:func:`rows` - the barrier rows; ``barrier.geometry_rows`` is the reference.
 
 One pass over every (body part i, primitive j) pair computes the witness point (sphere centre,
 closest point of a capsule's segment, closest point of a box, or its nearest face point when the
@@ -6,6 +8,10 @@ part is inside), the signed distance, the unit normal, ``h``, the row ``A J(w)``
 right-hand side, exactly as ``services.safety.barrier.geometry_rows`` documents; the NumPy version
 is kept as the tested reference (``tests/unit/test_kernels.py``). ``ENABLED`` follows
 ``shared.robot.kernels.ENABLED`` (numba present, ``HCBF_KERNELS`` not 0).
+
+:func:`fill_qp` and :func:`check_answer` - the padded, normalised QP rows of one working-set
+round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
+``_solve_working_set``, whose NumPy code is the reference the kernels are compared against).
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "rows"]
+__all__ = ["ENABLED", "check_answer", "farkas", "fill_qp", "geometry_finite", "out_of_reach", "rows", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -89,3 +95,162 @@ def rows(kind, A, B, R, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only): 
             actuated[row] = norm1 > _UNACTUATED
             lower[row] = -gamma[i] * hij + nx * V[i, 0] + ny * V[i, 1] + nz * V[i, 2]
     return C, lower, h, dist, normal, actuated
+
+
+@_jit
+def fill_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_perf, lo, hi,
+            C, lower, g, l_box, u_box, c, k_prev):  # pragma: no cover - compiled
+    """The padded, scaled QP of ``filter._solve_qp`` over the rows ``idx``, in place.
+
+    ``c_g = sqrt(perf / weights_g)`` (into ``c``); row ``r`` is ``[C_i, c_g e_g] / norm``
+    (``e_g`` the unit vector of the row's relaxation group, none for strict rows) with
+    ``lower_i / norm``; rows ``len(idx)..k_prev`` (the padding the previous fill used) are reset
+    to ``0 >= -inf``; ``g = [-2 qdot_perf; 0]``, box ``[lo; 0] .. [hi; caps / c]``."""
+    k = idx.shape[0]
+    n = Crows.shape[1]
+    nv = C.shape[1]
+    for q in range(nv - n):
+        c[q] = np.sqrt(perf / weights[q])
+        u_box[n + q] = caps[q] / c[q]
+    for j in range(n):
+        g[j] = -2.0 * qdot_perf[j]
+        l_box[j] = lo[j]
+        u_box[j] = hi[j]
+    for r in range(k):
+        i = idx[r]
+        s = 0.0
+        for j in range(n):
+            v = Crows[i, j]
+            s += v * v
+        grp = group_of_row[i]
+        cg = 0.0
+        if grp >= 0:
+            cg = c[grp]
+            s += cg * cg
+        norm = np.sqrt(s)
+        if norm < 1e-12:
+            norm = 1.0
+        for j in range(n):
+            C[r, j] = Crows[i, j] / norm
+        for j in range(n, nv):
+            C[r, j] = 0.0
+        if grp >= 0:
+            C[r, n + grp] = cg / norm
+        lower[r] = lower_rows[i] / norm
+    for r in range(k, k_prev):
+        for j in range(nv):
+            C[r, j] = 0.0
+        lower[r] = -np.inf
+
+
+@_jit
+def check_answer(x, Crows, lower_rows, group_of_row, active, working, lo, hi, tol, qdot):  # pragma: no cover
+    """The working-set test of ``filter._solve_working_set`` on a solved QP's answer ``x``.
+
+    ``qdot = clip(x[:n], lo, hi)`` (written to ``qdot``); per active row the slack
+    ``C_i qdot - lower_i (+ delta_g(i))``. Rows with slack < -``tol`` not yet in ``working`` are
+    added to it. Returns ``(grew, smallest slack of an active strict row)`` (``inf``: none)."""
+    n = qdot.shape[0]
+    for j in range(n):
+        qdot[j] = min(max(x[j], lo[j]), hi[j])
+    grew = False
+    strict_min = np.inf
+    for i in range(Crows.shape[0]):
+        if not active[i]:
+            continue
+        s = 0.0
+        for j in range(n):
+            s += Crows[i, j] * qdot[j]
+        s -= lower_rows[i]
+        g = group_of_row[i]
+        if g >= 0:
+            s += x[n + g]
+        elif s < strict_min:
+            strict_min = s
+        if s < -tol and not working[i]:
+            working[i] = True
+            grew = True
+    return grew, strict_min
+
+
+@_jit
+def geometry_finite(a, b, Jc, Jw, radius):  # pragma: no cover - compiled
+    """True if every entry of the geometry's arrays is finite and every radius >= 0 (the
+    filter's input check in one pass; on False the caller's NumPy checks name the entry)."""
+    m = a.shape[0]
+    for j in range(m):
+        r = radius[j]
+        if not (np.isfinite(r) and r >= 0.0):
+            return False
+        for c in range(3):
+            if not (np.isfinite(a[j, c]) and np.isfinite(b[j, c])):
+                return False
+    for J in (Jc, Jw):
+        for j in range(J.shape[0]):
+            for c in range(J.shape[1]):
+                for i in range(J.shape[2]):
+                    if not np.isfinite(J[j, c, i]):
+                        return False
+    return True
+
+
+@_jit
+def vectors_ok(qdot_perf, lo, hi):  # pragma: no cover - compiled
+    """True if ``qdot_perf``, ``lo`` and ``hi`` are finite and ``lo <= hi``."""
+    for i in range(lo.shape[0]):
+        if not (np.isfinite(qdot_perf[i]) and np.isfinite(lo[i]) and np.isfinite(hi[i]) and lo[i] <= hi[i]):
+            return False
+    return True
+
+
+@_jit
+def out_of_reach(Crows, lower_rows, group_of_row, active, lo, hi, tol):  # pragma: no cover - compiled
+    """True if an active strict row (group < 0) has ``max over the box of C_i qdot`` below
+    ``lower_i - tol``: no velocity of the box satisfies it (``filter._solve_working_set``)."""
+    n = lo.shape[0]
+    for i in range(Crows.shape[0]):
+        if not active[i] or group_of_row[i] >= 0:
+            continue
+        reach = 0.0
+        for j in range(n):
+            v = Crows[i, j]
+            reach += v * hi[j] if v > 0.0 else v * lo[j]
+        if reach < lower_rows[i] - tol:
+            return True
+    return False
+
+
+@_jit
+def farkas(z, Crows, lower_rows, idx, group_of_row, lo, hi, tol):  # pragma: no cover - compiled
+    """``filter._certified_infeasible`` (its NumPy code is the reference): True if the
+    multipliers ``-z`` of the QP rows ``idx`` (normalised rows, so ``w_i = -z_i / |C_i|`` on the
+    unnormalised ones), kept on strict rows only, prove that no velocity of the box satisfies
+    those rows within ``tol``."""
+    k = idx.shape[0]
+    n = lo.shape[0]
+    s = np.zeros(n)
+    total = 0.0
+    rhs = 0.0
+    for r in range(k):
+        i = idx[r]
+        y = -z[r]
+        if not (y > 0.0) or group_of_row[i] >= 0 or not np.isfinite(lower_rows[i]):
+            continue
+        norm = 0.0
+        for j in range(n):
+            norm += Crows[i, j] * Crows[i, j]
+        norm = np.sqrt(norm)
+        if norm < 1e-12:
+            norm = 1.0
+        w = y / norm
+        total += w
+        rhs += w * lower_rows[i]
+        for j in range(n):
+            s[j] += w * Crows[i, j]
+    if not (total > 0.0) or not np.isfinite(total):
+        return False
+    reach = 0.0
+    for j in range(n):
+        v = s[j] / total
+        reach += v * hi[j] if v > 0.0 else v * lo[j]
+    return reach < rhs / total - tol
