@@ -442,8 +442,17 @@ class HierarchicalCBFFilter:
         level_of_row = levels[rows.obstacle_of_row]
         aware = self._braking_table[level_of_row]
         if aware.any():
-            reduction = braking_reduction(rows, obstacles, dq, a_max, j_max, self.config.braking_fraction, v_max)
-            rows.lower = rows.lower + np.where(aware, gamma[rows.obstacle_of_row] * reduction, 0.0)
+            if self.use_kernels:  # one compiled pass; braking_reduction is the reference
+                n = rows.C.shape[1]
+                body = rows.h.size
+                rows.lower[:body] += kernels.braking(
+                    rows.C[:body], rows.normal, obstacles.velocities,
+                    np.zeros(n) if dq is None else np.asarray(dq, dtype=float), _per_joint(a_max, n),
+                    _per_joint(j_max, n), _per_joint(v_max, n), float(self.config.braking_fraction),
+                    rows.actuated[:body], aware[:body], gamma[rows.obstacle_of_row[:body]])
+            else:
+                reduction = braking_reduction(rows, obstacles, dq, a_max, j_max, self.config.braking_fraction, v_max)
+                rows.lower = rows.lower + np.where(aware, gamma[rows.obstacle_of_row] * reduction, 0.0)
         return rows, level_of_row
 
     def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int,
@@ -1074,6 +1083,11 @@ class HierarchicalCBFFilter:
             qp_us=qp_ns / 1e3,
             attempts=attempts,
         )
+
+
+def _per_joint(value: np.ndarray | float, n: int) -> np.ndarray:
+    """A limit as one contiguous float per joint (a scalar is every joint's)."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float), (n,)))
 
 
 def braking_reduction(

@@ -9,6 +9,9 @@ right-hand side, exactly as ``services.safety.barrier.geometry_rows`` documents;
 is kept as the tested reference (``tests/unit/test_kernels.py``). ``ENABLED`` follows
 ``shared.robot.kernels.ENABLED`` (numba present, ``HCBF_KERNELS`` not 0).
 
+:func:`braking` - the acceleration-aware barrier's reduction of each row
+(``filter.braking_reduction`` is the reference).
+
 :func:`fill_qp` and :func:`check_answer` - the padded, normalised QP rows of one working-set
 round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
 ``_solve_working_set``, whose NumPy code is the reference the kernels are compared against).
@@ -20,7 +23,8 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "check_answer", "farkas", "fill_qp", "geometry_finite", "out_of_reach", "rows", "vectors_ok"]
+__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "out_of_reach", "rows",
+           "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -254,3 +258,44 @@ def farkas(z, Crows, lower_rows, idx, group_of_row, lo, hi, tol):  # pragma: no 
         v = s[j] / total
         reach += v * hi[j] if v > 0.0 else v * lo[j]
     return reach < rhs / total - tol
+
+
+@_jit
+def braking(C, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, aware, scale):  # pragma: no cover - compiled
+    """``lower`` increments of the acceleration-aware barrier: ``scale_r * d_stop_r`` on the body
+    rows with ``aware_r`` (``services.safety.filter.braking_reduction`` times gamma is the
+    reference): ``v_c = min(A pdot, sum |C| v_max) - C dq``, ``a_r`` / ``j_r`` = ``fraction *
+    sum |C| a_max`` / ``j_max``, ``d_stop = v_c T / 2`` with ``T = v_c / a_r + a_r / j_r`` once
+    the peak reaches ``a_r`` (``v_c >= a_r^2 / j_r``), ``2 sqrt(v_c / j_r)`` before."""
+    k = normal.shape[0]
+    m = normal.shape[1]
+    n = C.shape[1]
+    out = np.zeros(k * m)
+    for i in range(k):
+        for j in range(m):
+            r = i * m + j
+            if not (aware[r] and actuated[r]):
+                continue
+            closing = normal[i, j, 0] * velocities[i, 0] + normal[i, j, 1] * velocities[i, 1] \
+                + normal[i, j, 2] * velocities[i, 2]
+            escape = 0.0
+            ar = 0.0
+            jr = 0.0
+            own = 0.0
+            for c in range(n):
+                a = abs(C[r, c])
+                escape += a * v_max[c]
+                ar += a * a_max[c]
+                jr += a * j_max[c]
+                own += C[r, c] * dq[c]
+            ar *= fraction
+            jr *= fraction
+            v = min(closing, escape) - own
+            if v <= 0.0 or ar <= 1e-9:
+                continue
+            if v >= ar * ar / jr:
+                T = v / ar + ar / jr
+            else:
+                T = 2.0 * np.sqrt(v / jr)
+            out[r] = scale[r] * v * T / 2.0
+    return out

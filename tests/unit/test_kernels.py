@@ -108,3 +108,32 @@ def test_chain_kernel_gives_pinocchios_joint_poses_for_any_revolute_axis() -> No
         H = kernels.chain(q, *chain)
         for j in range(model.njoints):
             np.testing.assert_allclose(H[j], data.oMi[j].homogeneous, atol=1e-12)
+
+
+@pytest.mark.parametrize("geometry", ["paper", "fr3_hand"])
+def test_braking_kernel_equals_the_reference_reduction(geometry) -> None:
+    """The acceleration-aware rows (default: level 0) are the same with and without the kernel,
+    at rest and moving, with approaches slower and faster than a row's escape speed."""
+    from services.safety.barrier import SphereObstacles
+    from services.safety.filter import FilterConfig, HierarchicalCBFFilter
+
+    model = RobotModel(geometry=geometry)
+    cfg = FilterConfig(acceleration_aware={0: True, 2: True})
+    fast, ref = HierarchicalCBFFilter(7, cfg), HierarchicalCBFFilter(7, cfg)
+    ref.use_kernels = False
+    rng = np.random.default_rng(2)
+    moved = 0
+    for _ in range(60):
+        g = model.compute(model.random_configuration(rng)).geometry
+        k = int(rng.integers(1, 5))
+        j = rng.integers(0, len(g), size=k)
+        P = g.a[j] + rng.normal(0, 0.15, (k, 3))
+        obs = SphereObstacles(P, rng.normal(0, 1.5, (k, 3)), rng.uniform(0.02, 0.1, k), rng.integers(0, 3, k))
+        dq = None if rng.random() < 0.3 else rng.normal(0, 1.0, 7)
+        a, la = fast.cycle_rows(g, obs, dq, model.a_max, 5000.0, model.v_max)
+        b, lb = ref.cycle_rows(g, obs, dq, model.a_max, 5000.0, model.v_max)
+        np.testing.assert_array_equal(la, lb)
+        np.testing.assert_allclose(a.lower, b.lower, rtol=1e-12, atol=1e-12)
+        plain, _ = HierarchicalCBFFilter(7, FilterConfig(acceleration_aware={})).cycle_rows(g, obs, dq)
+        moved += int(np.any(a.lower > plain.lower + 1e-9))
+    assert moved > 20  # the cases reduce rows, not only opening ones
