@@ -12,7 +12,8 @@ from hcbf.jsonio import write_json_atomic
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run a scenario in-process (no transport) and report metrics")
     p.add_argument("--scenario", default="hard", help="easy | medium | hard | PATH to a YAML/JSON scenario")
-    p.add_argument("--method", choices=("hcbf", "cbf", "lexicographic"), default="hcbf")
+    # the services' default mode, so that an in-process run filters like the stack does
+    p.add_argument("--method", choices=("hcbf", "cbf", "lexicographic"), default="lexicographic")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=None, help="override the scenario duration (s)")
     p.add_argument("--json", dest="json_out", default=None, help="write the metrics to this file")

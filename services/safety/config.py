@@ -19,7 +19,10 @@ from shared.robot.geometry import DEFAULT_GEOMETRY, load_collision_model
 class FilterSection:
     """The filter parameters as they appear in a config file (levels as keys)."""
 
-    mode: Literal["hcbf", "cbf", "lexicographic"] = "hcbf"
+    #: The lexicographic hierarchy (docs/results.md, "The services' default mode": over Table 3's
+    #: 300 paired runs it misses an issue-12 target in 6 runs, the paper's weighted hcbf in 229,
+    #: the plain CBF in 40; its cost is extra bounded QPs only in cycles where Eq. 14 is infeasible).
+    mode: Literal["hcbf", "cbf", "lexicographic"] = "lexicographic"
     gamma: float = 1.0
     gamma_levels: dict = field(default_factory=dict)  # {level: gamma}, overrides ``gamma``
     #: Section 4.1 (blue 500, green 250), extended for the default body model's level 3 (hands).
