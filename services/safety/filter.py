@@ -561,13 +561,22 @@ class HierarchicalCBFFilter:
         iterations, qp_ns = 0, 0
         env = level_of_row == ENVIRONMENT_LEVEL
         strict_all = np.full(level_of_row.shape, -1)
+        active_rows = rows.lower > -np.inf  # unactuated rows never constrain
 
-        def run(problem: _Problem, refine: bool = False):
+        def violation(qdot: np.ndarray, level: int) -> float:
+            sel = (level_of_row == level) & active_rows
+            if not sel.any():
+                return 0.0
+            return float(max(0.0, (rows.lower[sel] - rows.C[sel] @ qdot).max()))
+
+        def run(problem: _Problem, refine: int | None = None):
             nonlocal iterations, qp_ns
             qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
-            if solved and refine:
+            # The second pass sharpens delta_k*; an answer that already keeps level ``refine``
+            # fixes it at 0 (strict) whatever the excess, so it needs none.
+            if solved and refine is not None and violation(qdot, refine) > cfg.relaxed_tolerance:
                 # Second pass, regulariser centred at the first answer (module doc).
                 again, ok, iters, ns = self._solve_working_set(problem, rows, working, qdot, lo, hi)
                 iterations += iters
@@ -584,18 +593,11 @@ class HierarchicalCBFFilter:
         relaxed_levels = sorted(int(lv) for lv in np.unique(level_of_row) if lv > 0)
         if not relaxed_levels:
             return None, "", "", iterations, qp_ns
-        active_rows = rows.lower > -np.inf  # unactuated rows never constrain
         fixed: dict[int, float] = {}  # level -> delta* (its optimum given the levels above)
         best: np.ndarray | None = None
         partial = degraded = False
         reg = 1.0
         top = reg * cfg.lexicographic_ratio
-
-        def violation(qdot: np.ndarray, level: int) -> float:
-            sel = (level_of_row == level) & active_rows
-            if not sel.any():
-                return 0.0
-            return float(max(0.0, (rows.lower[sel] - rows.C[sel] @ qdot).max()))
 
         def tol(delta: float) -> float:
             return cfg.lexicographic_tolerance + 1e-3 * delta
@@ -605,8 +607,9 @@ class HierarchicalCBFFilter:
             # A level fixed at 0 (kept) stays strict; the others get their relaxation variable.
             kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
             relaxed = [lv for lv in levels_in if lv not in kept]
-            lut = {lv: g for g, lv in enumerate(relaxed)}
-            groups = np.array([lut.get(int(lv), -1) if lv > 0 else -1 for lv in level_of_row.tolist()], dtype=int)
+            lut = np.full(MAX_LEVEL + 1, -1)
+            lut[relaxed] = np.arange(len(relaxed))
+            groups = lut[np.maximum(level_of_row, 0)]  # level 0 and the environment (-1): strict
             groups[env] = -1
             active = env | (level_of_row == 0) | np.isin(level_of_row, levels_in)
             return _Problem(stage, groups, np.array([weights[lv] for lv in relaxed]),
@@ -623,11 +626,11 @@ class HierarchicalCBFFilter:
             weights[k] = top
             cap_k = float(self._cap_table[k])
             caps[k] = cap_k
-            qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg), refine=True)
+            qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg), refine=k)
             if not solved and np.isfinite(cap_k):
                 attempts.append(f"lex{k}:cap-infeasible")
                 caps[k] = np.inf
-                qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg), refine=True)
+                qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg), refine=k)
                 degraded = degraded or solved
             if not solved:
                 attempts.append(f"lex{k}:not-solved")
