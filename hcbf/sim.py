@@ -33,7 +33,7 @@ from services.safety.step import SafetyStep
 from shared.robot.geometry import CollisionModel, load_collision_model, reference_capsules
 from shared.robot.kinematic import KinematicArm
 from shared.robot.model import RobotModel
-from shared.scenario import Scenario
+from services.scenario import Scenario
 
 #: The old staleness rule, for comparisons only (``perception.margin: legacy``): no margin
 #: below 0.1 s of age, then the approach speed times the whole age.

@@ -32,7 +32,7 @@ import numpy as np
 import yaml
 
 from hcbf.summary import sample_summary
-from shared.scenario import TABLE2, Scenario, load_scenario
+from services.scenario import TABLE2, Scenario, load_scenario
 
 SERVICES = ("robot_bridge", "safety", "controller", "perception")  # start order
 ROOT = Path(__file__).resolve().parent.parent

@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hcbf.sim import run_simulation
-    from shared.scenario import ScenarioError, load_scenario
+    from services.scenario import ScenarioError, load_scenario
 
     if args.duration is not None and args.duration <= 0:
         print("hcbf sim: --duration must be > 0", file=sys.stderr)

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from hcbf.jsonio import write_json_atomic
     from hcbf.stack import Stack, StackMonitor
     from shared.bus import Bus
-    from shared.scenario import ScenarioError
+    from services.scenario import ScenarioError
     from shared.security.certs import CertError
 
     try:

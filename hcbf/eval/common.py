@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from shared.robot.model import RobotModel, SphereSpec, fr3_link_spheres
-from shared.scenario import DEFAULT_Q0, Scenario, builtin_scenario, parse_scenario
+from services.scenario import DEFAULT_Q0, Scenario, builtin_scenario, parse_scenario
 
 _MODELS: dict[Any, RobotModel] = {}
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from shared.scenario import DEFAULT_TRAJECTORY, TABLE2_SPHERES
+from services.scenario import DEFAULT_TRAJECTORY, TABLE2_SPHERES
 
 DEFAULTS: dict[str, Any] = {
     # Worker processes (spawn start method). The machines here have 2 cores.
@@ -41,7 +41,7 @@ DEFAULTS: dict[str, Any] = {
         "dt": 0.01,  # ours (s): control/integration step of the in-process loop (100 Hz).
         # ours: the task while the spheres chase the end effector; the paper does not say which.
         "trajectory": dict(DEFAULT_TRAJECTORY),
-        # ours: sphere radii (m); the paper does not state them (shared.scenario.TABLE2_SPHERES).
+        # ours: sphere radii (m); the paper does not state them (services.scenario.TABLE2_SPHERES).
         "radii": {name: radius for name, _prio, radius in TABLE2_SPHERES},
         # ours: robot link sphere radii (m) for fr3_link2..7; null = shared.robot.model defaults.
         "link_radii": None,

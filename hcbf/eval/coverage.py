@@ -65,7 +65,7 @@ def run_chunk(task: dict[str, Any]) -> list[dict[str, Any]]:
     from hcbf.eval.common import fr3_model
     from services.safety.barrier import SphereObstacles, barrier_rows
     from services.safety.step import SafetyStep
-    from shared.scenario import DEFAULT_Q0, TABLE2_SAFETY
+    from services.scenario import DEFAULT_Q0, TABLE2_SAFETY
     from services.safety.filter import FilterConfig
 
     cfg = task["cfg"]

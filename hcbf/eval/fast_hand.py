@@ -29,7 +29,7 @@ START_X = 1.05
 
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
     from hcbf.sim import run_simulation
-    from shared.scenario import load_scenario
+    from services.scenario import load_scenario
 
     s = load_scenario(str(SCENARIO))
     s.perception = {**s.perception, "latency_s": float(task["latency"]), "margin": task["margin"]}

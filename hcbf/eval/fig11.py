@@ -81,7 +81,7 @@ def planar_ik(p: np.ndarray, lengths, elbow: float = 1.0) -> np.ndarray:
 
 
 def panel_scenario(cfg: dict[str, Any], panel: str):
-    from shared.scenario import parse_scenario
+    from services.scenario import parse_scenario
 
     obstacles = []
     for name, o in cfg["obstacles"].items():

@@ -58,7 +58,7 @@ def _table_run(task: dict[str, Any]) -> dict[str, Any]:
 
 def _fast_run(task: dict[str, Any]) -> dict[str, Any]:
     from hcbf.sim import run_simulation
-    from shared.scenario import load_scenario
+    from services.scenario import load_scenario
 
     scenario = load_scenario(str(FAST_HAND))
     scenario.perception = dict(scenario.perception, latency_s=task["latency_s"], margin=task["margin"])

@@ -73,7 +73,7 @@ SCENARIOS: dict[str, list[dict[str, Any]]] = {
 
 def scenario_for(name: str, setup: str, seed: int, cfg: dict[str, Any]):
     """The ``Scenario`` of one run (motions jittered by the seed)."""
-    from shared.scenario import DEFAULT_TRAJECTORY, parse_scenario
+    from services.scenario import DEFAULT_TRAJECTORY, parse_scenario
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, sorted(SCENARIOS).index(name)]))
     obstacles = []

@@ -30,7 +30,7 @@ def person_scenario(t1: dict[str, Any], human: dict[str, Any], trajectory: dict[
     """A ``Scenario`` with the Table 1 filter, ``trajectory``, and the simulated person."""
     from hcbf.eval.common import seed_sequence, with_motions
     from hcbf.eval.human import person_motions
-    from shared.scenario import parse_scenario
+    from services.scenario import parse_scenario
 
     obstacles = []
     if with_person:

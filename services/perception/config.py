@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from shared.config import BusConfig, ConfigError
-from shared.scenario import BUILTIN
+from services.scenario import BUILTIN
 
 from .deproject import DeprojectConfig
 from .sources import PLANNED, SOURCES

@@ -30,7 +30,7 @@ import pytest
 import yaml
 
 from hcbf.stack import service_configs
-from shared.scenario import load_scenario
+from services.scenario import load_scenario
 
 from . import netns
 from .netns import Feed, NsProcess, Topology

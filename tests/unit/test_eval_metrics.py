@@ -22,7 +22,7 @@ def test_rmse_is_root_mean_of_squared_error_norms():
 def test_rmse_matches_the_simulation_definition():
     """Our RMSE of the recorded errors equals hcbf.sim's reported rmse on a real run."""
     from hcbf.sim import run_simulation
-    from shared.scenario import builtin_scenario
+    from services.scenario import builtin_scenario
 
     errs = []
     res = run_simulation(builtin_scenario("hard", 3), "hcbf", seed=3, duration=0.5,

@@ -25,7 +25,7 @@ def test_stack_and_in_process_agree_on_hard_seed0(tmp_path):
     from hcbf.sim import VIOLATION_TOLERANCE, run_simulation
     from hcbf.stack import Stack, StackMonitor
     from shared.bus import Bus
-    from shared.scenario import builtin_scenario
+    from services.scenario import builtin_scenario
 
     paper = {"safety": ["geometry=paper", "filter.epsilon=0.0", "filter.acceleration_aware={}"]}
     with Stack("hard", seed=0, overrides=paper, cell="evalstack", workdir=tmp_path / "run") as stack:

@@ -20,7 +20,7 @@ from hcbf.observe.sim import SimRerunRecorder
 from hcbf.observe.skeleton import skeleton_strips
 from hcbf.sim import run_simulation
 from shared.robot.model import RobotModel
-from shared.scenario import load_scenario
+from services.scenario import load_scenario
 
 pytestmark = pytest.mark.timeout(120)
 

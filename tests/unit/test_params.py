@@ -9,7 +9,7 @@ import pytest
 from services.safety.config import FilterSection
 from services.safety.filter import FilterConfig
 from services.safety.params import PAPER_SAFETY, filter_config
-from shared.scenario import builtin_scenario, parse_scenario
+from services.scenario import builtin_scenario, parse_scenario
 
 
 def test_same_defaults_everywhere() -> None:

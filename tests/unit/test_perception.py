@@ -18,7 +18,7 @@ from services.perception.sources.sim import SimPersonSource
 from shared.bus import Received
 from shared.config import ConfigError, load_config
 from shared.recording import RecordingWriter
-from shared.scenario import load_scenario, parse_scenario
+from services.scenario import load_scenario, parse_scenario
 from shared.wire import BodyParts, Keys, PerceptionStatus, RobotState, decode, encode, make_header
 
 MS = 1_000_000

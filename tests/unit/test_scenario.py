@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from shared.robot.model import RobotModel
-from shared.scenario import TABLE2, ScenarioError, builtin_scenario, load_scenario, parse_scenario
+from services.scenario import TABLE2, ScenarioError, builtin_scenario, load_scenario, parse_scenario
 
 EXAMPLE = """
 duration: 2.0

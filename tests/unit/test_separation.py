@@ -7,7 +7,7 @@ import pytest
 
 from hcbf.sim import run_simulation
 from services.safety.separation import SeparationConfig, separate
-from shared.scenario import ScenarioError, parse_scenario
+from services.scenario import ScenarioError, parse_scenario
 
 
 def test_extrapolated_with_capped_velocity_and_inflated_by_vh_tr() -> None:

@@ -12,7 +12,7 @@ import pytest
 from hcbf.sim import run_simulation
 from shared.robot.kinematic import KinematicArm
 from shared.robot.model import RobotModel
-from shared.scenario import builtin_scenario, parse_scenario
+from services.scenario import builtin_scenario, parse_scenario
 
 SEEDS = range(6)
 

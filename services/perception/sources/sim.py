@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.scenario import Scenario, ScenarioError, load_scenario
+from services.scenario import Scenario, ScenarioError, load_scenario
 from shared.wire import RobotState
 
 from .base import BodyPartSource, BodyPartsFrame, Clock, SourceError

@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from services.controller.trajectories import trajectory_from_config
+from services.safety.environment import Environment
 from shared.motion import motion_from_config
 
 #: Default start configuration of the FR3 (end effector near [0.47, 0, 0.52]).
@@ -100,6 +102,8 @@ class Scenario:
     def filter_config(self, mode: str | None = None):
         """The ``FilterConfig`` of this scenario (``mode`` overrides the scenario's), built by the
         one builder the safety service uses too (``services.safety.params``)."""
+        # Imported on first use: importing this module (services.perception.config does, for
+        # BUILTIN) must not load the filter module and its QP solver.
         from services.safety.params import filter_config
 
         try:
@@ -168,8 +172,6 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
         raise ScenarioError("dt", f"must be <= duration ({duration})")
     trajectory = raw.get("trajectory", DEFAULT_TRAJECTORY)
     try:
-        from services.controller.trajectories import trajectory_from_config
-
         trajectory_from_config(trajectory)
     except ValueError as exc:
         raise ScenarioError("trajectory", str(exc)) from None
@@ -219,8 +221,6 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
         raise ScenarioError("robot.geometry", str(exc)) from None
     environment = raw.get("environment", []) or []
     try:
-        from services.safety.environment import Environment
-
         Environment.from_config(environment, "environment")
     except ValueError as exc:
         raise ScenarioError("environment", str(exc)) from None
