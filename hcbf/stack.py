@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from hcbf.summary import sample_summary
+from shared.summary import sample_summary
 from services.scenario import TABLE2, Scenario, load_scenario
 
 SERVICES = ("robot_bridge", "safety", "controller", "perception")  # start order

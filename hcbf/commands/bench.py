@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hcbf.jsonio import write_json_atomic
+from shared.jsonio import write_json_atomic
 
 
 def register(sub: argparse._SubParsersAction) -> None:

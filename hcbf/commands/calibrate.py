@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from hcbf.jsonio import write_json_atomic
+from shared.jsonio import write_json_atomic
 
 
 def _board_args(p: argparse.ArgumentParser) -> None:

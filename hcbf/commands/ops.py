@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _emit(result: dict, path: str | None) -> None:
-    from hcbf.jsonio import json_safe, write_json_atomic
+    from shared.jsonio import json_safe, write_json_atomic
 
     result = json_safe(result)
     if path:

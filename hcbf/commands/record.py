@@ -22,7 +22,7 @@ import threading
 from dataclasses import dataclass, field
 
 from shared.config import BusConfig  # light: zenoh is imported by the commands that need it
-from hcbf.jsonio import json_safe
+from shared.jsonio import json_safe
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -110,7 +110,7 @@ def _stop_on_signals() -> threading.Event:
 
 
 def _write_json(path: str, data: dict) -> None:
-    from hcbf.jsonio import write_json_atomic
+    from shared.jsonio import write_json_atomic
 
     write_json_atomic(path, data)
 
@@ -219,7 +219,7 @@ def run_report(args: argparse.Namespace) -> int:
             print(f"hcbf report: {exc}", file=sys.stderr)
             return 1
     if args.rerun:
-        from hcbf.observe.dispatch import recording_to_rrd
+        from services.monitor.dispatch import recording_to_rrd
 
         recording_to_rrd(args.file, args.rerun)
         print(f"hcbf report: rerun recording written to {args.rerun}")

@@ -45,7 +45,7 @@ def _model(args):
 
 
 def _emit(doc: dict, out: str | None) -> None:
-    from hcbf.jsonio import json_safe
+    from shared.jsonio import json_safe
 
     text = json.dumps(json_safe(doc), indent=2) + "\n"
     if out:

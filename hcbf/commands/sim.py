@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from hcbf.jsonio import write_json_atomic
+from shared.jsonio import write_json_atomic
 
 
 def register(sub: argparse._SubParsersAction) -> None:

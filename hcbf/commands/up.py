@@ -7,7 +7,7 @@ import signal
 import sys
 import threading
 import time
-from hcbf.jsonio import json_safe
+from shared.jsonio import json_safe
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hcbf.jsonio import write_json_atomic
+    from shared.jsonio import write_json_atomic
     from hcbf.stack import Stack, StackMonitor
     from shared.bus import Bus
     from services.scenario import ScenarioError

@@ -2,7 +2,7 @@
 
 ``Bundle`` collects the files of one experiment (JSON, CSV, Markdown, PNG); ``commit`` writes
 each to a temporary file beside its target and renames it into place (``os.replace``), JSON
-through ``hcbf.jsonio.write_json_atomic``. An interrupted run therefore leaves every file either
+through ``shared.jsonio.write_json_atomic``. An interrupted run therefore leaves every file either
 as it was or complete - never half written - and since rendering happens before any write, a
 Ctrl-C during the (long) simulation phase leaves the output directory untouched.
 """
@@ -22,8 +22,8 @@ matplotlib.use("Agg")  # headless; must precede pyplot
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-from hcbf.jsonio import json_safe as clean_json  # noqa: E402  (also used by the eval modules)
-from hcbf.jsonio import write_bytes_atomic, write_json_atomic  # noqa: E402
+from shared.jsonio import json_safe as clean_json  # noqa: E402  (also used by the eval modules)
+from shared.jsonio import write_bytes_atomic, write_json_atomic  # noqa: E402
 
 
 #: Figure resolution: keeps the committed PNGs small (each well under 300 KB).

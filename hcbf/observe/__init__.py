@@ -1,12 +1,12 @@
-"""Observability: rerun pictures of a cell, bus recordings, replay and risk reports.
+"""Observability tools of the command line: bus recordings, replay, risk reports, sim in rerun.
 
-* :mod:`hcbf.observe.rerun_log` -- :class:`CellLogger`, the one rerun logging code (entity
-  paths, colours, decimation, batching) used by the monitor service and ``hcbf sim --rerun``;
-* :mod:`hcbf.observe.dispatch` -- bus samples -> logger calls (monitor worker, recording -> rrd);
 * :mod:`hcbf.observe.sim` -- the ``on_step`` callback of ``hcbf sim --rerun``;
 * :mod:`hcbf.observe.record` -- ``hcbf record`` / ``hcbf replay`` (format: ``shared.recording``);
 * :mod:`hcbf.observe.report` -- ``hcbf report``: the risk summary of a recording.
 
-Importing this package imports nothing heavy; each module imports rerun / zenoh / pinocchio
-only as it needs them. See docs/observability.md.
+The rerun logging itself is the monitor service's: :mod:`services.monitor.rerun_log`
+(:class:`CellLogger`: entity paths, colours, decimation, batching) and
+:mod:`services.monitor.dispatch` (bus samples -> logger calls, recording -> rrd); these modules
+use it. Importing this package imports nothing heavy; each module imports rerun / zenoh /
+pinocchio only as it needs them. See docs/observability.md.
 """

@@ -38,12 +38,12 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from hcbf.summary import sample_summary
+from shared.summary import sample_summary
 from shared.bus import Bus, Received
 from shared.recording import RecordingWriter, open_recording
 from shared.wire import JointVelocityCommand, Keys, RobotState, WireError, decode, encode
 
-from .dispatch import stream_name
+from services.monitor.dispatch import stream_name
 
 __all__ = [
     "PUBLISHER_OF",

@@ -34,8 +34,8 @@ import numpy as np
 from shared.recording import RecordingTruncatedWarning, open_recording
 from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, WireError, decode
 
-from .dispatch import stream_name
-from hcbf.jsonio import json_safe
+from services.monitor.dispatch import stream_name
+from shared.jsonio import json_safe
 
 __all__ = ["Report", "format_report", "plot_report", "report"]
 
@@ -274,7 +274,7 @@ def report(
     ]
     if statuses:
         ts = np.array([(t - t0) / 1e9 for t, _ in statuses])
-        from .rerun_log import STATUS_CODES
+        from services.monitor.rerun_log import STATUS_CODES
 
         out.series["status"] = (ts, np.array([STATUS_CODES.get(m.status, -1) for _, m in statuses], dtype=float))
         for level in sorted(level_seen):
@@ -345,7 +345,7 @@ def plot_report(rep: Report, out: str | os.PathLike[str]) -> None:
         import matplotlib.pyplot as plt
     except ImportError as exc:  # pragma: no cover - matplotlib is in the eval extra
         raise RuntimeError("hcbf report --plot needs matplotlib (pip install 'hcbf[eval]')") from exc
-    from .rerun_log import priority_color
+    from services.monitor.rerun_log import priority_color
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=False)
     ax = axes[0]

@@ -18,7 +18,7 @@ import numpy as np
 
 from shared.robot.model import RobotModel
 
-from .rerun_log import CellLogger, open_stream
+from services.monitor.rerun_log import CellLogger, open_stream
 
 __all__ = ["SimRerunRecorder"]
 

@@ -5,7 +5,7 @@ Wiring::
     input    hcbf/<cell>/**        every sample of the cell (Keys.all), read-only
     ingest   subscriber callback   count it, decimate robot states to state_hz, enqueue
                                    (key, payload, wall time) into a DropOldestQueue
-    worker   one thread            decode + validate (shared.wire), hcbf.observe CellLogger:
+    worker   one thread            decode + validate (shared.wire), CellLogger (rerun_log):
                                    3D scene at scene_hz, time series in columns every
                                    flush_interval_s, rates / bad messages / backlog every
                                    stats_interval_s
@@ -43,10 +43,10 @@ from services.monitor.config import MonitorConfig
 from services.monitor.queue import DropOldestQueue
 from shared.bus import Bus, Received
 from shared.config import add_config_arguments
+from shared.jsonio import json_safe
 from shared.service import Service
+from shared.summary import sample_summary
 from shared.wire import Keys
-from hcbf.jsonio import json_safe
-from hcbf.summary import sample_summary
 
 log = logging.getLogger("hcbf")
 
@@ -80,7 +80,7 @@ def lower_priority(sched_idle: bool, nice: int) -> str:
 class MonitorPipeline:
     """Ingest (subscriber callback) -> bounded queue -> worker thread -> rerun logger.
 
-    ``logger`` is a :class:`hcbf.observe.rerun_log.CellLogger` (or anything with its methods);
+    ``logger`` is a :class:`services.monitor.rerun_log.CellLogger` (or anything with its methods);
     the pipeline owns it from :meth:`start` on and closes it in :meth:`stop`.
     """
 
@@ -95,7 +95,7 @@ class MonitorPipeline:
         stats_interval_s: float = 1.0,
         batch_interval_s: float = 0.02,
     ) -> None:
-        from hcbf.observe.dispatch import WireLogger, stream_name
+        from services.monitor.dispatch import WireLogger, stream_name
 
         self.keys = keys
         self.logger = logger
@@ -316,7 +316,7 @@ class MonitorService(Service):
     def __init__(self, config: MonitorConfig, stop_event: threading.Event | None = None, *,
                  stream: Any = None) -> None:
         super().__init__(config, stop_event)
-        from hcbf.observe.rerun_log import CellLogger, open_stream
+        from services.monitor.rerun_log import CellLogger, open_stream
 
         if stream is None and not config.has_sink():
             raise ValueError("no sink: give --save FILE.rrd, --spawn or --connect URL (config: save, spawn, viewer)")

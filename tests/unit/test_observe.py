@@ -15,9 +15,9 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from hcbf import cli
-from hcbf.observe.rerun_log import CellLogger, h_colors, open_stream
+from services.monitor.rerun_log import CellLogger, h_colors, open_stream
 from hcbf.observe.sim import SimRerunRecorder
-from hcbf.observe.skeleton import skeleton_strips
+from services.monitor.skeleton import skeleton_strips
 from hcbf.sim import run_simulation
 from shared.robot.model import RobotModel
 from services.scenario import load_scenario
@@ -225,7 +225,7 @@ def test_capsule_geometry_and_margins_are_drawn(tmp_path, capsys, strict_rerun):
 
 
 def test_rerun_capsule_quaternions_map_z_onto_the_axis() -> None:
-    from hcbf.observe.rerun_log import _z_to
+    from services.monitor.rerun_log import _z_to
 
     rng = np.random.default_rng(0)
     axes = np.vstack([rng.normal(size=(20, 3)), [[0, 0, -1.0], [0, 0, 2.0]]])

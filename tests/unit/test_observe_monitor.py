@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from hcbf.observe.rerun_log import CellLogger, open_stream
+from services.monitor.rerun_log import CellLogger, open_stream
 from services.monitor.config import MonitorConfig
 from services.monitor.queue import DropOldestQueue
 from services.monitor.service import MonitorPipeline, MonitorService, expand_save_path

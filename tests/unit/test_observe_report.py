@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from hcbf import cli
-from hcbf.observe.dispatch import recording_to_rrd
+from services.monitor.dispatch import recording_to_rrd
 from hcbf.observe.record import _restamp, resolve_streams
 from hcbf.observe.report import format_report, plot_report, report
 from shared.recording import RecordingTruncatedWarning, RecordingWriter, read_recording

@@ -1,7 +1,7 @@
 """What the safety layer sees, as a rerun recording: one logger for the monitor and ``hcbf sim``.
 
 :class:`CellLogger` turns the state of one robot cell into rerun entities. The monitor service
-feeds it from the bus (through :class:`hcbf.observe.dispatch.WireLogger`), ``hcbf sim --rerun``
+feeds it from the bus (through :class:`services.monitor.dispatch.WireLogger`), ``hcbf sim --rerun``
 from the in-process loop (:mod:`hcbf.observe.sim`); both therefore write the same entity paths:
 
 =====================================  ===================================================

@@ -1,4 +1,4 @@
-"""Bus messages -> :class:`~hcbf.observe.rerun_log.CellLogger` calls.
+"""Bus messages -> :class:`~services.monitor.rerun_log.CellLogger` calls.
 
 :class:`WireLogger` takes raw samples ``(key, payload, wall_ns)`` of one cell, decodes and
 validates them with ``shared.wire`` (a bad payload is counted per stream, never used), and
