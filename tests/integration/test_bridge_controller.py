@@ -19,9 +19,8 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -29,7 +28,6 @@ import pytest
 
 from services.robot_bridge.config import DEFAULT_Q0
 from shared.bus import Bus
-from shared.config import BusConfig
 from shared.wire import (
     NEVER_COMMANDED_AGE_S,
     JointVelocityCommand,
@@ -40,10 +38,10 @@ from shared.wire import (
     make_header,
     to_wire,
 )
+from support import REPO, client, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
-REPO = Path(__file__).resolve().parents[2]
 CELL = "bridgetest"
 KEYS = Keys(CELL)
 Q0 = np.array(DEFAULT_Q0)
@@ -52,15 +50,6 @@ WATCHDOG_S = 0.05
 STATE_HZ = 250.0
 #: Extra time allowed on top of the ideal bound for scheduling on a busy machine.
 SLACK_S = 0.15
-
-
-def wait_until(pred: Callable[[], bool], timeout: float, step: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(step)
-    return True
 
 
 class ServiceProcess:
@@ -151,10 +140,6 @@ class Recorder:
         return wait_until(lambda: bool(self.items), timeout)
 
 
-def client(endpoint: str) -> Bus:
-    return Bus(BusConfig(connect=[endpoint], cell=CELL))
-
-
 def command(qdot, seq: int, source: str = "safety", parts_ns: int = 0) -> JointVelocityCommand:
     # state_stamp_ns: "computed from a state of 2 ms ago" on this host's clock, which is the
     # bridge's (it rejects commands from states older than 50 ms when it applies them).
@@ -198,7 +183,7 @@ def start_bridge_and_wait(endpoint: str, bus: Bus, *sets: str):
 
 
 def test_bridge_publishes_state_at_state_hz_and_exits_cleanly_on_sigterm(router):
-    with client(router.endpoint) as bus:
+    with client(router.endpoint, CELL) as bus:
         proc, states = start_bridge_and_wait(router.endpoint, bus)
         try:
             time.sleep(0.3)  # past start-up
@@ -233,7 +218,7 @@ def test_bridge_publishes_state_at_state_hz_and_exits_cleanly_on_sigterm(router)
 def test_qdot_safe_moves_the_robot_and_silence_stops_it_within_the_bound(router):
     qdot = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.5])
     parts_ns = time.time_ns() - 16_000_000
-    with client(router.endpoint) as bus:
+    with client(router.endpoint, CELL) as bus:
         proc, states = start_bridge_and_wait(router.endpoint, bus)
         try:
             pub = bus.publisher(KEYS.qdot_safe)
@@ -289,7 +274,7 @@ def _nan_payload(seq: int) -> bytes:
 
 def test_only_safety_commands_on_qdot_safe_move_the_robot(router):
     fast = np.full(7, 0.5)
-    with client(router.endpoint) as bus:
+    with client(router.endpoint, CELL) as bus:
         proc, states = start_bridge_and_wait(router.endpoint, bus)
         try:
             safe_pub = bus.publisher(KEYS.qdot_safe)
@@ -338,7 +323,7 @@ def test_only_safety_commands_on_qdot_safe_move_the_robot(router):
 
 def test_sigterm_while_moving_ramps_down_and_exits_zero(router):
     qdot = np.array([0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0])
-    with client(router.endpoint) as bus:
+    with client(router.endpoint, CELL) as bus:
         proc, states = start_bridge_and_wait(router.endpoint, bus)
         try:
             pub = bus.publisher(KEYS.qdot_safe)
@@ -379,7 +364,7 @@ def test_sigterm_while_moving_ramps_down_and_exits_zero(router):
 def test_controller_publishes_qdot_perf_at_rate_following_the_trajectory(router):
     center, radius, period = np.array([0.45, 0.0, 0.45]), 0.1, 8.0
     omega = 2 * math.pi / period
-    with client(router.endpoint) as bus:
+    with client(router.endpoint, CELL) as bus:
         perf = Recorder(bus, KEYS.qdot_perf, JointVelocityCommand)
         alive = bus.watch_liveliness(KEYS.liveliness("controller"))
         with service("controller", router.endpoint) as controller:
@@ -430,7 +415,7 @@ def test_controller_publishes_qdot_perf_at_rate_following_the_trajectory(router)
 
 def test_a_second_bridge_in_the_same_cell_refuses_to_start(router):
     with service("robot_bridge", router.endpoint) as first:
-        with Bus(BusConfig(connect=[router.endpoint], cell=CELL)) as bus:
+        with client(router.endpoint, CELL) as bus:
             assert wait_until(lambda: bool(bus.alive_now(f"hcbf/{CELL}/alive/robot_bridge", timeout=0.5)), 20)
         with service("robot_bridge", router.endpoint) as second:
             rc = second.proc.wait(timeout=30)
@@ -444,7 +429,7 @@ def test_hcbf_robot_recover_clears_a_latched_fault(router):
     import subprocess
     import sys
 
-    with client(router.endpoint) as bus:
+    with client(router.endpoint, CELL) as bus:
         proc, states = start_bridge_and_wait(router.endpoint, bus)
         try:
             pub = bus.publisher(KEYS.qdot_safe)

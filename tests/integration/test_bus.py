@@ -14,35 +14,25 @@ import textwrap
 import threading
 import time
 import urllib.request
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 
 import pytest
 import zenoh
 
 from shared.bus import Bus, BusError, _insert, router_config, zenoh_config
 from shared.config import BusConfig, ConfigError
+from support import REPO, readline_within, wait_until
 
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
-REPO = Path(__file__).resolve().parents[2]
 CELL = "test"
 ALIVE = f"hcbf/{CELL}/alive"
 
 
 def bus_cfg(endpoint: str, **kw) -> BusConfig:
     return BusConfig(connect=[endpoint], cell=CELL, **kw)
-
-
-def wait_until(pred: Callable[[], bool], timeout: float, step: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(step)
-    return True
 
 
 def deliver(pub, latest, payload: bytes, timeout: float = 5.0):
@@ -81,14 +71,11 @@ def python_process(code: str) -> Iterator[subprocess.Popen[str]]:
 
 def read_line(proc: subprocess.Popen[str], timeout: float) -> str:
     """One stdout line of ``proc`` within ``timeout`` seconds."""
-    out: list[str] = []
-    t = threading.Thread(target=lambda: out.append(proc.stdout.readline()), daemon=True)
-    t.start()
-    t.join(timeout)
-    if not out or not out[0]:
+    line = readline_within(proc, timeout)
+    if not line:
         proc.kill()
         raise AssertionError(f"no line from child in {timeout} s; stderr: {proc.stderr.read()}")
-    return out[0].strip()
+    return line.strip()
 
 
 CHILD_PRELUDE = """

@@ -13,18 +13,16 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from hcbf.commands.services import SERVICES, service_class
 from shared.bus import Bus
-from shared.config import BusConfig
 from shared.wire.keys import Keys
+from support import REPO, client as _client
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
-REPO = Path(__file__).resolve().parents[2]
 CELL = "healthtest"
 #: Interpreter start-up + zenoh import + session open, on top of --timeout (2 shared cores).
 STARTUP_ALLOWANCE_S = 4.0
@@ -58,7 +56,7 @@ def one_line(result: subprocess.CompletedProcess, stream: str) -> str:
 
 
 def client(endpoint: str, cell: str = CELL) -> Bus:
-    return Bus(BusConfig(connect=[endpoint], cell=cell, connect_timeout_ms=10_000))
+    return _client(endpoint, cell, connect_timeout_ms=10_000)
 
 
 def test_alive_service_is_healthy(router):

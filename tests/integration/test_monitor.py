@@ -22,12 +22,11 @@ import numpy as np
 import pytest
 
 from shared.bus import Bus
-from shared.config import BusConfig
 from shared.wire import Keys
+from support import REPO, client, readline_within
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
-REPO = Path(__file__).resolve().parents[2]
 CELL = "mon"
 
 PUBLISHER = textwrap.dedent(
@@ -86,11 +85,8 @@ def _start(args: list[str], log: Path) -> subprocess.Popen:
 
 
 def _wait_line(proc: subprocess.Popen, text: str, timeout: float) -> None:
-    box: list[str] = []
-    th = threading.Thread(target=lambda: box.append(proc.stdout.readline()), daemon=True)
-    th.start()
-    th.join(timeout)
-    assert box and text in box[0], f"expected {text!r}, got {box} (exit {proc.poll()})"
+    line = readline_within(proc, timeout)
+    assert text in line, f"expected {text!r}, got {line!r} (exit {proc.poll()})"
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> tuple[int, str]:
@@ -143,7 +139,7 @@ def test_monitor_keeps_up_with_1khz_state_without_delaying_others(router, tmp_pa
         procs.append(pub)
         _wait_line(echo, "echo ready", 30)
         _wait_line(pub, "publishing", 30)
-        with Bus(BusConfig(connect=[ep], cell=CELL, connect_timeout_ms=10000)) as bus:
+        with client(ep, CELL, connect_timeout_ms=10000) as bus:
             _ping(bus, 0.5)  # warm up
             before = _ping(bus, 3.0)
             monitor = _start(

@@ -13,33 +13,22 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from shared.bus import Bus, Received
-from shared.config import BusConfig
 from shared.recording import RecordingWriter
 from shared.wire import BodyParts, Keys, PerceptionStatus, RobotState, decode, encode, make_header
+from support import REPO, client, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
-REPO = Path(__file__).resolve().parents[2]
 CELL = "perc"
 KEYS = Keys(CELL)
 EE = np.array([0.45, 0.0, 0.45])
-
-
-def wait_until(pred: Callable[[], bool], timeout: float, step: float = 0.01) -> bool:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(step)
-    return True
 
 
 class Perception:
@@ -136,7 +125,7 @@ def stop_with_sigterm(p: Perception) -> float:
 
 
 def test_sim_person_chases_the_published_end_effector(router):
-    with Bus(BusConfig(connect=[router.endpoint], cell=CELL)) as bus:
+    with client(router.endpoint, CELL) as bus:
         parts = Collector(bus, KEYS.body_parts, BodyParts)
         status = Collector(bus, KEYS.perception_status, PerceptionStatus)
         with robot_state_publisher(bus), perception(router.endpoint, "scenario=hard", "status_hz=2") as p:
@@ -206,7 +195,7 @@ def test_replay_republishes_a_recording_with_its_timing(router, tmp_path):
             rec.write(KEYS.robot_state, encode(RobotState(make_header(i), np.zeros(7), np.zeros(7), EE, "moving")),
                       recv_ns=base + i * spacing_ms * 10**6 + 1)
 
-    with Bus(BusConfig(connect=[router.endpoint], cell=CELL)) as bus:
+    with client(router.endpoint, CELL) as bus:
         parts = Collector(bus, KEYS.body_parts, BodyParts)
         status = Collector(bus, KEYS.perception_status, PerceptionStatus)
         with perception(router.endpoint, "source=replay", f"replay_path={path}", "status_hz=4") as p:

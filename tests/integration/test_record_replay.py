@@ -22,13 +22,11 @@ from hcbf.observe.record import ReplayConflict, replay
 from hcbf.stack import Stack
 from services.perception.sources.replay import load_recording_frames
 from shared.bus import Bus
-from shared.config import BusConfig
 from shared.recording import RecordingWriter, read_recording
 from shared.wire import BodyParts, Keys, RobotState, decode, encode, make_header
+from support import REPO, client, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 class Capture:
@@ -57,7 +55,7 @@ class Capture:
 
 
 def _bus(endpoint: str, cell: str = "cell0") -> Bus:
-    return Bus(BusConfig(connect=[endpoint], cell=cell, connect_timeout_ms=10000))
+    return client(endpoint, cell, connect_timeout_ms=10000)
 
 
 def _timing_errors_ms(recorded_ns: list[int], received_ns: list[int]) -> np.ndarray:
@@ -75,9 +73,7 @@ def test_record_a_stack_run_and_replay_it_into_a_fresh_router(tmp_path, router_f
         with Bus(stack.bus_config()) as bus:  # secure stack: a monitor certificate
             safe = bus.latest(Keys(cell).qdot_safe)
             parts = bus.latest(Keys(cell).body_parts)
-            deadline = time.monotonic() + 60
-            while (safe.count < 5 or parts.count < 5) and time.monotonic() < deadline:
-                time.sleep(0.05)
+            wait_until(lambda: safe.count >= 5 and parts.count >= 5, 60, step=0.05)
             assert safe.count >= 5, "the stack never published qdot_safe"
         proc = subprocess.run(
             [sys.executable, "-m", "hcbf.cli", "record", "--out", str(out), "--cell", cell, "--connect",

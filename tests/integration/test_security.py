@@ -20,6 +20,7 @@ from shared.config import BusConfig
 from shared.security.certs import init_certs, issue, revoke
 from shared.wire import JointVelocityCommand, Keys, decode, encode
 from shared.wire.vectors import example_messages
+from support import client, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 CELL = "test"
@@ -27,8 +28,7 @@ K = Keys(CELL)
 
 
 def _bus(router, certs, identity: str, timeout_ms: int = 10_000) -> Bus:
-    return Bus(BusConfig(connect=[router.endpoint], cell=CELL, certs=str(certs), identity=identity,
-                         connect_timeout_ms=timeout_ms))
+    return client(router.endpoint, CELL, certs=str(certs), identity=identity, connect_timeout_ms=timeout_ms)
 
 
 @pytest.fixture
@@ -98,9 +98,7 @@ def test_perception_cannot_put_qdot_safe_nor_declare_safety_token(secure_router,
         while not got and time.monotonic() < deadline:
             safety.put(K.qdot_safe, _command(7))
             time.sleep(0.05)
-        deadline = time.monotonic() + 10
-        while K.liveliness("perception") not in {k for k, a in seen if a} and time.monotonic() < deadline:
-            time.sleep(0.02)
+        wait_until(lambda: K.liveliness("perception") in {k for k, a in seen if a}, 10, step=0.02)
         seqs = {decode(p, JointVelocityCommand).header.seq for p in got}
         assert seqs == {7}, f"bridge received commands not from safety: {sorted(seqs)}"
         assert (K.liveliness("perception"), True) in seen
@@ -108,18 +106,14 @@ def test_perception_cannot_put_qdot_safe_nor_declare_safety_token(secure_router,
         assert all(key != K.liveliness("safety") for key, _ in seen)
         # the real safety's instance token is seen; the rogue's never
         safety.declare_liveliness(K.instance("safety", safety.zid))
-        deadline = time.monotonic() + 10
-        while (K.instance("safety", safety.zid), True) not in instances and time.monotonic() < deadline:
-            time.sleep(0.02)
+        wait_until(lambda: (K.instance("safety", safety.zid), True) in instances, 10, step=0.02)
         assert (K.instance("safety", safety.zid), True) in instances
         assert all(key != K.instance("safety", rogue.zid) for key, _ in instances)
     # The router's audit names the identity, the action and the key. (Whether the rogue puts
     # reach the router at all depends on the client's write-side filtering: the ACL hides the
     # bridge's subscriber from perception. Declarations always reach it.)
-    deadline = time.monotonic() + 10
     want = f"identity=perception action=declare_subscriber key={K.qdot_safe}"
-    while not any(want in line for line in secure_router.output) and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_until(lambda: any(want in line for line in secure_router.output), 10, step=0.05)
     assert any(want in line for line in secure_router.output), [l for l in secure_router.output if "ACL" in l]
     assert any(f"identity=perception action=liveliness_token key={K.liveliness('safety')}" in line
                for line in secure_router.output), secure_router.output[-20:]
@@ -237,9 +231,7 @@ def test_flood_is_counted_and_no_command_lost(secure_router, cell_certs):
             finally:
                 stop.set()
                 thread.join(5)
-            deadline = time.monotonic() + 10
-            while len(seqs) < 300 and time.monotonic() < deadline:
-                time.sleep(0.05)
+            wait_until(lambda: len(seqs) >= 300, 10, step=0.05)
         assert sorted(seqs) == list(range(300)), f"lost commands: {sorted(set(range(300)) - set(seqs))[:10]}"
         assert parts.gate.rate_limited > 0 and parts.gate.oversize > 0
         assert bad.count("body_parts.dropped") == parts.gate.dropped

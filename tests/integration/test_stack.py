@@ -19,6 +19,7 @@ import yaml
 from hcbf.stack import Stack, StackMonitor
 from shared.bus import Bus
 from shared.wire import SCHEMA_VERSION, Keys, RobotState, SafetyStatus, decode
+from support import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -64,13 +65,7 @@ class Watch:
         return self.monitor.last_status
 
     def wait_for(self, predicate, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            value = predicate()
-            if value:
-                return value
-            time.sleep(0.02)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        return wait_for(predicate, timeout, what)
 
     def close(self) -> None:
         self.monitor.close()
