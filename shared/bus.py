@@ -15,7 +15,7 @@ Every hcbf service talks to the others through one :class:`Bus`::
 
 Key expressions are built elsewhere (``shared.wire.keys``); this module only takes strings.
 
-Rules this module enforces or documents (see ``/work/shared/reference/facts.md``):
+Rules this module enforces or documents (behaviour of zenoh-python 1.x):
 
 * Close the bus (context manager or ``finally``). A process whose callback subscriber is
   still declared hangs at interpreter exit -- zenoh runs Python callbacks on non-daemon

@@ -9,7 +9,7 @@
 #   fr3_hand / fr3_flange: each capsule of `reference` below, its radius + `margin` (0.02 m: the
 #   coarse capsules are not the housing's exact surface; Franka itself adds 0.03 m for its
 #   self-collision checks). `hcbf robot coverage` checks every reference surface point is inside.
-# reference: Franka's coarse collision capsules (franka_description, facts.md) in their own form:
+# reference: Franka's coarse collision capsules (franka_description's FR3 and Hand) in their own form:
 #   centre in the link frame, axis, radius, length between the end-sphere centres, and the yaw
 #   (rad, about z) of the frame they are given in (link7's capsules are in a frame rotated +pi/4).
 presets:

@@ -238,10 +238,10 @@ def load_collision_model(spec: str | Path = DEFAULT_GEOMETRY, tool: list[dict] |
 
 
 def reference_capsules() -> list[Primitive]:
-    """Franka's coarse collision capsules of the FR3 + Franka Hand (facts.md), unmargined.
+    """Franka's coarse collision capsules of the FR3 + Franka Hand (franka_description), unmargined.
 
     These are what the barrier geometry must enclose (``hcbf robot coverage``). They are stored
-    in the facts' own form (centre, axis, radius, length, optional yaw of the link frame) in the
+    in their published form (centre, axis, radius, length, optional yaw of the link frame) in the
     ``reference`` section of the presets file and converted here, independently of the presets.
     """
     raw = _load_yaml(PRESETS_FILE)["reference"]

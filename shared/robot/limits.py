@@ -1,4 +1,4 @@
-"""Franka Research 3 joint limits (facts.md, Franka's FR3 datasheet and libfranka).
+"""Franka Research 3 joint limits (Franka's FR3 datasheet and libfranka).
 
 Two kinds of velocity bound exist on the FR3:
 
@@ -24,7 +24,7 @@ import numpy as np
 
 N_JOINTS = 7
 
-#: Software joint position limits (rad), facts.md / Franka FR3 datasheet.
+#: Software joint position limits (rad), Franka FR3 datasheet.
 Q_MIN = np.array([-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159])
 Q_MAX = np.array([2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159])
 #: Maximum joint velocity (rad/s).

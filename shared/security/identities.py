@@ -11,7 +11,7 @@ __all__ = ["IDENTITIES", "ROUTER", "SERVICE_IDENTITY", "check_identity_name"]
 
 ROUTER = "router"
 
-#: Every identity a cell's CA issues a certificate for (wave2.md).
+#: Every identity a cell's CA issues a certificate for (docs/deploy.md, "Security").
 IDENTITIES: tuple[str, ...] = (
     "perception",
     "controller",
