@@ -14,9 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from services.monitor.rerun_log import CellLogger, open_stream
 from services.monitor.config import MonitorConfig
 from services.monitor.queue import DropOldestQueue
+from services.monitor.rerun_log import CellLogger, open_stream
 from services.monitor.service import MonitorPipeline, MonitorService, expand_save_path
 from shared.bus import Received
 from shared.config import ConfigError, load_config

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from hcbf import cli
-from services.monitor.dispatch import recording_to_rrd
 from hcbf.observe.record import _restamp, resolve_streams
 from hcbf.observe.report import format_report, plot_report, report
+from services.monitor.dispatch import recording_to_rrd
 from shared.recording import RecordingTruncatedWarning, RecordingWriter, read_recording
 from shared.robot.model import RobotModel
 from shared.wire import (
