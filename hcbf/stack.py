@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from hcbf.summary import sample_summary
-from shared.scenario import TABLE2, Scenario, load_scenario
+from shared.summary import sample_summary
+from services.scenario import TABLE2, Scenario, load_scenario
 
 SERVICES = ("robot_bridge", "safety", "controller", "perception")  # start order
 ROOT = Path(__file__).resolve().parent.parent
