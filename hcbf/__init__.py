@@ -4,4 +4,10 @@ The ``hcbf`` package holds the command line, the in-process closed-loop simulati
 benchmarks. The math lives in ``services.*`` (pure objects) and ``shared.*`` (robot model,
 wire contract, configuration)."""
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
+
+try:
+    __version__ = _version("hcbf")  # one source: pyproject.toml, through the installed metadata
+except PackageNotFoundError:  # pragma: no cover - running from a checkout that is not installed
+    __version__ = "0+unknown"

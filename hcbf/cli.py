@@ -1,9 +1,10 @@
-"""The ``hcbf`` command line.
+"""The hcbf command line.
 
 Each sub-command lives in its own module which exposes ``register(subparsers)``; that function
 adds an argparse sub-parser and sets ``func`` to a callable taking the parsed namespace and
 returning an exit code. Modules are imported lazily so that ``hcbf sim`` never pays for Zenoh
-and ``hcbf router`` never pays for Pinocchio.
+and ``hcbf router`` never pays for Pinocchio. Help, ``--log-level`` and the message for a
+missing optional extra follow :mod:`shared.cli_support`.
 """
 
 from __future__ import annotations
@@ -11,7 +12,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+
+from shared.cli_support import (
+    ArgumentParser,
+    MissingExtra,
+    add_log_level_argument,
+    configure_logging,
+    exit_missing_extra,
+    missing_extra,
+)
 
 # sub-command name -> module providing register(subparsers)
 COMMANDS: dict[str, str] = {
@@ -36,14 +46,43 @@ COMMANDS: dict[str, str] = {
     "chaos": "hcbf.commands.ops",
 }
 
+#: Sub-commands that hand all their arguments to a service's own parser.
+PASSTHROUGH = ("perception", "controller", "safety", "robot_bridge")
+
+#: Log level of the commands that do not set their own (services and the router: INFO).
+DEFAULT_LOG_LEVEL = "WARNING"
+
+
+def version() -> str:
+    """The installed distribution's version (importlib.metadata)."""
+    from hcbf import __version__
+
+    return __version__
+
+
+def _add_global_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}",
+                        help="print the installed version and exit")
+    add_log_level_argument(parser, default=f"INFO for the services and the router, {DEFAULT_LOG_LEVEL} otherwise")
+
+
+def _command_index(argv: Sequence[str]) -> int:
+    """Index of the sub-command name in ``argv`` (after the global options), or len(argv)."""
+    i = 0
+    while i < len(argv) and argv[i].startswith("-"):
+        i += 2 if argv[i] == "--log-level" else 1
+    return i
+
 
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hcbf", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="hcbf", description=__doc__.splitlines()[0])
+    _add_global_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     # Only import the module of the command being run (plus all of them for --help).
-    wanted = [a for a in argv if not a.startswith("-")][:1]
-    names = wanted if wanted and wanted[0] in COMMANDS else list(COMMANDS)
+    i = _command_index(argv)
+    wanted = argv[i] if i < len(argv) and argv[i] in COMMANDS else None
+    names = [wanted] if wanted else list(COMMANDS)
     registered: set[str] = set()
     for name in names:
         module_name = COMMANDS[name]
@@ -52,29 +91,53 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            if exc.name != module_name:
+            if exc.name == module_name:
+                continue  # command not built yet
+            missing = missing_extra(exc)
+            if missing is None:
                 raise
-            continue  # command not built yet
+            if wanted:
+                raise missing
+            for other in [n for n, m in COMMANDS.items() if m == module_name]:
+                sub.add_parser(other, help=f"(unavailable: {missing})")
+            registered.add(module_name)
+            continue
         module.register(sub)
         registered.add(module_name)
     return parser
 
 
-#: Sub-commands that hand all their arguments to a service's own parser.
-PASSTHROUGH = ("perception", "controller", "safety", "robot_bridge")
+def _run(command: str, func: Callable[[], int | None]) -> int:
+    """``func()``, with a missing optional extra reported in one line (exit code 2)."""
+    try:
+        return int(func() or 0)
+    except ImportError as exc:
+        return exit_missing_extra(exc, f"hcbf {command}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in PASSTHROUGH:
+    i = _command_index(argv)
+    if i < len(argv) and argv[i] in PASSTHROUGH:
         # argparse.REMAINDER would swallow or reject options placed right after the name
-        # (``hcbf safety --set ...``); the service parses its own arguments instead.
+        # (``hcbf safety --set ...``); the service parses its own arguments (and configures
+        # logging: the global --log-level is handed on).
         from hcbf.commands.services import service_class
 
-        return int(service_class(argv[0]).main(argv[1:]) or 0)
-    parser = build_parser(argv)
+        top = ArgumentParser(prog="hcbf")
+        _add_global_options(top)
+        level = getattr(top.parse_args(argv[:i]), "log_level", None)
+        rest = (["--log-level", level] if level else []) + argv[i + 1:]
+        return _run(argv[i], lambda: service_class(argv[i]).main(rest))
+    try:
+        parser = build_parser(argv)
+    except MissingExtra as exc:
+        print(f"hcbf {argv[i]}: {exc}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    configure_logging(getattr(args, "log_level", None), default=getattr(args, "log_default", DEFAULT_LOG_LEVEL),
+                      name=getattr(args, "log_name", "hcbf"))
+    return _run(args.command, lambda: args.func(args))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -38,6 +38,7 @@ from typing import Any, ClassVar, Generic, TypeVar
 
 from shared.bus import Bus, BusError, Gate, Received, install_signal_handlers
 from shared.health import Health, rss_mb
+from shared.cli_support import ArgumentParser, add_log_level_argument, configure_logging, exit_missing_extra
 from shared.config import ConfigError, add_config_arguments, config_from_args, dump_config
 from shared.wire import Keys, WireError, decode
 from shared.wire.limits import limit_for
@@ -264,20 +265,18 @@ class Service:
 
     @classmethod
     def build_parser(cls) -> argparse.ArgumentParser:
-        parser = argparse.ArgumentParser(prog=f"hcbf {cls.name}", description=(cls.__doc__ or "").splitlines()[0])
+        parser = ArgumentParser(prog=f"hcbf {cls.name}", description=(cls.__doc__ or "").splitlines()[0])
         add_config_arguments(parser)
-        parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+        add_log_level_argument(parser, default="INFO")
+        parser.add_argument("-v", "--verbose", action="store_true", help="debug logging (same as --log-level DEBUG)")
         return parser
 
     @classmethod
     def main(cls, argv: Sequence[str] | None = None) -> int:
         """Command-line entry point: returns the process exit code."""
         args = cls.build_parser().parse_args(argv)
-        logging.basicConfig(
-            level=logging.DEBUG if args.verbose else logging.INFO,
-            format=f"%(asctime)s {cls.name} %(levelname)s %(message)s",
-            stream=sys.stderr,
-        )
+        configure_logging(getattr(args, "log_level", None) or ("DEBUG" if args.verbose else None), default="INFO",
+                          name=cls.name)
         try:
             config = config_from_args(cls.config_class, args)
         except ConfigError as exc:
@@ -286,6 +285,13 @@ class Service:
         if args.print_config:
             print(dump_config(config), end="")
             return 0
+        try:
+            return cls._serve(config)
+        except Exception as exc:  # noqa: BLE001 - a missing optional extra: one line, exit 2; else re-raised
+            return exit_missing_extra(exc, f"hcbf {cls.name}")
+
+    @classmethod
+    def _serve(cls, config: Any) -> int:
         stop = threading.Event()
         install_signal_handlers(stop)
         try:

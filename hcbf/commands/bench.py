@@ -13,28 +13,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     bsub = p.add_subparsers(dest="bench", metavar="BENCH")
     bsub.required = True
     f = bsub.add_parser("filter", help="time the whole safety step over random states")
-    f.add_argument("--samples", type=int, default=2000)
-    f.add_argument("--seed", type=int, default=0)
-    f.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
-    f.add_argument("--json", dest="json_out", default=None)
+    f.add_argument("--samples", type=int, default=2000, help="random states timed per case")
+    f.add_argument("--seed", type=int, default=0, help="random seed of the states")
+    f.add_argument("--case", action="append", default=None, help="only this case (repeatable; default: all)")
+    f.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
     f.set_defaults(func=_filter)
     pl = bsub.add_parser("pipeline", help="end-to-end latency through a loopback router (starts the stack)")
-    pl.add_argument("--duration", type=float, default=20.0)
-    pl.add_argument("--scenario", default="hard")
-    pl.add_argument("--seed", type=int, default=0)
-    pl.add_argument("--json", dest="json_out", default=None)
+    pl.add_argument("--duration", type=float, default=20.0, help="seconds measured")
+    pl.add_argument("--scenario", default="hard", help="easy | medium | hard | PATH")
+    pl.add_argument("--seed", type=int, default=0, help="random seed of the scenario")
+    pl.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
     pl.add_argument("--insecure", action="store_true", help="plain TCP instead of mTLS + ACL (to compare)")
     pl.set_defaults(func=_pipeline)
     pe = bsub.add_parser("perception", help="rgbd pipeline stages (pose, deprojection, tracking) on 640x480 input")
-    pe.add_argument("--frames", type=int, default=300)
-    pe.add_argument("--width", type=int, default=640)
-    pe.add_argument("--height", type=int, default=480)
-    pe.add_argument("--json", dest="json_out", default=None)
+    pe.add_argument("--frames", type=int, default=300, help="frames timed")
+    pe.add_argument("--width", type=int, default=640, help="image width, px")
+    pe.add_argument("--height", type=int, default=480, help="image height, px")
+    pe.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
     pe.set_defaults(func=_perception)
     br = bsub.add_parser("bridge", help="shaping stage + each backend's fake on adversarial qdot_safe streams at 1 kHz")
-    br.add_argument("--backend", action="append", default=None, help="only this backend (repeatable)")
+    br.add_argument("--backend", action="append", default=None, help="only this backend (repeatable; default: all)")
     br.add_argument("--loop-s", type=float, default=2.0, help="seconds of wall-time loop per backend (jitter)")
-    br.add_argument("--json", dest="json_out", default=None)
+    br.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
     br.set_defaults(func=_bridge)
 
 
@@ -79,6 +79,8 @@ def _perception(args: argparse.Namespace) -> int:
         print(f"hcbf bench perception: {exc}", file=sys.stderr)
         return 2
     except ImportError as exc:  # scikit-image (the test photo) comes with the same extra
-        print(f"hcbf bench perception: {exc}; {POSE_EXTRA_HINT}", file=sys.stderr)
+        from shared.cli_support import missing_extra
+
+        print(f"hcbf bench perception: {missing_extra(exc) or f'{exc}; {POSE_EXTRA_HINT}'}", file=sys.stderr)
         return 2
     return _emit(result, args.json_out)

@@ -31,11 +31,11 @@ from hcbf.jsonio import write_json_atomic
 
 def _board_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("board (must match the printed board)")
-    g.add_argument("--squares-x", type=int, default=5)
-    g.add_argument("--squares-y", type=int, default=7)
+    g.add_argument("--squares-x", type=int, default=5, help="squares along x")
+    g.add_argument("--squares-y", type=int, default=7, help="squares along y")
     g.add_argument("--square", type=float, default=0.04, help="square side, m (measure the print)")
     g.add_argument("--marker", type=float, default=0.03, help="marker side, m")
-    g.add_argument("--dictionary", default="DICT_5X5_100")
+    g.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary (OpenCV name)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,37 +44,38 @@ def register(sub: argparse._SubParsersAction) -> None:
     csub.required = True
 
     b = csub.add_parser("board", help="write the ChArUco board image to print")
-    b.add_argument("--out", required=True)
-    b.add_argument("--dpi", type=float, default=300.0)
+    b.add_argument("--out", required=True, help="image file to write (PNG)")
+    b.add_argument("--dpi", type=float, default=300.0, help="print resolution, dots per inch")
     _board_args(b)
     b.set_defaults(func=_board)
 
     c = csub.add_parser("capture", help="capture samples (camera + robot state over the bus), then solve")
     c.add_argument("--samples", required=True, help="directory for the images and samples.json")
-    c.add_argument("--count", type=int, default=15)
+    c.add_argument("--count", type=int, default=15, help="samples to take")
     c.add_argument("--auto", action="store_true", help="take samples automatically (board seen, flange turned)")
     c.add_argument("--config", default=None, help="perception config file (camera, bus, extrinsic_path)")
-    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one perception config key (repeatable), e.g. camera.device=realsense")
     c.add_argument("--out", default=None, help="extrinsic file (default: the config's extrinsic_path)")
-    c.add_argument("--method", default="park")
+    c.add_argument("--method", default="park", help="tsai | park | horaud | andreff | daniilidis")
     c.add_argument("--timeout", type=float, default=10.0, help="s to wait for the first robot state")
     _board_args(c)
     c.set_defaults(func=_capture)
 
     s = csub.add_parser("solve", help="solve from captured samples and write the extrinsic file")
-    s.add_argument("--samples", required=True)
+    s.add_argument("--samples", required=True, help="directory written by capture")
     s.add_argument("--out", default=None, help="extrinsic file (default: calibration/camera_to_base.yaml)")
     s.add_argument("--method", default="park", help="tsai | park | horaud | andreff | daniilidis")
     s.add_argument("--json", dest="json_out", default=None, help="also write the report as JSON")
     s.set_defaults(func=_solve)
 
     y = csub.add_parser("synthetic", help="self-check against a known ground truth")
-    y.add_argument("--views", type=int, default=20)
+    y.add_argument("--views", type=int, default=20, help="board poses")
     y.add_argument("--noise-px", type=float, default=0.3, help="corner noise, px std (not with --render)")
     y.add_argument("--render", action="store_true", help="render board images and detect them")
-    y.add_argument("--seed", type=int, default=0)
-    y.add_argument("--method", default="park")
-    y.add_argument("--json", dest="json_out", default=None)
+    y.add_argument("--seed", type=int, default=0, help="random seed of the poses and the noise")
+    y.add_argument("--method", default="park", help="tsai | park | horaud | andreff | daniilidis")
+    y.add_argument("--json", dest="json_out", default=None, help="also write the report as JSON")
     _board_args(y)
     y.set_defaults(func=_synthetic)
 

@@ -22,35 +22,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     csub.required = True
 
     i = csub.add_parser("init", help="create a CA and one certificate + key per identity")
-    i.add_argument("dir")
-    i.add_argument("--cell", default="cell0")
+    i.add_argument("dir", help="certificate directory to create")
+    i.add_argument("--cell", default="cell0", help="cell the certificates are for")
     i.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
                    help="extra subject alternative name of the router certificate (repeatable)")
-    i.add_argument("--days", type=int, default=365, help="validity of the certificates (default 365)")
+    i.add_argument("--days", type=int, default=365, help="validity of the certificates (default: 365)")
     i.add_argument("--force", action="store_true", help="replace an existing CA and every certificate")
     i.set_defaults(func=_init)
 
     s = csub.add_parser("show", help="list the certificates of DIR with their expiry")
-    s.add_argument("dir")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("dir", help="certificate directory")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a table")
     s.set_defaults(func=_show)
 
     r = csub.add_parser("rotate", help="issue a new key and certificate for one identity (same CA)")
-    r.add_argument("dir")
-    r.add_argument("identity")
-    r.add_argument("--cell", default="cell0")
-    r.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP")
-    r.add_argument("--days", type=int, default=365)
+    r.add_argument("dir", help="certificate directory")
+    r.add_argument("identity", help="identity to re-issue (perception, controller, safety, ...)")
+    r.add_argument("--cell", default="cell0", help="cell the certificate is for")
+    r.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
+                   help="extra subject alternative name (repeatable; used for the router identity only)")
+    r.add_argument("--days", type=int, default=365, help="validity of the certificate")
     r.set_defaults(func=_rotate)
 
     v = csub.add_parser("revoke", help="remove an identity: the router (restarted) grants it nothing")
-    v.add_argument("dir")
-    v.add_argument("identity")
+    v.add_argument("dir", help="certificate directory")
+    v.add_argument("identity", help="identity to revoke")
     v.set_defaults(func=_revoke)
 
     a = csub.add_parser("acl", help="print the router's access control for a cell")
-    a.add_argument("--cell", default="cell0")
-    a.add_argument("--bridge-backend", default="sim")
+    a.add_argument("--cell", default="cell0", help="cell whose key expressions the rules name")
+    a.add_argument("--bridge-backend", default="sim",
+                   help="the cell's robot bridge backend: sim | franky | pylibfranka (replay may command only sim)")
     a.add_argument("--markdown", action="store_true", help="the table of docs/wire.md")
     a.set_defaults(func=_acl)
 

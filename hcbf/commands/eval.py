@@ -38,48 +38,48 @@ def register(sub: argparse._SubParsersAction) -> None:
     esub.required = True
 
     def common(q: argparse.ArgumentParser, out_default: str = "eval-results") -> None:
-        q.add_argument("--out", default=out_default, help=f"output directory (default {out_default})")
+        q.add_argument("--out", default=out_default, help=f"output directory (default: {out_default})")
         q.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: config, 2)")
         q.add_argument("--config", default=None, help="YAML/JSON file overriding hcbf/eval/config.py defaults")
         q.set_defaults(func=run)
 
     q = esub.add_parser("table3", help="Table 3: plain vs hierarchical CBF, Easy/Medium/Hard")
-    q.add_argument("--seeds", type=_positive_int, default=None, help="seeds per scenario (default 10)")
-    q.add_argument("--duration", type=_positive_float, default=None, help="seconds per run (default 20)")
+    q.add_argument("--seeds", type=_positive_int, default=None, help="seeds per scenario (default: 10)")
+    q.add_argument("--duration", type=_positive_float, default=None, help="seconds per run (default: 20)")
     common(q)
     for name, helptext in (("table1", "Table 1: four trajectories with a simulated person"),
                            ("fig10", "Fig. 10: v_rel vs distance scatter and convex hulls")):
         q = esub.add_parser(name, help=helptext)
-        q.add_argument("--runs", type=_positive_int, default=None, help="runs per trajectory (default 10)")
-        q.add_argument("--duration", type=_positive_float, default=None, help="seconds per run (default 30)")
+        q.add_argument("--runs", type=_positive_int, default=None, help="runs per trajectory (default: 10)")
+        q.add_argument("--duration", type=_positive_float, default=None, help="seconds per run (default: 30)")
         common(q)
     q = esub.add_parser("fig11", help="Fig. 11: 2-DOF planar arm, two prioritised obstacles")
-    q.add_argument("--duration", type=_positive_float, default=None, help="seconds per panel run (default 8)")
+    q.add_argument("--duration", type=_positive_float, default=None, help="seconds per panel run (default: 8)")
     common(q)
     q = esub.add_parser("coverage", help="Fig. 3: numerical coverage test of QP feasibility")
-    q.add_argument("--samples", type=_positive_int, default=None, help="obstacle configurations per set (default 2000)")
+    q.add_argument("--samples", type=_positive_int, default=None, help="obstacle configurations per set (default: 2000)")
     common(q)
     q = esub.add_parser("scenarios", help="issue 12: head sweep, leaning person, squeeze; every method, two set-ups")
-    q.add_argument("--seeds", dest="scenario_seeds", type=_positive_int, default=None, help="runs per cell (default 5)")
+    q.add_argument("--seeds", dest="scenario_seeds", type=_positive_int, default=None, help="runs per cell (default: 5)")
     common(q)
     q = esub.add_parser("fidelity", help="issue 12: gamma sweep, equal radii, two priority-0 spheres with caps")
     q.add_argument("--seeds", dest="fidelity_seeds", type=_positive_int, default=None,
-                   help="seeds per scenario (default 10)")
+                   help="seeds per scenario (default: 10)")
     common(q)
     q = esub.add_parser("fast_hand", help="a fast hand: old margin rule vs reaction-time margin")
     common(q)
     q = esub.add_parser("timeseries", help="Figs. 7-9: distances, joint velocities and positions of one run")
-    q.add_argument("--duration", type=_positive_float, default=None, help="seconds (default 40)")
+    q.add_argument("--duration", type=_positive_float, default=None, help="seconds (default: 40)")
     common(q)
     q = esub.add_parser("geometry", help="paper spheres vs fr3_hand capsules against the real robot; fast hand margins")
-    q.add_argument("--seeds", type=_positive_int, default=None, help="seeds per Table 3 scenario (default 10)")
+    q.add_argument("--seeds", type=_positive_int, default=None, help="seeds per Table 3 scenario (default: 10)")
     common(q)
     q = esub.add_parser("report", help="results.md again from the data of an earlier 'all' (no runs)")
-    q.add_argument("--data-dir", default=None, help="the data of 'all' (default OUT/data)")
+    q.add_argument("--data-dir", default=None, help="the data of 'all' (default: OUT/data)")
     common(q)
     q = esub.add_parser("all", help="every experiment with its defaults, plus results.md")
-    q.add_argument("--seeds", type=_positive_int, default=None, help="Table 3 seeds per scenario (default 10)")
-    q.add_argument("--data-dir", default=None, help="where the JSON/CSV/Markdown tables go (default OUT/data)")
+    q.add_argument("--seeds", type=_positive_int, default=None, help="Table 3 seeds per scenario (default: 10)")
+    q.add_argument("--data-dir", default=None, help="where the JSON/CSV/Markdown tables go (default: OUT/data)")
     common(q)
 
 
@@ -119,6 +119,9 @@ def _config(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from shared.cli_support import require_extra
+
+    require_extra("eval", "matplotlib", "scipy")  # before minutes of runs, not at the first figure
     try:
         cfg = _config(args)
     except (OSError, ValueError) as exc:

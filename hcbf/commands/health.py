@@ -67,13 +67,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="router endpoint (repeatable; default: HCBF_BUS__CONNECT or tcp/127.0.0.1:7447)",
     )
     p.add_argument("--certs", metavar="DIR", default=None,
-                   help="certificate directory (identity monitor; default HCBF_BUS__CERTS)")
+                   help="certificate directory (identity monitor; default: HCBF_BUS__CERTS)")
     p.add_argument(
         "--timeout",
         type=float,
         default=DEFAULT_TIMEOUT_S,
         metavar="S",
-        help=f"give up after this many seconds, connecting included (default {DEFAULT_TIMEOUT_S})",
+        help=f"give up after this many seconds, connecting included (default: {DEFAULT_TIMEOUT_S})",
     )
 
 

@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Read-only monitor of one cell: robot, person, commands, safety and bus health in rerun.",
     )
     add_monitor_arguments(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, log_default="INFO", log_name="monitor")  # the monitor service's own defaults
 
 
 def run(args: argparse.Namespace) -> int:

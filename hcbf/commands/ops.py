@@ -10,17 +10,17 @@ import sys
 def register(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("soak", help="run the secure stack for a long time: RSS growth and deadline misses per service")
     s.add_argument("--duration", type=float, required=True, help="seconds measured (after a warm-up of <= 10 s)")
-    s.add_argument("--scenario", default="hard")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--scenario", default="hard", help="easy | medium | hard | PATH")
+    s.add_argument("--seed", type=int, default=0, help="random seed of the scenario")
     s.add_argument("--certs", default=None, help="certificate directory (default: a temporary one)")
-    s.add_argument("--json", dest="json_out", default=None)
+    s.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
     s.set_defaults(func=_soak)
     c = sub.add_parser("chaos", help="inject random faults into a secure stack and check the safety invariants")
     c.add_argument("--duration", type=float, required=True, help="seconds of fault injection")
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--scenario", default="hard")
+    c.add_argument("--seed", type=int, default=0, help="random seed of the faults and the scenario")
+    c.add_argument("--scenario", default="hard", help="easy | medium | hard | PATH")
     c.add_argument("--no-netns", action="store_true", help="never use network namespaces (no link cuts)")
-    c.add_argument("--json", dest="json_out", default=None)
+    c.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
     c.set_defaults(func=_chaos)
 
 

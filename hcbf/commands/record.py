@@ -35,12 +35,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_record)
 
     p = sub.add_parser("replay", help="republish a recording with its original timing")
-    p.add_argument("file", metavar="FILE")
+    p.add_argument("file", metavar="FILE", help="recording written by hcbf record")
     p.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
     p.add_argument("--only", action="append", default=None, metavar="KEYS",
                    help="streams to replay, comma separated (body_parts, robot_state, qdot_perf, qdot_safe, "
                    "safety_status, perception_status, or keys below the cell); repeatable")
-    p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default HCBF_BUS__CONNECT)")
+    p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default: HCBF_BUS__CONNECT)")
     p.add_argument("--cell", default=None, help="replay into this cell instead of the recorded one")
     p.add_argument("--restamp", action="store_true",
                    help="shift every time stamp inside the messages to the replay clock (fresh for staleness checks)")
@@ -48,12 +48,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="replay streams even if a live service of the target cell publishes them too")
     p.add_argument("--wait", type=float, default=10.0, metavar="S", help="wait this long for the router")
     p.add_argument("--certs", metavar="DIR", default=None,
-                   help="certificate directory (identity replay; default HCBF_BUS__CERTS)")
+                   help="certificate directory (identity replay; default: HCBF_BUS__CERTS)")
     p.add_argument("--json", dest="json_out", default=None, help="write the replay statistics here")
     p.set_defaults(func=run_replay)
 
     p = sub.add_parser("report", help="risk summary of a recording: distances, relaxation, stops, latency")
-    p.add_argument("file", metavar="FILE")
+    p.add_argument("file", metavar="FILE", help="recording written by hcbf record")
     p.add_argument("--plot", default=None, metavar="OUT.png", help="also plot it (needs matplotlib)")
     p.add_argument("--json", dest="json_out", default=None, help="write the summary as JSON")
     p.add_argument("--rerun", default=None, metavar="OUT.rrd", help="also write the monitor's rerun pictures of it")
@@ -62,11 +62,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _bus_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cell", default=None, help="cell to record (default HCBF_BUS__CELL or cell0)")
-    p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default HCBF_BUS__CONNECT)")
+    p.add_argument("--cell", default=None, help="cell to record (default: HCBF_BUS__CELL or cell0)")
+    p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default: HCBF_BUS__CONNECT)")
     p.add_argument("--wait", type=float, default=10.0, metavar="S", help="wait this long for the router")
     p.add_argument("--certs", metavar="DIR", default=None,
-                   help="certificate directory (identity recorder; default HCBF_BUS__CERTS)")
+                   help="certificate directory (identity recorder; default: HCBF_BUS__CERTS)")
 
 
 @dataclass
@@ -200,8 +200,11 @@ def run_replay(args: argparse.Namespace) -> int:
 
 def run_report(args: argparse.Namespace) -> int:
     from hcbf.observe.report import format_report, plot_report, report
+    from shared.cli_support import require_extra
     from shared.recording import RecordingError
 
+    if args.plot:
+        require_extra("eval", "matplotlib", what="--plot")
     try:
         rep = report(args.file, close_m=args.close)
     except (RecordingError, OSError) as exc:

@@ -96,19 +96,17 @@ def _coverage(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("robot", help="barrier geometry (geometry, coverage) and operator recovery (recover)",
-                       description=__doc__.splitlines()[0],
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       description="The barrier geometry of the robot (geometry, coverage) and the operator's "
+                       "recovery from a latched bridge fault (recover).")
     rsub = p.add_subparsers(dest="robot_command", metavar="ACTION")
     rsub.required = True
-    g = rsub.add_parser("geometry", help="the primitives in the base frame at q (JSON)",
-                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    g = rsub.add_parser("geometry", help="the primitives in the base frame at q (JSON)")
     g.add_argument("--preset", default=DEFAULT_PRESET, help="preset (paper, fr3_hand, fr3_flange) or YAML file")
     g.add_argument("--tool", default=None, help="YAML list of tool primitives (flange frame) to add")
     g.add_argument("--q", type=_q, required=True, help="joint angles q1,...,q7 (rad)")
     g.add_argument("--json", default=None, help="write here instead of stdout")
     g.set_defaults(func=_geometry)
-    c = rsub.add_parser("coverage", help="how much of Franka's coarse FR3+hand model lies outside",
-                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    c = rsub.add_parser("coverage", help="how much of Franka's coarse FR3+hand model lies outside")
     c.add_argument("--preset", default=DEFAULT_PRESET, help="preset (paper, fr3_hand, fr3_flange) or YAML file")
     c.add_argument("--tool", default=None, help="YAML list of tool primitives (flange frame) to add")
     c.add_argument("--samples", type=int, default=200, help="random configurations")

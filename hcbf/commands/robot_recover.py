@@ -23,8 +23,7 @@ from shared.config import BusConfig, ConfigError, load_config
 
 def add_recover(rsub: argparse._SubParsersAction) -> None:
     """``hcbf robot recover`` (registered by ``hcbf.commands.robot``)."""
-    r = rsub.add_parser("recover", help="clear a latched robot fault (the bridge must be in mode fault)",
-                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    r = rsub.add_parser("recover", help="clear a latched robot fault (the bridge must be in mode fault)")
     r.add_argument("--cell", default=None, help="cell (default: HCBF_BUS__CELL or cell0)")
     r.add_argument("--connect", action="append", default=None, help="router endpoint (repeatable)")
     r.add_argument("--certs", default=None, help="certificate directory for a secure bus (passed to the bus config)")

@@ -34,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="ENDPOINT",
         action="append",
         default=None,
-        help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN})",
+        help=f"endpoint to listen on (repeatable; default: {DEFAULT_LISTEN})",
     )
     p.add_argument(
         "--connect",
@@ -48,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=int,
         default=1000,
         help="transport lease of the router: clients drop a hung router after this long "
-        "(default 1000); how fast a hung client is dropped is set by the client's own lease",
+        "(default: 1000); how fast a hung client is dropped is set by the client's own lease",
     )
     p.add_argument(
         "--rest-port",
@@ -69,7 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="do not log ACL denials (the audit reads Zenoh's per-message trace log)")
     p.add_argument("--print-config", action="store_true",
                    help="print the router's Zenoh config as JSON (for the eclipse/zenoh image) and exit")
-    p.set_defaults(func=main)
+    p.set_defaults(func=main, log_default="INFO", log_name="router")  # logging: hcbf.cli
 
 
 def zenohd_config(listen: list[str], certs: str, cell: str, bridge_backend: str, lease_ms: int = 1000) -> dict:
@@ -106,7 +106,6 @@ def zenohd_config(listen: list[str], certs: str, cell: str, bridge_backend: str,
 def main(args: argparse.Namespace) -> int:
     # Imported here so that ``hcbf --help`` does not load zenoh.
     import json
-    import logging
 
     from shared.bus import BusError, install_signal_handlers, run_router
 
@@ -114,7 +113,6 @@ def main(args: argparse.Namespace) -> int:
     if args.print_config:
         print(json.dumps(zenohd_config(listen, args.certs, args.cell, args.bridge_backend, args.lease_ms), indent=2))
         return 0
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s", stream=sys.stderr)
     acl = None
     if args.certs:
         from shared.security.acl import access_control

@@ -25,5 +25,5 @@ def service_class(name: str):
 def register(sub: argparse._SubParsersAction) -> None:
     for name in SERVICES:
         p = sub.add_parser(name, help=f"run the {name} service (see --help after the name)", add_help=False)
-        p.add_argument("service_args", nargs=argparse.REMAINDER)
+        p.add_argument("service_args", nargs=argparse.REMAINDER, help=f"arguments of the service (hcbf {name} --help)")
         p.set_defaults(func=lambda args, _name=name: service_class(_name).main(args.service_args))

@@ -10,12 +10,19 @@ from hcbf.jsonio import write_json_atomic
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sim", help="run a scenario in-process (no transport) and report metrics")
+    p = sub.add_parser(
+        "sim",
+        help="run a scenario in-process (no transport) and report metrics",
+        description="Run one scenario (the simulated person and the task) in this process, without "
+        "Zenoh: controller, safety filter and a kinematic FR3 stepped together. Prints one summary line (tracking "
+        "RMSE, minimum distance per obstacle, filter statuses and solve times); --json writes all metrics.",
+    )
     p.add_argument("--scenario", default="hard", help="easy | medium | hard | PATH to a YAML/JSON scenario")
-    p.add_argument("--method", choices=("hcbf", "cbf", "lexicographic"), default="hcbf")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--duration", type=float, default=None, help="override the scenario duration (s)")
-    p.add_argument("--json", dest="json_out", default=None, help="write the metrics to this file")
+    p.add_argument("--method", choices=("hcbf", "cbf", "lexicographic"), default="hcbf",
+                   help="safety filter: hierarchical CBF, plain CBF (one QP) or lexicographic (one QP per level)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the scenario (the person's motion)")
+    p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
+    p.add_argument("--json", dest="json_out", default=None, help="also write the metrics as JSON to this file")
     p.add_argument("--rerun", dest="rerun_out", default=None, metavar="OUT.rrd",
                    help="also write a rerun recording of the run (the monitor's pictures, hcbf.observe)")
     p.set_defaults(func=run)

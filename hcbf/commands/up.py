@@ -13,7 +13,7 @@ from hcbf.jsonio import json_safe
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("up", help="run router + perception + controller + safety + robot_bridge as processes")
     p.add_argument("--scenario", default="hard", help="easy | medium | hard | PATH (the simulated person and task)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the scenario (the simulated person)")
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's; 0 = until Ctrl-C)")
     p.add_argument("--json", dest="json_out", default=None, help="write the run summary here")
     p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
@@ -23,8 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="certificate directory, created on first run (default: $XDG_STATE_HOME/hcbf/certs)")
     p.add_argument("--insecure", action="store_true",
                    help="plain TCP, no certificates, no access control (anyone on the router can drive the arm)")
-    p.add_argument("--cell", default="up")
-    p.add_argument("--logs", default=None, help="keep service configs and logs in this folder")
+    p.add_argument("--cell", default="up", help="cell name (the key prefix hcbf/CELL/...)")
+    p.add_argument("--logs", default=None, help="keep service configs and logs in this folder (default: a temporary one)")
     p.set_defaults(func=run)
 
 

@@ -344,7 +344,9 @@ def plot_report(rep: Report, out: str | os.PathLike[str]) -> None:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:  # pragma: no cover - matplotlib is in the eval extra
-        raise RuntimeError("hcbf report --plot needs matplotlib (pip install 'hcbf[eval]')") from exc
+        from shared.cli_support import MissingExtra
+
+        raise MissingExtra("matplotlib", "eval", what="--plot") from exc
     from .rerun_log import priority_color
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=False)

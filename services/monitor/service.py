@@ -42,6 +42,7 @@ from typing import Any
 from services.monitor.config import MonitorConfig
 from services.monitor.queue import DropOldestQueue
 from shared.bus import Bus, Received
+from shared.cli_support import ArgumentParser, add_log_level_argument
 from shared.config import add_config_arguments
 from shared.service import Service
 from shared.wire import Keys
@@ -281,7 +282,8 @@ class _SetItem(argparse.Action):
 def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
     """The monitor's options (``python -m services.monitor`` and ``hcbf monitor``)."""
     add_config_arguments(parser)
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_log_level_argument(parser, default="INFO")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging (same as --log-level DEBUG)")
     parser.add_argument("--save", metavar="FILE.rrd", action=_SetItem, key="save",
                         help="write the recording to this .rrd file ('{time}' -> UTC start time)")
     parser.add_argument("--spawn", nargs=0, const="true", action=_SetItem, key="spawn",
@@ -304,6 +306,8 @@ def monitor_argv(args: argparse.Namespace) -> list[str]:
         argv.append("--print-config")
     if getattr(args, "verbose", False):
         argv.append("-v")
+    if getattr(args, "log_level", None):
+        argv += ["--log-level", args.log_level]
     return argv
 
 
@@ -385,7 +389,7 @@ class MonitorService(Service):
 
     @classmethod
     def build_parser(cls) -> argparse.ArgumentParser:
-        parser = argparse.ArgumentParser(prog=f"hcbf {cls.name}", description=(cls.__doc__ or "").splitlines()[0])
+        parser = ArgumentParser(prog=f"hcbf {cls.name}", description=(cls.__doc__ or "").splitlines()[0])
         add_monitor_arguments(parser)
         return parser
 

@@ -36,4 +36,6 @@ def test_bench_perception_writes_the_documented_json(tmp_path):
 def test_bench_perception_without_the_extra_says_what_to_install(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "mediapipe", None)
     assert hcbf_main(["bench", "perception", "--frames", "2"]) == 2
-    assert ".[pose]" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "hcbf[pose]" in err or ".[pose]" in err  # the helper's line (skimage) or the pose model's hint
+    assert err.count("\n") == 1
