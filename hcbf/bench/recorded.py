@@ -1,11 +1,11 @@
 """A recorded stack run's ``qdot_safe`` as one more case of ``hcbf bench bridge``.
 
-The fixture (``tests/fixtures/bridge/stack_qdot_safe.hcbfrec``, an ``hcbf record`` format file
+The fixture (``tests/fixtures/bridge/stack_qdot_safe.mcap``, an ``hcbf record`` (MCAP) file
 holding only ``qdot_safe``) is what the safety service of a secure ``hcbf.stack.Stack`` running
 the demo scenario sent, from its first command on, for ``DEFAULT_S`` seconds: real rates,
 jitter, statuses and stops. Re-record it with::
 
-    python -m hcbf.bench.recorded --record tests/fixtures/bridge/stack_qdot_safe.hcbfrec
+    python -m hcbf.bench.recorded --record tests/fixtures/bridge/stack_qdot_safe.mcap
 
 :func:`services.robot_bridge.adversarial.recorded_events` turns it into adversarial-suite events on the 1 ms grid: each command at
 its recorded arrival time, with its recorded sequence number and its recorded state age (the
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-FIXTURE = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "bridge" / "stack_qdot_safe.hcbfrec"
+FIXTURE = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "bridge" / "stack_qdot_safe.mcap"
 DEFAULT_S = 4.0
 
 
