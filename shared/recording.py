@@ -66,7 +66,7 @@ import struct
 import threading
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -75,7 +75,7 @@ import msgpack
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import LIBRARY_IDENTIFIER, Writer
 
 from shared.wire import MAX_PAYLOAD_BYTES, SCHEMA_VERSION, Keys
@@ -529,7 +529,7 @@ class Recording:
             raise RecordingError(f"{where}: 'created_ns' must be an int >= 0, got {created!r}")
         return RecordingHeader(cell=cell, created_ns=int(created), wire_schema=int(wire) if wire.isdigit() else 0)
 
-    def _messages(self, off: int, records: list[Any]) -> Iterator[Record]:
+    def _messages(self, off: int, records: Iterable[Any]) -> Iterator[Record]:
         for rec in records:
             if isinstance(rec, Channel):
                 self._topics[rec.id] = rec.topic
@@ -540,16 +540,36 @@ class Recording:
                 self.messages += 1
                 yield Record(topic, rec.log_time, rec.data)
 
+    def _chunk(self, off: int, chunk: Chunk) -> Iterator[Any]:
+        """The records of a chunk, parsed one at a time (a replay's clock does not stall on a
+        whole chunk); decompression and the CRC check cover the whole chunk before the first."""
+        try:
+            stream, length = get_chunk_data_stream(chunk, validate_crc=True)
+        except Exception as exc:  # noqa: BLE001 - bad CRC, bad compression
+            self._scan.fail(off, f"unreadable chunk ({type(exc).__name__}: {str(exc)[:80]})")
+            return
+        while stream.count < length:
+            try:
+                opcode, rlen = stream.read1(), stream.read8()
+                if opcode == Opcode.MESSAGE:
+                    rec: Any = Message.read(stream, rlen)
+                elif opcode == Opcode.CHANNEL:
+                    rec = Channel.read(stream)
+                else:  # schemas and anything newer: not needed to read the messages
+                    stream.read(rlen)
+                    continue
+            except Exception as exc:  # noqa: BLE001 - a CRC-valid chunk with bad records
+                self._scan.fail(off, f"unreadable record in the chunk ({type(exc).__name__}: {str(exc)[:80]})")
+                return
+            yield rec
+
     def _iter(self) -> Iterator[Record]:
         try:
             for off, rec in self._it:
                 if isinstance(rec, Chunk):
-                    try:
-                        inner = breakup_chunk(rec, validate_crc=True)
-                    except Exception as exc:  # noqa: BLE001 - bad CRC, bad compression, bad records
-                        self._scan.fail(off, f"unreadable chunk ({type(exc).__name__}: {str(exc)[:80]})")
+                    yield from self._messages(off, self._chunk(off, rec))
+                    if self._scan.truncated_at is not None:
                         break
-                    yield from self._messages(off, inner)
                 elif isinstance(rec, (Message, Channel)):
                     yield from self._messages(off, [rec])
             at = self._scan.truncated_at
