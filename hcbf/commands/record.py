@@ -2,10 +2,15 @@
 
 ::
 
-    hcbf record --out run1.hcbfrec [--cell C] [--connect EP] [--duration S]
-    hcbf replay run1.hcbfrec [--speed X] [--only body_parts,robot_state] [--connect EP]
+    hcbf record --out run1.mcap [--cell C] [--connect EP] [--duration S]
+    hcbf record convert OLD.hcbfrec NEW.mcap [--overwrite]
+    hcbf replay run1.mcap [--speed X] [--only body_parts,robot_state] [--connect EP]
                 [--cell OTHER] [--restamp] [--force]
-    hcbf report run1.hcbfrec [--plot risk.png] [--json risk.json] [--rerun run1.rrd]
+    hcbf report run1.mcap [--plot risk.png] [--json risk.json] [--rerun run1.rrd]
+
+Recordings are MCAP files (``shared.recording``); ``record convert`` rewrites a recording of
+the format before MCAP (a concatenated-msgpack stream, ``shared.recording_v1``) as MCAP, with
+the same keys, receive times and payload bytes.
 
 ``--cell`` and ``--connect`` default to ``HCBF_BUS__CELL`` / ``HCBF_BUS__CONNECT`` (else
 ``cell0`` and ``tcp/127.0.0.1:7447``). Formats and timing: ``hcbf.observe.record``,
@@ -26,13 +31,20 @@ from hcbf.jsonio import json_safe
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("record", help="write every message of a cell to a recording file (with receive times)")
-    p.add_argument("--out", required=True, metavar="FILE", help="recording to create (never overwritten without --overwrite)")
+    p = sub.add_parser("record", help="write every message of a cell to an MCAP recording (with receive times)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="recording to create, MCAP (never overwritten without --overwrite); required")
     _bus_arguments(p)
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     p.add_argument("--overwrite", action="store_true", help="replace FILE if it exists")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run_record)
+    rsub = p.add_subparsers(dest="record_action", metavar="ACTION")
+    c = rsub.add_parser("convert", help="rewrite a recording of the format before MCAP (msgpack stream) as MCAP")
+    c.add_argument("old", metavar="OLD", help="recording in the old format (e.g. run1.hcbfrec)")
+    c.add_argument("new", metavar="NEW", help="MCAP recording to create (e.g. run1.mcap)")
+    c.add_argument("--overwrite", action="store_true", help="replace NEW if it exists")
+    c.set_defaults(func=run_convert)
 
     p = sub.add_parser("replay", help="republish a recording with its original timing")
     p.add_argument("file", metavar="FILE")
@@ -115,10 +127,34 @@ def _write_json(path: str, data: dict) -> None:
     write_json_atomic(path, data)
 
 
+def run_convert(args: argparse.Namespace) -> int:
+    import warnings
+
+    from shared.recording import RecordingError, RecordingTruncatedWarning
+    from shared.recording_v1 import convert
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RecordingTruncatedWarning)  # reported below
+            n, truncated = convert(args.old, args.new, overwrite=args.overwrite)
+    except FileExistsError:
+        print(f"hcbf record convert: {args.new} exists (use --overwrite to replace it)", file=sys.stderr)
+        return 2
+    except (RecordingError, OSError) as exc:
+        print(f"hcbf record convert: {exc}", file=sys.stderr)
+        return 2
+    print(f"hcbf record convert: {n} messages from {args.old} to {args.new}"
+          + (" (the old file's truncated last record was left out)" if truncated else ""), flush=True)
+    return 0
+
+
 def run_record(args: argparse.Namespace) -> int:
     from hcbf.observe.record import record
     from shared.bus import Bus, BusError
 
+    if not args.out:
+        print("hcbf record: --out FILE is required (or: hcbf record convert OLD NEW)", file=sys.stderr)
+        return 2
     if args.duration is not None and args.duration <= 0:
         print("hcbf record: --duration must be > 0", file=sys.stderr)
         return 2

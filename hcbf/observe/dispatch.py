@@ -3,7 +3,7 @@
 :class:`WireLogger` takes raw samples ``(key, payload, wall_ns)`` of one cell, decodes and
 validates them with ``shared.wire`` (a bad payload is counted per stream, never used), and
 hands the decoded message to the logger. The monitor service calls it from its worker thread;
-:func:`recording_to_rrd` runs it over a bus recording (``hcbf record``), so a session
+:func:`recording_to_rrd` runs it over a bus recording (``hcbf record``, MCAP), so a session
 recorded on the robot can be looked at in rerun afterwards with the same pictures.
 
 End-to-end latency is measured as in ``hcbf.stack.StackMonitor``: a body-part message's source

@@ -1,13 +1,15 @@
 """``hcbf record`` and ``hcbf replay``: a cell's bus traffic to a file and back, with its timing.
 
-The file format is :mod:`shared.recording` (append-only msgpack stream of ``key``,
-``recv_ns`` and the exact wire ``payload``; a truncated last record is skipped with a
-warning), the same the perception ``replay`` source reads.
+The file format is :mod:`shared.recording`: MCAP, one channel per key, ``log_time`` the
+receive time, the exact wire payload as message data (a recording cut short by a crash is
+read to its last complete chunk, with a warning), the same the perception ``replay`` source
+reads.
 
 Recording (:func:`record`): one subscriber on ``hcbf/<cell>/**``; every sample is written, in
-the subscriber callback, with ``time.time_ns()`` at arrival. Nothing is decoded: messages that
-the current code would reject are kept as they were (a replay decodes them like any
-subscriber).
+the subscriber callback, with ``time.time_ns()`` at arrival. Nothing is validated: messages
+that the current code would reject are kept as they were (a replay decodes them like any
+subscriber). While waiting, the loop has the writer close and ``fsync`` its chunk in progress
+once a second, so a recorder that dies loses at most the last second.
 
 Replay (:func:`replay`): records are published in file order at their original receive
 times relative to the first one, divided by ``speed`` (a recording is in receive order; a
@@ -132,6 +134,13 @@ def record(
                     stats.records, stats.per_stream = writer.records, dict(counts)
                     stats.bytes, stats.duration_s = writer.bytes_written, now - t0
                 on_progress(stats)
+            with lock:
+                if open_flag[0]:
+                    try:
+                        writer.maybe_flush()  # an idle cell's last samples reach the disk too
+                    except OSError:
+                        stats.write_errors += 1
+                        log.exception("record: cannot flush %s", out)
             wait = 0.05 if duration_s is None else min(0.05, max(0.0, duration_s - (now - t0)))
             stop.wait(wait)
     finally:

@@ -1,7 +1,7 @@
 """``hcbf report``: the risk summary of a bus recording.
 
-One pass over the recording (``shared.recording``; a truncated last record is skipped with a
-warning, which the report repeats), decoding every message like a subscriber would:
+One pass over the recording (``shared.recording``, MCAP, in receive order; a recording cut
+short by a crash is read to its last complete chunk with a warning, which the report repeats), decoding every message like a subscriber would:
 
 * **min distance per body part**: for each ``body_parts`` message, the smallest surface
   distance (centre distance minus both radii) between each part and the robot's collision

@@ -185,7 +185,7 @@ def test_sim_person_chases_the_published_end_effector(router):
 
 def test_replay_republishes_a_recording_with_its_timing(router, tmp_path):
     n, spacing_ms = 12, 40  # not a multiple of the 16.7 ms cycle: arrivals quantised to it
-    path = tmp_path / "person.hcbfrec"
+    path = tmp_path / "person.mcap"
     base = time.time_ns() - 3600 * 10**9  # an hour-old recording
     sent = []
     with RecordingWriter(path, CELL) as rec:
@@ -239,7 +239,7 @@ def test_replay_republishes_a_recording_with_its_timing(router, tmp_path):
 
 
 def test_bad_recording_fails_before_connecting(tmp_path):
-    garbage = tmp_path / "garbage.hcbfrec"
+    garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"definitely not msgpack recording data")
     # Nobody listens on this endpoint: the service must fail on the file, not wait for a router.
     with perception("tcp/127.0.0.1:9", "source=replay", f"replay_path={garbage}") as p:

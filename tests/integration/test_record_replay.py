@@ -70,7 +70,7 @@ def _timing_errors_ms(recorded_ns: list[int], received_ns: list[int]) -> np.ndar
 
 def test_record_a_stack_run_and_replay_it_into_a_fresh_router(tmp_path, router_factory):
     cell = "rr"
-    out = tmp_path / "run.hcbfrec"
+    out = tmp_path / "run.mcap"
     with Stack("hard", cell=cell, workdir=tmp_path / "stack") as stack:
         with Bus(stack.bus_config()) as bus:  # secure stack: a monitor certificate
             safe = bus.latest(Keys(cell).qdot_safe)
@@ -95,6 +95,13 @@ def test_record_a_stack_run_and_replay_it_into_a_fresh_router(tmp_path, router_f
     assert recv == sorted(recv) or np.min(np.diff(recv)) > -1e6
     for r in records[:50]:
         decode(r.payload, keys.message_type_for(r.key))  # exact wire payloads, valid
+    # a finished MCAP file: one channel per key, the summary counts every message
+    from mcap.reader import make_reader
+
+    with open(out, "rb") as f:
+        summary = make_reader(f, validate_crcs=True).get_summary()
+    assert sorted(c.topic for c in summary.channels.values()) == sorted(seen)
+    assert summary.statistics.message_count == len(records)
     # the perception replay source reads the same file
     frames, bad = load_recording_frames(out)
     assert bad == 0 and len(frames) == sum(r.key == keys.body_parts for r in records)
@@ -159,7 +166,7 @@ def _synthetic(path: Path, cell: str, seconds: float = 1.0) -> list:
 
 
 def test_replay_speed_only_cell_and_restamp(tmp_path, router):
-    path = tmp_path / "syn.hcbfrec"
+    path = tmp_path / "syn.mcap"
     records = _synthetic(path, "src")
     dst = Keys("dst")
     with _bus(router.endpoint, "dst") as bus:
@@ -189,7 +196,7 @@ def test_replay_speed_only_cell_and_restamp(tmp_path, router):
 
 
 def test_replay_refuses_a_second_publisher_of_a_live_service(tmp_path, router):
-    path = tmp_path / "syn.hcbfrec"
+    path = tmp_path / "syn.mcap"
     _synthetic(path, "live", seconds=0.1)
     with _bus(router.endpoint, "live") as bridge, _bus(router.endpoint, "live") as bus:
         bridge.declare_liveliness(Keys("live").liveliness("robot_bridge"))
@@ -200,6 +207,6 @@ def test_replay_refuses_a_second_publisher_of_a_live_service(tmp_path, router):
             replay(bus, path, only=["robot_state"])
         assert replay(bus, path, only=["body_parts"]).published == {"body_parts": 5}
         assert replay(bus, path, force=True, speed=10).total == 10 + 5 + 1
-    proc = subprocess.run([sys.executable, "-m", "hcbf.cli", "replay", str(tmp_path / "nope.hcbfrec")],
+    proc = subprocess.run([sys.executable, "-m", "hcbf.cli", "replay", str(tmp_path / "nope.mcap")],
                           cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "nope.hcbfrec" in proc.stderr
+    assert proc.returncode == 2 and "nope.mcap" in proc.stderr

@@ -127,4 +127,4 @@ def test_recorded_case_names_a_missing_fixture(tmp_path):
     from services.robot_bridge.adversarial import recorded_events
 
     with pytest.raises(FileNotFoundError, match="python -m hcbf.bench.recorded --record"):
-        recorded_events(tmp_path / "nope.hcbfrec")
+        recorded_events(tmp_path / "nope.mcap")

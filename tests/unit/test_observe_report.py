@@ -53,10 +53,10 @@ def _status(seq: int, status: str, deltas=None, reason: str = "", min_h=None) ->
     )
 
 
-def write_recording(path) -> dict:
+def write_recording(path, **writer_kw) -> dict:
     """10 s at 10 Hz: the person approaches then leaves; relaxed 0.3 s; one safety stop 0.2 s."""
     expected = {"latency": [], "xs": []}
-    with RecordingWriter(path, KEYS.cell) as w:
+    with RecordingWriter(path, KEYS.cell, **writer_kw) as w:
         for i in range(100):
             t = T0 + i * 100 * MS
             mode = "moving"
@@ -87,7 +87,7 @@ def write_recording(path) -> dict:
 
 
 def test_report_numbers(tmp_path):
-    path = tmp_path / "r.hcbfrec"
+    path = tmp_path / "r.mcap"
     expected = write_recording(path)
     model = RobotModel()
     rep = report(path, model=model)
@@ -136,30 +136,34 @@ def test_report_numbers(tmp_path):
     assert (tmp_path / "r.png").stat().st_size > 10_000
 
 
-def test_truncated_recording_is_read_to_the_last_whole_record(tmp_path, capsys):
-    path = tmp_path / "t.hcbfrec"
-    write_recording(path)
+def test_truncated_recording_is_read_to_the_last_whole_chunk(tmp_path, capsys):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "t.mcap"
+    write_recording(path, fsync_interval_s=0.0)  # one chunk per message, as a crash-prone writer on a slow cell
     whole = list(read_recording(path))
+    with open(path, "rb") as f:
+        last_chunk = max(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
     data = path.read_bytes()
-    path.write_bytes(data[:-7])  # the writer was killed in the middle of the last record
-    with pytest.warns(RecordingTruncatedWarning, match="truncated last record"):
+    path.write_bytes(data[: last_chunk + 30])  # the recorder was killed while writing the last chunk
+    with pytest.warns(RecordingTruncatedWarning, match="incomplete recording"):
         cut = list(read_recording(path))
     assert cut == whole[:-1]
     rep = report(path)
-    assert "truncated last record" in rep.truncated
+    assert "incomplete recording" in rep.truncated
     assert rep.records["robot_state"] == 100 and rep.bad_records == {}  # the bad last record was the cut one
     assert cli.main(["report", str(path), "--json", str(tmp_path / "t.json")]) == 0
     io = capsys.readouterr()
-    assert "WARNING" in io.out and "truncated last record" in io.err
+    assert "WARNING" in io.out and "incomplete recording" in io.err
     assert json.loads((tmp_path / "t.json").read_text())["truncated"]
 
 
 def test_report_cli_errors_and_rrd(tmp_path, capsys):
-    assert cli.main(["report", str(tmp_path / "missing.hcbfrec")]) == 2
+    assert cli.main(["report", str(tmp_path / "missing.mcap")]) == 2
     (tmp_path / "junk").write_bytes(b"not a recording")
     assert cli.main(["report", str(tmp_path / "junk")]) == 2
     assert "not an hcbf recording" in capsys.readouterr().err
-    path = tmp_path / "r.hcbfrec"
+    path = tmp_path / "r.mcap"
     write_recording(path)
     counts = recording_to_rrd(path, tmp_path / "r.rrd")
     assert counts["bad"] == 1 and counts["robot_state"] == 100

@@ -195,7 +195,7 @@ def index_of(frame) -> int:
 
 
 def test_replay_keeps_the_original_timing_and_restamps(tmp_path):
-    path = write_recording(tmp_path / "r.hcbfrec", [0, 50, 100, 150])
+    path = write_recording(tmp_path / "r.mcap", [0, 50, 100, 150])
     clock = FakeClock()
     src = ReplaySource(path, clock=clock)
     assert len(src.frames) == 4 and src.bad_records == 1
@@ -223,7 +223,7 @@ def test_replay_keeps_the_original_timing_and_restamps(tmp_path):
 
 
 def test_replay_speed_factor(tmp_path):
-    path = write_recording(tmp_path / "r.hcbfrec", [0, 50, 100, 150])
+    path = write_recording(tmp_path / "r.mcap", [0, 50, 100, 150])
     src = ReplaySource(path, speed=2.0, clock=FakeClock())
     src.start()
     times = [t for t in range(0, 200) if src.read(t * MS, None) is not None]
@@ -235,7 +235,7 @@ def test_replay_speed_factor(tmp_path):
 
 
 def test_replay_skips_frames_it_is_too_late_for(tmp_path):
-    path = write_recording(tmp_path / "r.hcbfrec", [0, 10, 20, 30, 40])
+    path = write_recording(tmp_path / "r.mcap", [0, 10, 20, 30, 40])
     src = ReplaySource(path, clock=FakeClock())
     src.start()
     assert index_of(src.read(0, None)) == 0
@@ -246,7 +246,7 @@ def test_replay_skips_frames_it_is_too_late_for(tmp_path):
 
 
 def test_replay_loop(tmp_path):
-    path = write_recording(tmp_path / "r.hcbfrec", [0, 50, 100, 150], extra=False)
+    path = write_recording(tmp_path / "r.mcap", [0, 50, 100, 150], extra=False)
     src = ReplaySource(path, loop=True, clock=FakeClock())
     src.start()
     assert src.period_ns == 200 * MS  # last frame + one median interval
@@ -260,16 +260,16 @@ def test_replay_loop(tmp_path):
 
 def test_replay_errors(tmp_path):
     with pytest.raises(SourceError, match="replay_path"):
-        ReplaySource(tmp_path / "missing.hcbfrec")
+        ReplaySource(tmp_path / "missing.mcap")
     garbage = tmp_path / "garbage.bin"
     garbage.write_bytes(b"not a recording at all")
     with pytest.raises(SourceError, match="not an hcbf recording"):
         ReplaySource(garbage)
-    with RecordingWriter(tmp_path / "empty.hcbfrec", CELL) as rec:
+    with RecordingWriter(tmp_path / "empty.mcap", CELL) as rec:
         rec.write(KEYS.robot_state, encode(robot_state()))
     with pytest.raises(SourceError, match="no valid body_parts"):
-        ReplaySource(tmp_path / "empty.hcbfrec")
-    path = write_recording(tmp_path / "r.hcbfrec", [0, 50])
+        ReplaySource(tmp_path / "empty.mcap")
+    path = write_recording(tmp_path / "r.mcap", [0, 50])
     with pytest.raises(SourceError, match="replay_speed"):
         ReplaySource(path, speed=0.0)
 
@@ -351,7 +351,7 @@ def test_config_validation_names_the_field(overrides, field):
 
 def test_make_source(tmp_path):
     assert isinstance(make_source(load()), SimPersonSource)
-    path = write_recording(tmp_path / "r.hcbfrec", [0, 50])
+    path = write_recording(tmp_path / "r.mcap", [0, 50])
     src = make_source(load("source=replay", f"replay_path={path}", "replay_speed=2", "replay_loop=true"))
     assert isinstance(src, ReplaySource) and src.speed == 2.0 and src.loop
     cfg = load()
@@ -556,7 +556,7 @@ def test_service_counts_bad_robot_state_and_keeps_the_last_good_one():
 
 
 def test_stale_threshold_follows_a_slower_source(tmp_path):
-    path = write_recording(tmp_path / "r.hcbfrec", [0, 100, 200, 300], extra=False)  # 10 Hz
+    path = write_recording(tmp_path / "r.mcap", [0, 100, 200, 300], extra=False)  # 10 Hz
     cfg = load("source=replay", f"replay_path={path}")
     svc = PerceptionService(cfg, threading.Event())
     assert svc.frame_period_s == pytest.approx(0.1)
@@ -566,7 +566,7 @@ def test_stale_threshold_follows_a_slower_source(tmp_path):
 
 
 def test_main_rejects_bad_options_before_connecting(tmp_path, capsys):
-    garbage = tmp_path / "garbage.hcbfrec"
+    garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"\x00" * 100)
     # connect to a port nobody listens on: main must fail before it tries
     argv = ["--set", "bus.connect=[tcp/127.0.0.1:9]", "--set", "source=replay", "--set", f"replay_path={garbage}"]

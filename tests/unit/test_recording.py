@@ -393,3 +393,20 @@ def test_the_bridge_fixture_was_converted_record_for_record():
     records = _read_quietly(FIXTURE)
     assert len(records) == 612 and {r.key for r in records} == {"hcbf/rec/safety/qdot_safe"}
     assert 3.9 <= (records[-1].recv_ns - records[0].recv_ns) / 1e9 <= 4.1
+
+
+def test_record_convert_command_and_the_error_that_points_to_it(tmp_path, capsys):
+    from hcbf import cli
+
+    old, new = tmp_path / "old.hcbfrec", tmp_path / "new.mcap"
+    _v1_file(old, [Record(KEYS.robot_state, 5, encode(example_messages()["robot_state"]))])
+    assert cli.main(["report", str(old)]) == 2
+    assert f"hcbf record convert {old}" in capsys.readouterr().err
+    assert cli.main(["record", "convert", str(old), str(new)]) == 0
+    assert "1 messages" in capsys.readouterr().out
+    assert cli.main(["record", "convert", str(old), str(new)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert cli.main(["record", "convert", str(old), str(new), "--overwrite"]) == 0
+    assert cli.main(["report", str(new)]) == 0
+    assert cli.main(["record"]) == 2  # no --out, no action
+    assert "--out FILE is required" in capsys.readouterr().err

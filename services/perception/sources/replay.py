@@ -2,7 +2,7 @@
 
 Input files:
 
-* a bus recording (``shared.recording``, e.g. from ``hcbf record``): the ``body_parts``
+* a bus recording (``shared.recording``, MCAP, e.g. from ``hcbf record``): the ``body_parts``
   records of the recording's cell are played back; other keys are ignored. Payloads are
   decoded and validated like any subscriber would; records that fail are skipped (counted
   in ``bad_records``, logged once).
