@@ -2,10 +2,15 @@
 
 ::
 
-    hcbf record --out run1.hcbfrec [--cell C] [--connect EP] [--duration S]
-    hcbf replay run1.hcbfrec [--speed X] [--only body_parts,robot_state] [--connect EP]
+    hcbf record --out run1.mcap [--cell C] [--connect EP] [--duration S]
+    hcbf record convert OLD.hcbfrec NEW.mcap [--overwrite]
+    hcbf replay run1.mcap [--speed X] [--only body_parts,robot_state] [--connect EP]
                 [--cell OTHER] [--restamp] [--force]
-    hcbf report run1.hcbfrec [--plot risk.png] [--json risk.json] [--rerun run1.rrd]
+    hcbf report run1.mcap [--plot risk.png] [--json risk.json] [--rerun run1.rrd]
+
+Recordings are MCAP files (``shared.recording``); ``record convert`` rewrites a recording of
+the format before MCAP (a concatenated-msgpack stream, ``shared.recording_v1``) as MCAP, with
+the same keys, receive times and payload bytes.
 
 ``--cell`` and ``--connect`` default to ``HCBF_BUS__CELL`` / ``HCBF_BUS__CONNECT`` (else
 ``cell0`` and ``tcp/127.0.0.1:7447``). Formats and timing: ``hcbf.observe.record``,
@@ -22,25 +27,32 @@ import threading
 from dataclasses import dataclass, field
 
 from shared.config import BusConfig  # light: zenoh is imported by the commands that need it
-from hcbf.jsonio import json_safe
+from shared.jsonio import json_safe
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("record", help="write every message of a cell to a recording file (with receive times)")
-    p.add_argument("--out", required=True, metavar="FILE", help="recording to create (never overwritten without --overwrite)")
+    p = sub.add_parser("record", help="write every message of a cell to an MCAP recording (with receive times)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="recording to create, MCAP (never overwritten without --overwrite); required")
     _bus_arguments(p)
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     p.add_argument("--overwrite", action="store_true", help="replace FILE if it exists")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run_record)
+    rsub = p.add_subparsers(dest="record_action", metavar="ACTION")
+    c = rsub.add_parser("convert", help="rewrite a recording of the format before MCAP (msgpack stream) as MCAP")
+    c.add_argument("old", metavar="OLD", help="recording in the old format (e.g. run1.hcbfrec)")
+    c.add_argument("new", metavar="NEW", help="MCAP recording to create (e.g. run1.mcap)")
+    c.add_argument("--overwrite", action="store_true", help="replace NEW if it exists")
+    c.set_defaults(func=run_convert)
 
     p = sub.add_parser("replay", help="republish a recording with its original timing")
-    p.add_argument("file", metavar="FILE")
+    p.add_argument("file", metavar="FILE", help="recording written by hcbf record")
     p.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
     p.add_argument("--only", action="append", default=None, metavar="KEYS",
                    help="streams to replay, comma separated (body_parts, robot_state, qdot_perf, qdot_safe, "
                    "safety_status, perception_status, or keys below the cell); repeatable")
-    p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default HCBF_BUS__CONNECT)")
+    p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default: HCBF_BUS__CONNECT)")
     p.add_argument("--cell", default=None, help="replay into this cell instead of the recorded one")
     p.add_argument("--restamp", action="store_true",
                    help="shift every time stamp inside the messages to the replay clock (fresh for staleness checks)")
@@ -48,12 +60,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="replay streams even if a live service of the target cell publishes them too")
     p.add_argument("--wait", type=float, default=10.0, metavar="S", help="wait this long for the router")
     p.add_argument("--certs", metavar="DIR", default=None,
-                   help="certificate directory (identity replay; default HCBF_BUS__CERTS)")
+                   help="certificate directory (identity replay; default: HCBF_BUS__CERTS)")
     p.add_argument("--json", dest="json_out", default=None, help="write the replay statistics here")
     p.set_defaults(func=run_replay)
 
     p = sub.add_parser("report", help="risk summary of a recording: distances, relaxation, stops, latency")
-    p.add_argument("file", metavar="FILE")
+    p.add_argument("file", metavar="FILE", help="recording written by hcbf record")
     p.add_argument("--plot", default=None, metavar="OUT.png", help="also plot it (needs matplotlib)")
     p.add_argument("--json", dest="json_out", default=None, help="write the summary as JSON")
     p.add_argument("--rerun", default=None, metavar="OUT.rrd", help="also write the monitor's rerun pictures of it")
@@ -62,11 +74,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _bus_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cell", default=None, help="cell to record (default HCBF_BUS__CELL or cell0)")
-    p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default HCBF_BUS__CONNECT)")
+    p.add_argument("--cell", default=None, help="cell to record (default: HCBF_BUS__CELL or cell0)")
+    p.add_argument("--connect", metavar="ENDPOINT", default=None, help="router endpoint (default: HCBF_BUS__CONNECT)")
     p.add_argument("--wait", type=float, default=10.0, metavar="S", help="wait this long for the router")
     p.add_argument("--certs", metavar="DIR", default=None,
-                   help="certificate directory (identity recorder; default HCBF_BUS__CERTS)")
+                   help="certificate directory (identity recorder; default: HCBF_BUS__CERTS)")
 
 
 @dataclass
@@ -110,15 +122,39 @@ def _stop_on_signals() -> threading.Event:
 
 
 def _write_json(path: str, data: dict) -> None:
-    from hcbf.jsonio import write_json_atomic
+    from shared.jsonio import write_json_atomic
 
     write_json_atomic(path, data)
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    import warnings
+
+    from shared.recording import RecordingError, RecordingTruncatedWarning
+    from shared.recording_v1 import convert
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RecordingTruncatedWarning)  # reported below
+            n, truncated = convert(args.old, args.new, overwrite=args.overwrite)
+    except FileExistsError:
+        print(f"hcbf record convert: {args.new} exists (use --overwrite to replace it)", file=sys.stderr)
+        return 2
+    except (RecordingError, OSError) as exc:
+        print(f"hcbf record convert: {exc}", file=sys.stderr)
+        return 2
+    print(f"hcbf record convert: {n} messages from {args.old} to {args.new}"
+          + (" (the old file's truncated last record was left out)" if truncated else ""), flush=True)
+    return 0
 
 
 def run_record(args: argparse.Namespace) -> int:
     from hcbf.observe.record import record
     from shared.bus import Bus, BusError
 
+    if not args.out:
+        print("hcbf record: --out FILE is required (or: hcbf record convert OLD NEW)", file=sys.stderr)
+        return 2
     if args.duration is not None and args.duration <= 0:
         print("hcbf record: --duration must be > 0", file=sys.stderr)
         return 2
@@ -200,8 +236,11 @@ def run_replay(args: argparse.Namespace) -> int:
 
 def run_report(args: argparse.Namespace) -> int:
     from hcbf.observe.report import format_report, plot_report, report
+    from shared.cli_support import require_extra
     from shared.recording import RecordingError
 
+    if args.plot:
+        require_extra("eval", "matplotlib", what="--plot")
     try:
         rep = report(args.file, close_m=args.close)
     except (RecordingError, OSError) as exc:
@@ -219,7 +258,7 @@ def run_report(args: argparse.Namespace) -> int:
             print(f"hcbf report: {exc}", file=sys.stderr)
             return 1
     if args.rerun:
-        from hcbf.observe.dispatch import recording_to_rrd
+        from services.monitor.dispatch import recording_to_rrd
 
         recording_to_rrd(args.file, args.rerun)
         print(f"hcbf report: rerun recording written to {args.rerun}")

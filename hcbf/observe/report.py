@@ -1,7 +1,7 @@
 """``hcbf report``: the risk summary of a bus recording.
 
-One pass over the recording (``shared.recording``; a truncated last record is skipped with a
-warning, which the report repeats), decoding every message like a subscriber would:
+One pass over the recording (``shared.recording``, MCAP, in receive order; a recording cut
+short by a crash is read to its last complete chunk with a warning, which the report repeats), decoding every message like a subscriber would:
 
 * **min distance per body part**: for each ``body_parts`` message, the smallest surface
   distance (centre distance minus both radii) between each part and the robot's collision
@@ -34,8 +34,8 @@ import numpy as np
 from shared.recording import RecordingTruncatedWarning, open_recording
 from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, WireError, decode
 
-from .dispatch import stream_name
-from hcbf.jsonio import json_safe
+from services.monitor.dispatch import stream_name
+from shared.jsonio import json_safe
 
 __all__ = ["Report", "format_report", "plot_report", "report"]
 
@@ -274,7 +274,7 @@ def report(
     ]
     if statuses:
         ts = np.array([(t - t0) / 1e9 for t, _ in statuses])
-        from .rerun_log import STATUS_CODES
+        from services.monitor.rerun_log import STATUS_CODES
 
         out.series["status"] = (ts, np.array([STATUS_CODES.get(m.status, -1) for _, m in statuses], dtype=float))
         for level in sorted(level_seen):
@@ -344,8 +344,10 @@ def plot_report(rep: Report, out: str | os.PathLike[str]) -> None:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:  # pragma: no cover - matplotlib is in the eval extra
-        raise RuntimeError("hcbf report --plot needs matplotlib (pip install 'hcbf[eval]')") from exc
-    from .rerun_log import priority_color
+        from shared.cli_support import MissingExtra
+
+        raise MissingExtra("matplotlib", "eval", what="--plot") from exc
+    from services.monitor.rerun_log import priority_color
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=False)
     ax = axes[0]

@@ -5,7 +5,7 @@ Wiring::
     input    hcbf/<cell>/**        every sample of the cell (Keys.all), read-only
     ingest   subscriber callback   count it, decimate robot states to state_hz, enqueue
                                    (key, payload, wall time) into a DropOldestQueue
-    worker   one thread            decode + validate (shared.wire), hcbf.observe CellLogger:
+    worker   one thread            decode + validate (shared.wire), CellLogger (rerun_log):
                                    3D scene at scene_hz, time series in columns every
                                    flush_interval_s, rates / bad messages / backlog every
                                    stats_interval_s
@@ -42,11 +42,12 @@ from typing import Any
 from services.monitor.config import MonitorConfig
 from services.monitor.queue import DropOldestQueue
 from shared.bus import Bus, Received
+from shared.cli_support import ArgumentParser, add_log_level_argument
 from shared.config import add_config_arguments
+from shared.jsonio import json_safe
 from shared.service import Service
+from shared.summary import sample_summary
 from shared.wire import Keys
-from hcbf.jsonio import json_safe
-from hcbf.summary import sample_summary
 
 log = logging.getLogger("hcbf")
 
@@ -80,7 +81,7 @@ def lower_priority(sched_idle: bool, nice: int) -> str:
 class MonitorPipeline:
     """Ingest (subscriber callback) -> bounded queue -> worker thread -> rerun logger.
 
-    ``logger`` is a :class:`hcbf.observe.rerun_log.CellLogger` (or anything with its methods);
+    ``logger`` is a :class:`services.monitor.rerun_log.CellLogger` (or anything with its methods);
     the pipeline owns it from :meth:`start` on and closes it in :meth:`stop`.
     """
 
@@ -95,7 +96,7 @@ class MonitorPipeline:
         stats_interval_s: float = 1.0,
         batch_interval_s: float = 0.02,
     ) -> None:
-        from hcbf.observe.dispatch import WireLogger, stream_name
+        from services.monitor.dispatch import WireLogger, stream_name
 
         self.keys = keys
         self.logger = logger
@@ -281,7 +282,8 @@ class _SetItem(argparse.Action):
 def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
     """The monitor's options (``python -m services.monitor`` and ``hcbf monitor``)."""
     add_config_arguments(parser)
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_log_level_argument(parser, default="INFO")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging (same as --log-level DEBUG)")
     parser.add_argument("--save", metavar="FILE.rrd", action=_SetItem, key="save",
                         help="write the recording to this .rrd file ('{time}' -> UTC start time)")
     parser.add_argument("--spawn", nargs=0, const="true", action=_SetItem, key="spawn",
@@ -304,6 +306,8 @@ def monitor_argv(args: argparse.Namespace) -> list[str]:
         argv.append("--print-config")
     if getattr(args, "verbose", False):
         argv.append("-v")
+    if getattr(args, "log_level", None):
+        argv += ["--log-level", args.log_level]
     return argv
 
 
@@ -316,7 +320,7 @@ class MonitorService(Service):
     def __init__(self, config: MonitorConfig, stop_event: threading.Event | None = None, *,
                  stream: Any = None) -> None:
         super().__init__(config, stop_event)
-        from hcbf.observe.rerun_log import CellLogger, open_stream
+        from services.monitor.rerun_log import CellLogger, open_stream
 
         if stream is None and not config.has_sink():
             raise ValueError("no sink: give --save FILE.rrd, --spawn or --connect URL (config: save, spawn, viewer)")
@@ -385,7 +389,7 @@ class MonitorService(Service):
 
     @classmethod
     def build_parser(cls) -> argparse.ArgumentParser:
-        parser = argparse.ArgumentParser(prog=f"hcbf {cls.name}", description=(cls.__doc__ or "").splitlines()[0])
+        parser = ArgumentParser(prog=f"hcbf {cls.name}", description=(cls.__doc__ or "").splitlines()[0])
         add_monitor_arguments(parser)
         return parser
 
