@@ -20,8 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="hard", help="easy | medium | hard | PATH to a YAML/JSON scenario")
     # the services' default mode, so that an in-process run filters like the stack does
     p.add_argument("--method", choices=("hcbf", "cbf", "lexicographic"), default="lexicographic",
-                   help="safety filter: lexicographic (the services' default: one QP per violated level), "
-                        "the paper's weighted hierarchical CBF, or the plain CBF")
+                   help="safety filter: lexicographic (one QP per violated level; the services' mode), "
+                        "hcbf (the paper's weighted hierarchical CBF) or cbf (the plain CBF)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the scenario (the person's motion)")
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--json", dest="json_out", default=None, help="also write the metrics as JSON to this file")

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from services.safety.environment import Environment
-from services.safety.filter import FilterConfig
+from services.safety.filter import DEFAULT_MODE, FilterConfig
 from services.safety.params import filter_config
 from services.safety.separation import SeparationConfig
 from services.safety.staleness import StalenessConfig
@@ -22,7 +22,7 @@ class FilterSection:
     #: The lexicographic hierarchy (docs/results.md, "The services' default mode": over Table 3's
     #: 300 paired runs it misses an issue-12 target in 6 runs, the paper's weighted hcbf in 229,
     #: the plain CBF in 40; its cost is extra bounded QPs only in cycles where Eq. 14 is infeasible).
-    mode: Literal["hcbf", "cbf", "lexicographic"] = "lexicographic"
+    mode: Literal["hcbf", "cbf", "lexicographic"] = DEFAULT_MODE
     gamma: float = 1.0
     gamma_levels: dict = field(default_factory=dict)  # {level: gamma}, overrides ``gamma``
     #: Section 4.1 (blue 500, green 250), extended for the default body model's level 3 (hands).

@@ -140,6 +140,10 @@ ENVIRONMENT_LEVEL = -1
 
 Mode = Literal["hcbf", "cbf", "lexicographic"]
 MODES = ("hcbf", "cbf", "lexicographic")
+#: The mode of the services and of scenario files that name none (``FilterSection``,
+#: ``services.safety.params``): docs/results.md, "The services' default mode". ``FilterConfig``
+#: itself keeps the paper's ``hcbf`` for direct callers.
+DEFAULT_MODE: Mode = "lexicographic"
 STATUSES = ("ok", "relaxed", "degraded", "infeasible")
 
 #: Default joint acceleration / jerk limits of the acceleration-aware barrier (FR3, every joint).

@@ -17,8 +17,8 @@ section, a scenario's ``safety``, an experiment's config)::
     lexicographic_ratio / lexicographic_tolerance   # lexicographic mode (filter docstring)
     max_iter / max_iter_in / ...   # the solver fields of FilterConfig
 
-Defaults are ``FilterConfig``'s (docs/config.md): epsilon 0.02 m for the services, ``hcbf up``
-and new scenarios. The paper's experiments state their own values (``PAPER_SAFETY``: Section 4.1,
+Defaults are ``FilterConfig``'s (docs/config.md; epsilon 0.02 m for the services, ``hcbf up``
+and new scenarios), except ``mode``: the services' ``DEFAULT_MODE``. The paper's experiments state their own values (``PAPER_SAFETY``: Section 4.1,
 epsilon 0, velocity-level barrier) in the scenario, so nothing but the section decides.
 """
 
@@ -28,7 +28,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from services.safety.filter import FilterConfig
+from services.safety.filter import DEFAULT_MODE, FilterConfig
 
 #: Section 4.1 of the paper (Table 3 / Table 1 / Fig. 10): gamma 1.0 for every level, beta blue
 #: 500 / green 250, performance weight 200, no margin.
@@ -110,6 +110,7 @@ def filter_config(section: Mapping[str, Any] | None, mode: str | None = None, wh
     kwargs.update(s)
     if mode is not None:
         kwargs["mode"] = mode
+    kwargs.setdefault("mode", DEFAULT_MODE)  # the services' mode, unless the section names one
     try:
         cfg = FilterConfig(**kwargs)
         cfg.validate()

@@ -78,9 +78,9 @@ def test_help_is_plain_text_and_every_argument_says_what_it_does(path, parser):
 
 
 def test_sim_has_a_description_and_its_options_show_their_defaults():
-    text = dict(PARSERS)["hcbf sim"].format_help()
+    text = " ".join(dict(PARSERS)["hcbf sim"].format_help().split())  # as read, not as wrapped
     assert "in this process" in text
-    assert "(default: hcbf)" in text and "(default: 0)" in text and "(default: hard)" in text
+    assert "(default: lexicographic)" in text and "(default: 0)" in text and "(default: hard)" in text
     assert "The hcbf command line." in dict(PARSERS)["hcbf"].format_help()
 
 
