@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import difflib
-import json
 import os
 import re
 import types
@@ -41,6 +39,8 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, Union
 
 import yaml
+
+from shared.config_errors import ConfigSyntaxError, parse_document, unknown_key_message
 
 __all__ = [
     "BusConfig",
@@ -229,13 +229,7 @@ def _describe(value: Any) -> str:
 
 def _unknown_key(path: str, name: str, known: Sequence[str], source: str) -> ConfigError:
     full = _join(path, name)
-    hint = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
-    msg = f"unknown config key '{full}' {source}"
-    if hint:
-        msg += f" (did you mean '{hint[0]}'?)"
-    elif known:
-        msg += f" (known keys: {', '.join(known)})"
-    return ConfigError(full, msg)
+    return ConfigError(full, unknown_key_message(full, name, known, what="config key", source=source))
 
 
 def _parse_text(text: str) -> Any:
@@ -474,9 +468,9 @@ def _read_file(path: str | os.PathLike) -> Mapping[str, Any]:
     except OSError as exc:
         raise ConfigError("", f"cannot read config file {str(p)!r}: {exc.strerror or exc}") from exc
     try:
-        data = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (yaml.YAMLError, json.JSONDecodeError) as exc:
-        raise ConfigError("", f"cannot parse config file {str(p)!r}: {exc}") from exc
+        data = parse_document(text, str(p))
+    except ConfigSyntaxError as exc:
+        raise ConfigError("", f"cannot parse config file {exc}") from exc
     if data is None:
         return {}
     if not isinstance(data, Mapping):

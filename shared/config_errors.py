@@ -1,0 +1,126 @@
+"""The error texts every hcbf configuration loader shares (services, scenarios, experiments).
+
+Two things every loader gets wrong the same way if left alone:
+
+* an unknown key must be an error naming its full path, with the closest known key as a
+  suggestion (``difflib``): ``unknown key 'obstacles[0].motion.strat' (did you mean 'start'?)``;
+* a YAML/JSON syntax error must name the file, line and column. PyYAML names a stream read from a
+  ``str`` ``"<unicode string>"`` (``yaml.reader.Reader``), so ``str(exc)`` of ``safe_load(text)``
+  never says which file it was; :func:`parse_error_text` builds the text from ``problem_mark``.
+
+Used by ``shared.config`` (services), ``services.scenario`` and ``hcbf.eval.config``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import os
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = [
+    "ConfigSyntaxError",
+    "UnknownKeyError",
+    "check_keys",
+    "did_you_mean",
+    "join_key",
+    "parse_document",
+    "parse_error_text",
+    "read_document",
+    "unknown_key_message",
+]
+
+
+def join_key(path: str, name: str) -> str:
+    """``path.name`` (``name`` alone at the top level)."""
+    return f"{path}.{name}" if path else name
+
+
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``known``, else the list of known keys."""
+    known = [str(k) for k in known]
+    hint = difflib.get_close_matches(str(name), known, n=1, cutoff=0.6)
+    if hint:
+        return f" (did you mean '{hint[0]}'?)"
+    if known:
+        return f" (known keys: {', '.join(known)})"
+    return " (no keys are allowed here)"
+
+
+def unknown_key_message(full: str, name: str, known: Iterable[str], *, what: str = "key", source: str = "") -> str:
+    """``unknown <what> '<full>' [<source>] (did you mean '...'?)``."""
+    where = f" {source}" if source else ""
+    return f"unknown {what} '{full}'{where}{did_you_mean(name, known)}"
+
+
+class UnknownKeyError(ValueError):
+    """An unknown key; ``path`` is its full dotted path (``obstacles[0].motion.strat``)."""
+
+    def __init__(self, path: str, message: str):
+        super().__init__(message)
+        self.path = path
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+def check_keys(
+    mapping: Mapping[Any, Any],
+    known: Iterable[str],
+    path: str = "",
+    *,
+    what: str = "key",
+    error: Callable[[str, str], Exception] = UnknownKeyError,
+) -> None:
+    """Raise ``error(full_path, message)`` for the first key of ``mapping`` not in ``known``."""
+    known = list(known)
+    for key in mapping:
+        if not isinstance(key, str) or key not in known:
+            full = join_key(path, str(key))
+            raise error(full, unknown_key_message(full, str(key), known, what=what))
+
+
+class ConfigSyntaxError(ValueError):
+    """A YAML/JSON document that does not parse; ``line``/``column`` are 1-based (0 = unknown)."""
+
+    def __init__(self, filename: str, message: str, line: int = 0, column: int = 0):
+        self.filename, self.problem, self.line, self.column = filename, message, line, column
+        where = filename + (f":{line}:{column}" if line else "")
+        super().__init__(f"{where}: {message}")
+
+
+def parse_error_text(exc: Exception, filename: str) -> ConfigSyntaxError:
+    """A :class:`ConfigSyntaxError` naming ``filename`` and the position of a YAML/JSON error."""
+    if isinstance(exc, json.JSONDecodeError):
+        return ConfigSyntaxError(filename, exc.msg, exc.lineno, exc.colno)
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None)
+    if problem is None:  # not a MarkedYAMLError (e.g. a reader error): keep yaml's own text
+        return ConfigSyntaxError(filename, str(exc).replace('"<unicode string>"', filename))
+    context, context_mark = getattr(exc, "context", None), getattr(exc, "context_mark", None)
+    if context:
+        at = f" at line {context_mark.line + 1}, column {context_mark.column + 1}" if context_mark else ""
+        problem = f"{problem} ({context}{at})"
+    if mark is None:
+        return ConfigSyntaxError(filename, problem)
+    return ConfigSyntaxError(filename, problem, mark.line + 1, mark.column + 1)
+
+
+def parse_document(text: str, filename: str) -> Any:
+    """``text`` parsed as JSON (``*.json``) or YAML; syntax errors name ``filename``, line, column."""
+    try:
+        if str(filename).lower().endswith(".json"):
+            return json.loads(text)
+        return yaml.safe_load(text)
+    except (yaml.YAMLError, json.JSONDecodeError) as exc:
+        raise parse_error_text(exc, str(filename)) from None
+
+
+def read_document(path: str | os.PathLike) -> Any:
+    """The file ``path`` parsed by :func:`parse_document` (``OSError`` if it cannot be read)."""
+    return parse_document(Path(path).read_text(encoding="utf-8"), os.fspath(path))
