@@ -15,8 +15,12 @@ A scenario is YAML or JSON (see the README for the format)::
     environment: [{type: plane, name: table, normal: [0, 0, 1], point: [0, 0, 0]}]  # optional
     perception: {rate_hz: 30, latency_s: 0.1, noise_m: 0.005}   # optional, default ideal
 
-Extra fields are allowed (kept in ``extra``). ``easy``, ``medium`` and ``hard`` are built in: the
-paper's Table 2, three spheres red/blue/green at priorities 0/1/2 chasing the end effector with
+Unknown keys are errors at every level the scenario defines (top level, ``obstacles[i]`` and
+their ``motion``, ``trajectory``, ``robot``, ``controller``, ``environment`` entries,
+``perception``; ``safety`` by ``services.safety.params``), naming the key path and the closest
+known key: ``demo.yaml: unknown key 'duraton' (did you mean 'duration'?)``.
+
+``easy``, ``medium`` and ``hard`` are built in: the paper's Table 2, three spheres red/blue/green at priorities 0/1/2 chasing the end effector with
 the spring-damper of Eq. 17, started at a random distance (from the seed) clear of the robot.
 Everything is validated before a run; errors name the offending field.
 """
@@ -24,16 +28,15 @@ Everything is validated before a run; errors name the offending field.
 from __future__ import annotations
 
 import copy
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from services.controller.trajectories import trajectory_from_config
 from services.safety.environment import Environment
+from shared.config_errors import ConfigSyntaxError, UnknownKeyError, check_keys, parse_document
 from shared.motion import motion_from_config
 
 #: Default start configuration of the FR3 (end effector near [0.47, 0, 0.52]).
@@ -58,14 +61,35 @@ TABLE2_GEOMETRY = "paper"
 PERCEPTION_KEYS = {"rate_hz": 0.0, "latency_s": 0.0, "noise_m": 0.0, "margin": "reaction"}
 MARGIN_POLICIES = ("reaction", "legacy", "none")
 BUILTIN = tuple(TABLE2)
+#: The keys a scenario (and each of its sections with fixed keys) accepts.
+SCENARIO_KEYS = ("name", "seed", "duration", "dt", "trajectory", "obstacles", "safety", "robot", "controller",
+                 "environment", "perception")
+OBSTACLE_KEYS = ("name", "priority", "radius", "motion")
+ROBOT_KEYS = ("q0", "geometry", "tool")
+CONTROLLER_KEYS = ("gain", "damping", "null_space_gain")  # services.controller.ik.PerformanceControllerConfig
 
 
 class ScenarioError(ValueError):
-    """A scenario is malformed; ``field`` names the offending entry."""
+    """A scenario is malformed; ``field`` names the offending entry, ``source`` the file (if any)."""
 
-    def __init__(self, field_name: str, message: str) -> None:
-        super().__init__(f"scenario field '{field_name}': {message}")
+    def __init__(self, field_name: str, message: str, source: str | None = None) -> None:
+        super().__init__(field_name, message)
         self.field = field_name
+        self.message = message
+        self.source = source
+
+    def __str__(self) -> str:
+        text = self.message
+        if self.field and f"'{self.field}'" not in text:
+            text = f"scenario field '{self.field}': {text}"
+        return f"{self.source}: {text}" if self.source else text
+
+
+def _sub_error(field_name: str, exc: ValueError) -> ScenarioError:
+    """A section loader's error as a ScenarioError (an unknown key keeps its full path)."""
+    if isinstance(exc, UnknownKeyError):
+        return ScenarioError(exc.path, exc.message)
+    return ScenarioError(field_name, str(exc))
 
 
 @dataclass
@@ -87,7 +111,6 @@ class Scenario:
     q0: np.ndarray
     controller: dict[str, Any] = field(default_factory=dict)
     seed: int | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
     geometry: str = SCENARIO_GEOMETRY
     tool: list = field(default_factory=list)
     environment: list = field(default_factory=list)
@@ -144,9 +167,7 @@ def _number(raw: dict, key: str, default: float | None, positive: bool = True) -
 def _perception(raw: Any) -> dict[str, Any]:
     if not isinstance(raw, dict):
         raise ScenarioError("perception", "must be a mapping {rate_hz, latency_s, noise_m, margin}")
-    unknown = sorted(set(raw) - set(PERCEPTION_KEYS))
-    if unknown:
-        raise ScenarioError("perception", f"unknown key(s) {unknown}; allowed: {sorted(PERCEPTION_KEYS)}")
+    check_keys(raw, PERCEPTION_KEYS, "perception", error=ScenarioError)
     out = dict(PERCEPTION_KEYS)
     for key in ("rate_hz", "latency_s", "noise_m"):
         if key in raw:
@@ -166,6 +187,7 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
     if not isinstance(raw, dict):
         raise ScenarioError("<root>", "a scenario must be a mapping")
     raw = copy.deepcopy(raw)
+    check_keys(raw, SCENARIO_KEYS, error=ScenarioError)
     duration = _number(raw, "duration", 20.0)
     dt = _number(raw, "dt", 0.01)
     if dt > duration:
@@ -174,7 +196,7 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
     try:
         trajectory_from_config(trajectory)
     except ValueError as exc:
-        raise ScenarioError("trajectory", str(exc)) from None
+        raise _sub_error("trajectory", exc) from None
     obstacles_raw = raw.get("obstacles", [])
     if not isinstance(obstacles_raw, list):
         raise ScenarioError("obstacles", "must be a list")
@@ -183,6 +205,7 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
         where = f"obstacles[{i}]"
         if not isinstance(o, dict):
             raise ScenarioError(where, "must be a mapping")
+        check_keys(o, OBSTACLE_KEYS, where, error=ScenarioError)
         prio = o.get("priority", 0)
         if isinstance(prio, bool) or not isinstance(prio, int) or not 0 <= prio <= 15:
             raise ScenarioError(f"{where}.priority", f"must be an integer in [0, 15], got {prio!r}")
@@ -193,7 +216,7 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
         try:
             motion_from_config(motion, f"{where}.motion")
         except ValueError as exc:
-            raise ScenarioError(f"{where}.motion", str(exc)) from None
+            raise _sub_error(f"{where}.motion", exc) from None
         obstacles.append(ObstacleSpec(str(o.get("name", f"obstacle{i}")), int(prio), float(radius), motion))
     names = [o.name for o in obstacles]
     if len(set(names)) != len(names):
@@ -202,17 +225,17 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
     if not isinstance(safety, dict):
         raise ScenarioError("safety", "must be a mapping")
     robot = raw.get("robot", {}) or {}
+    if isinstance(robot, dict):
+        check_keys(robot, ROBOT_KEYS, "robot", error=ScenarioError)
     q0 = np.asarray(robot.get("q0", DEFAULT_Q0), dtype=float) if isinstance(robot, dict) else None
     if q0 is None or q0.shape != (7,) or not np.all(np.isfinite(q0)):
         raise ScenarioError("robot.q0", "must be 7 finite joint angles")
     controller = raw.get("controller", {}) or {}
     if not isinstance(controller, dict):
         raise ScenarioError("controller", "must be a mapping")
+    check_keys(controller, CONTROLLER_KEYS, "controller", error=ScenarioError)
     geometry = robot.get("geometry", SCENARIO_GEOMETRY) if isinstance(robot, dict) else SCENARIO_GEOMETRY
     tool = robot.get("tool", []) or [] if isinstance(robot, dict) else []
-    unknown_robot = sorted(set(robot) - {"q0", "geometry", "tool"}) if isinstance(robot, dict) else []
-    if unknown_robot:
-        raise ScenarioError("robot", f"unknown key(s) {unknown_robot}; allowed: geometry, q0, tool")
     try:
         from shared.robot.geometry import load_collision_model
 
@@ -223,10 +246,8 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
     try:
         Environment.from_config(environment, "environment")
     except ValueError as exc:
-        raise ScenarioError("environment", str(exc)) from None
+        raise _sub_error("environment", exc) from None
     perception = _perception(raw.get("perception", {}) or {})
-    known = {"duration", "dt", "trajectory", "obstacles", "safety", "robot", "controller", "name", "seed",
-             "environment", "perception"}
     scenario = Scenario(
         name=str(raw.get("name", name)),
         duration=duration,
@@ -237,7 +258,6 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
         q0=q0,
         controller=controller,
         seed=raw.get("seed"),
-        extra={k: v for k, v in raw.items() if k not in known},
         geometry=str(geometry),
         tool=list(tool),
         environment=list(environment),
@@ -302,12 +322,15 @@ def load_scenario(spec: str | Path, seed: int = 0) -> Scenario:
     path = Path(spec)
     if not path.is_file():
         raise ScenarioError("scenario", f"{spec!r} is neither a built-in ({', '.join(BUILTIN)}) nor a file")
-    text = path.read_text()
     try:
-        raw = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as exc:
-        raise ScenarioError("<file>", f"cannot parse {path}: {exc}") from None
-    scenario = parse_scenario(raw, path.stem)
+        raw = parse_document(path.read_text(encoding="utf-8"), str(spec))
+    except ConfigSyntaxError as exc:
+        raise ScenarioError("", f"cannot parse {exc}") from None
+    try:
+        scenario = parse_scenario(raw, path.stem)
+    except ScenarioError as exc:
+        exc.source = str(spec)
+        raise
     if scenario.seed is None:
         scenario.seed = seed
     return scenario

@@ -75,6 +75,7 @@ def check_keys(
     path: str = "",
     *,
     what: str = "key",
+    source: str = "",
     error: Callable[[str, str], Exception] = UnknownKeyError,
 ) -> None:
     """Raise ``error(full_path, message)`` for the first key of ``mapping`` not in ``known``."""
@@ -82,7 +83,7 @@ def check_keys(
     for key in mapping:
         if not isinstance(key, str) or key not in known:
             full = join_key(path, str(key))
-            raise error(full, unknown_key_message(full, str(key), known, what=what))
+            raise error(full, unknown_key_message(full, str(key), known, what=what, source=source))
 
 
 class ConfigSyntaxError(ValueError):

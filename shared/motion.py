@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from shared.config_errors import check_keys
+
 
 def _vec3(cfg: dict, key: str, where: str) -> np.ndarray:
     if key not in cfg:
@@ -109,6 +111,13 @@ class SpringDamper:
 
 
 MOTIONS = ("static", "linear", "waypoints", "spring_damper")
+#: The keys each motion type accepts (besides ``type``); anything else is an error.
+MOTION_KEYS: dict[str, tuple[str, ...]] = {
+    "static": ("start",),
+    "linear": ("start", "velocity"),
+    "waypoints": ("points",),
+    "spring_damper": ("start", "k", "b", "vmax"),
+}
 
 
 def motion_from_config(cfg: dict[str, Any], where: str = "motion"):
@@ -116,6 +125,8 @@ def motion_from_config(cfg: dict[str, Any], where: str = "motion"):
     if not isinstance(cfg, dict):
         raise ValueError(f"{where} must be a mapping with a 'type'")
     kind = cfg.get("type")
+    if kind in MOTION_KEYS:
+        check_keys(cfg, ("type", *MOTION_KEYS[kind]), where, source=f"for motion type {kind!r}")
     if kind == "static":
         return Static(_vec3(cfg, "start", where))
     if kind == "linear":

@@ -35,6 +35,8 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
+from shared.config_errors import check_keys
+
 #: Default workspace centre (m, base frame): in front of the FR3, at a comfortable height.
 DEFAULT_CENTER: tuple[float, float, float] = (0.45, 0.0, 0.45)
 DEFAULT_RADIUS = 0.1
@@ -94,12 +96,8 @@ def _from_config(cls: type, cfg: Mapping[str, Any]):
     """Shared ``from_config``: reject unknown fields and a mismatched type, default the rest."""
     if not isinstance(cfg, Mapping):
         raise ValueError(f"trajectory must be a mapping, got {type(cfg).__name__}")
-    names = {f.name for f in fields(cls) if f.init}
-    unknown = sorted(set(cfg) - names - {"type"})
-    if unknown:
-        raise ValueError(
-            f"trajectory: unknown field(s) {unknown} for type {cls.type_name!r}; allowed: {sorted(names)}"
-        )
+    names = [f.name for f in fields(cls) if f.init]
+    check_keys(cfg, ["type", *names], "trajectory", source=f"for type {cls.type_name!r}")
     kind = cfg.get("type", cls.type_name)
     if kind != cls.type_name:
         raise ValueError(f"trajectory.type is {kind!r}, expected {cls.type_name!r}")

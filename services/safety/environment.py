@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from shared.config_errors import check_keys
 from shared.robot.geometry import BOX, CAPSULE, GeometryState
 
 #: Golden-section iterations for segment-vs-box witnesses: 0.618^40 * |segment| < 1e-8 m.
@@ -109,9 +110,7 @@ class Environment:
             kind = raw.get("type")
             name = str(raw.get("name", f"{kind}{i}"))
             if kind == "plane":
-                extra = sorted(set(raw) - {"type", "name", "normal", "point"})
-                if extra:
-                    raise ValueError(f"{w}: unknown field(s) {extra} for a plane (type, name, normal, point)")
+                check_keys(raw, ("type", "name", "normal", "point"), w, source="for a plane")
                 n = _vec(raw, "normal", w)
                 norm = float(np.linalg.norm(n))
                 if norm < 1e-9:
@@ -120,9 +119,7 @@ class Environment:
                 point = _vec(raw, "point", w) if "point" in raw else np.zeros(3)
                 planes.append(Plane(name, n, float(n @ point)))
             elif kind == "box":
-                extra = sorted(set(raw) - {"type", "name", "center", "half_extents", "axes"})
-                if extra:
-                    raise ValueError(f"{w}: unknown field(s) {extra} for a box (type, name, center, half_extents, axes)")
+                check_keys(raw, ("type", "name", "center", "half_extents", "axes"), w, source="for a box")
                 half = _vec(raw, "half_extents", w)
                 if half.min() <= 0:
                     raise ValueError(f"{w}.half_extents: must be > 0, got {half.tolist()}")

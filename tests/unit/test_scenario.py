@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+import hcbf
 from shared.robot.model import RobotModel
 from services.scenario import TABLE2, ScenarioError, builtin_scenario, load_scenario, parse_scenario
 
@@ -21,7 +23,6 @@ obstacles:
   - {name: hand, priority: 1, radius: 0.05,
      motion: {type: linear, start: [0.6, -0.3, 0.4], velocity: [0.0, 0.05, 0.0]}}
 safety: {gamma: 1.0, beta: {1: 500}, performance_weight: 200, delta_max: {}}
-operator: "extra fields are kept"
 """
 
 
@@ -31,7 +32,6 @@ def test_issue_example_parses(tmp_path):
     sc = load_scenario(path)
     assert sc.duration == 2.0 and sc.dt == 0.01
     assert [o.name for o in sc.obstacles] == ["head", "hand"]
-    assert sc.extra == {"operator": "extra fields are kept"}
     cfg = sc.filter_config()
     assert cfg.gamma_default == 1.0 and cfg.beta[1] == 500 and cfg.performance_weight == 200
     assert sc.filter_config(mode="cbf").mode == "cbf"
@@ -72,9 +72,14 @@ def test_malformed_scenario_names_the_field(mutate, field):
 
 def test_unparseable_file(tmp_path):
     path = tmp_path / "bad.yaml"
-    path.write_text("duration: [1,\n")
-    with pytest.raises(ScenarioError, match="cannot parse"):
+    path.write_text("duration: 2.0\nobstacles: [1,\n")
+    with pytest.raises(ScenarioError, match="cannot parse") as err:
         load_scenario(path)
+    assert f"{path}:3:1: " in str(err.value) and "<unicode string>" not in str(err.value)
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text('{"duration": 2.0,\n "dt": }')
+    with pytest.raises(ScenarioError, match=f"cannot parse {bad_json}:2:8: Expecting value"):
+        load_scenario(bad_json)
     with pytest.raises(ScenarioError, match="neither a built-in"):
         load_scenario(tmp_path / "missing.yaml")
 
@@ -104,3 +109,68 @@ def test_builtin_is_deterministic_in_seed():
     a, b, c = builtin_scenario("hard", 7), builtin_scenario("hard", 7), builtin_scenario("hard", 8)
     assert a.obstacles == b.obstacles
     assert a.obstacles != c.obstacles
+
+
+# Unknown keys are errors at every level a scenario defines (issue 14, item 2); the old loader
+# kept them in ``Scenario.extra`` (gone) and ran a scenario with the typo ``duraton`` for 20 s.
+@pytest.mark.parametrize(
+    "mutate, path, hint",
+    [
+        (lambda d: d.update(duraton=2.0), "duraton", "duration"),
+        (lambda d: d.update(operator="extra fields are no longer kept"), "operator", None),
+        (lambda d: d["obstacles"][0].update(raduis=0.1), "obstacles[0].raduis", "radius"),
+        (lambda d: d["obstacles"][0]["motion"].update(vmaxx=0.2), "obstacles[0].motion.vmaxx", "vmax"),
+        (lambda d: d["obstacles"][1]["motion"].update(velocty=[0, 0, 0]), "obstacles[1].motion.velocty", "velocity"),
+        (lambda d: d["trajectory"].update(perod=8.0), "trajectory.perod", "period"),
+        (lambda d: d.update(robot={"geometri": "fr3_hand"}), "robot.geometri", "geometry"),
+        (lambda d: d.update(controller={"gian": 2.0}), "controller.gian", "gain"),
+        (lambda d: d.update(perception={"rate_hz": 30, "latency": 0.1}), "perception.latency", "latency_s"),
+        (lambda d: d.update(environment=[{"type": "plane", "normal": [0, 0, 1], "piont": [0, 0, 0]}]),
+         "environment[0].piont", "point"),
+        (lambda d: d.update(environment=[{"type": "box", "center": [1, 0, 0], "half_extents": [1, 1, 1],
+                                          "axis": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}]),
+         "environment[0].axis", "axes"),
+    ],
+)
+def test_unknown_key_names_path_and_suggests(mutate, path, hint):
+    raw = yaml.safe_load(EXAMPLE)
+    mutate(raw)
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(raw)
+    assert err.value.field == path, str(err.value)
+    assert f"unknown key '{path}'" in str(err.value)
+    if hint:
+        assert f"(did you mean '{hint}'?)" in str(err.value)
+    else:
+        assert "(known keys: " in str(err.value)
+
+
+def test_unknown_key_in_file_names_the_file_and_sim_fails(tmp_path, monkeypatch, capsys):
+    from hcbf.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "scenario.yaml").write_text(EXAMPLE.replace("duration: 2.0", "duraton: 2.0"))
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("scenario.yaml")
+    assert str(err.value) == "scenario.yaml: unknown key 'duraton' (did you mean 'duration'?)"
+    assert main(["sim", "--scenario", "scenario.yaml"]) != 0
+    assert "scenario.yaml: unknown key 'duraton' (did you mean 'duration'?)" in capsys.readouterr().err
+    nested = EXAMPLE.replace("k: 4.0, b: 0.1", "k: 4.0, bb: 0.1")
+    (tmp_path / "nested.yaml").write_text(nested)
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("nested.yaml")
+    assert str(err.value) == ("nested.yaml: unknown key 'obstacles[0].motion.bb' for motion type 'spring_damper' "
+                              "(did you mean 'b'?)")
+
+
+SHIPPED = Path(hcbf.__file__).parent / "scenarios"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in SHIPPED.glob("*.yaml")))
+def test_shipped_scenario_files_load(name):
+    assert load_scenario(SHIPPED / name).obstacles
+
+
+@pytest.mark.parametrize("name", sorted(TABLE2))
+def test_builtins_load_strictly(name):
+    assert len(load_scenario(name, seed=3).obstacles) == 3
