@@ -6,7 +6,9 @@ and Fig. 11, but not durations, radii, task geometry, the person's motion, or th
 Each such choice is a key below, with the reason for its value. ``hcbf eval ... --config
 FILE.yaml`` deep-merges a YAML/JSON file over these defaults (same nesting), so a reader can
 change any of them without editing code; the merged configuration is written into every
-result JSON (``"config"``), so every number in ``docs/results.md`` names its inputs.
+result JSON (``"config"``), so every number in ``docs/results.md`` names its inputs. A key the
+defaults do not have, at any depth, is an error with a did-you-mean (``check_config``; the few
+open and optional keys are listed in ``OPEN``, ``NAMED`` and ``OPTIONAL``).
 
 Values that the paper *does* state are marked ``# paper``; everything else is ``# ours``.
 """
@@ -14,13 +16,12 @@ Values that the paper *does* state are marked ``# paper``; everything else is ``
 from __future__ import annotations
 
 import copy
-import json
+import fnmatch
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from services.scenario import DEFAULT_TRAJECTORY, TABLE2_SPHERES
+from shared.config_errors import UnknownKeyError, check_keys, join_key, read_document
 
 DEFAULTS: dict[str, Any] = {
     # Worker processes (spawn start method). The machines here have 2 cores.
@@ -256,20 +257,66 @@ def deep_merge(base: dict, override: dict) -> dict:
     return out
 
 
+#: Sections whose keys are names or levels chosen by the user, or whose content is checked by its
+#: own strict loader when the runs are built (``safety``: services.safety.params; ``trajectory``:
+#: services.controller.trajectories; ``perception``: services.scenario): any key is accepted here.
+#: An empty default (``{}``) or a ``None`` default is open too.
+OPEN = ("*.safety", "*.trajectory", "*.trajectories", "*.radii", "*.perception", "*.acceleration_aware",
+        "*.delta_max", "*.priorities", "*.mirror")
+#: Mappings of named entries (any name), each entry with these keys.
+NAMED = {
+    "fig11.obstacles": ("priority", "radius", "start", "velocity"),
+    "fig11.panels": ("beta", "delta_max"),
+    "scenarios.setups": ("geometry", "epsilon", "perception", "safety"),
+}
+#: Optional keys read when present (``.get``) but absent from DEFAULTS.
+OPTIONAL = {
+    "report": ("note",),
+    "table3": ("mirror", "priorities", "geometry", "perception"),
+}
+
+
+def _is_open(path: str) -> bool:
+    return any(fnmatch.fnmatchcase(path, pattern) for pattern in OPEN)
+
+
+def check_config(raw: Any, default: Any = DEFAULTS, path: str = "") -> None:
+    """Raise ``UnknownKeyError`` for a key of ``raw`` (at any depth) that ``default`` does not have.
+
+    Values replace the defaults as before (``deep_merge``); only the key names are checked here, a
+    value of the wrong type is reported by the experiment that reads it.
+    """
+    if not isinstance(raw, dict) or not isinstance(default, dict) or not default or _is_open(path):
+        return
+    if path in NAMED:
+        for name, entry in raw.items():
+            if isinstance(entry, dict):
+                check_config(entry, dict.fromkeys(NAMED[path]), join_key(path, str(name)))
+        return
+    known = [*default, *OPTIONAL.get(path, ())]
+    check_keys(raw, known, path, what="key" if path else "section")
+    for key, value in raw.items():
+        check_config(value, default.get(key), join_key(path, key))
+
+
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> dict[str, Any]:
-    """The defaults, merged with the YAML/JSON file ``path`` and then ``overrides``."""
+    """The defaults, merged with the YAML/JSON file ``path`` and then ``overrides``.
+
+    Unknown keys (in any section, see :func:`check_config`) and syntax errors are ``ValueError``s
+    naming the file, e.g. ``cfg.yaml: unknown key 'table3.sedes' (did you mean 'seeds'?)``.
+    """
     cfg = copy.deepcopy(DEFAULTS)
     if path is not None:
-        path = Path(path)
-        text = path.read_text()
-        raw = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+        raw = read_document(path)
         if raw is not None and not isinstance(raw, dict):
             raise ValueError(f"{path}: the eval config must be a mapping")
-        unknown = set(raw or {}) - set(DEFAULTS)
-        if unknown:
-            raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; known: {sorted(DEFAULTS)}")
+        try:
+            check_config(raw or {})
+        except UnknownKeyError as exc:
+            raise UnknownKeyError(exc.path, f"{path}: {exc.message}") from None
         cfg = deep_merge(cfg, raw or {})
     if overrides:
+        check_config(overrides)
         cfg = deep_merge(cfg, overrides)
     return cfg
 

@@ -316,8 +316,10 @@ def test_missing_required_field_in_list(tmp_path):
 def test_unreadable_and_malformed_files(tmp_path):
     with pytest.raises(ConfigError, match="cannot read config file"):
         load(path=tmp_path / "missing.yaml")
-    with pytest.raises(ConfigError, match="cannot parse config file"):
+    with pytest.raises(ConfigError, match="cannot parse config file") as info:
         load(path=write(tmp_path, "bus: [unclosed\n"))
+    # the file, line and column (PyYAML alone says "<unicode string>" for text it was given)
+    assert "<unicode string>" not in str(info.value) and f"{tmp_path / 'cfg.yaml'}:2:1: " in str(info.value)
     with pytest.raises(ConfigError, match="mapping at the top level"):
         load(path=write(tmp_path, "- 1\n- 2\n"))
 
