@@ -18,8 +18,9 @@ section, a scenario's ``safety``, an experiment's config)::
     max_iter / max_iter_in / ...   # the solver fields of FilterConfig
 
 Defaults are ``FilterConfig``'s (docs/config.md; epsilon 0.02 m for the services, ``hcbf up``
-and new scenarios), except ``mode``: the services' ``DEFAULT_MODE``. The paper's experiments state their own values (``PAPER_SAFETY``: Section 4.1,
-epsilon 0, velocity-level barrier) in the scenario, so nothing but the section decides.
+and new scenarios), except ``mode``: the services' ``DEFAULT_MODE``. The paper's experiments
+state their own values (``PAPER_SAFETY``: Section 4.1, epsilon 0, velocity-level barrier) in
+the scenario, so nothing but the section decides.
 """
 
 from __future__ import annotations
