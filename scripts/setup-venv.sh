@@ -31,4 +31,7 @@ elif ! install >"$log" 2>&1; then
     echo "scripts/setup-venv.sh: installing $target failed (pip's output above, also in $log)" >&2
     exit 1
 fi
+# Compile the numba kernels into their cache now, not in the first `hcbf up` (hcbf/precompile.py).
+# Not fatal: the services compile them themselves if this fails.
+.venv/bin/python -m hcbf.precompile >>"$log" 2>&1 || echo "scripts/setup-venv.sh: kernel precompile failed (see $log); the services will compile on first start" >&2
 touch "$stamp"

@@ -1,0 +1,32 @@
+"""Compile the numba kernels into their on-disk cache once (``python -m hcbf.precompile``).
+
+The kernels (``shared.robot.kernels``, ``services.safety.kernels``) are compiled on first use
+and cached beside their modules (``cache=True``). In a fresh environment that first use is the
+safety service's start-up warm-up, which then takes seconds: ``hcbf up``'s first run would show
+no safety status for its first ~9 s. ``scripts/setup-venv.sh`` runs this module once after
+installing, so that cost is paid while the environment is created. It builds the services'
+filter and controller objects with their default configuration (the same types the services
+pass, hence the same cached signatures) and opens no session.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+def main() -> int:
+    t0 = time.monotonic()
+    from services.controller.config import ControllerConfig
+    from services.controller.service import ControllerService
+    from services.safety.config import SafetyServiceConfig
+    from services.safety.service import SafetyService
+
+    SafetyService(SafetyServiceConfig())  # its warm-up runs the fast path and one QP cycle
+    ControllerService(ControllerConfig())
+    print(f"hcbf precompile: kernels compiled and cached in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
