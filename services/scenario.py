@@ -267,6 +267,17 @@ def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
     return scenario
 
 
+#: Smallest surface gap (m) between a Table 2 sphere's start and every robot sphere.
+START_CLEARANCE = 0.02
+
+
+def clear_of_robot(kin, start: np.ndarray, radius: float) -> bool:
+    """Whether a sphere at ``start`` is at least ``START_CLEARANCE`` from every robot sphere of
+    ``kin`` (the Table 2 starts and their variants, ``hcbf.eval.common``)."""
+    gap = np.linalg.norm(kin.sphere_positions - start, axis=1) - kin.sphere_radii - radius
+    return bool(gap.min() > START_CLEARANCE)
+
+
 def builtin_scenario(name: str, seed: int, duration: float = 20.0, dt: float = 0.01) -> Scenario:
     """Table 2 scenario ``name`` with start positions drawn from ``seed``.
 
@@ -288,8 +299,7 @@ def builtin_scenario(name: str, seed: int, duration: float = 20.0, dt: float = 0
             direction = rng.normal(size=3)
             direction /= np.linalg.norm(direction)
             start = ee + rng.uniform(*params["distance"]) * direction
-            clearance = np.linalg.norm(kin.sphere_positions - start, axis=1) - kin.sphere_radii - radius
-            if start[2] > 0.05 and clearance.min() > 0.02:
+            if start[2] > 0.05 and clear_of_robot(kin, start, radius):
                 break
         else:  # pragma: no cover - the ranges make this practically impossible
             raise RuntimeError("could not place an obstacle clear of the robot")

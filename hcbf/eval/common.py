@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from shared.robot.model import RobotModel, SphereSpec, fr3_link_spheres
-from services.scenario import DEFAULT_Q0, Scenario, builtin_scenario, parse_scenario
+from services.scenario import DEFAULT_Q0, Scenario, builtin_scenario, clear_of_robot, parse_scenario
 
 _MODELS: dict[Any, RobotModel] = {}
 
@@ -80,8 +80,7 @@ def _mirror_starts(raw: dict[str, Any], mirror: dict[str, str]) -> None:
         for scale in np.arange(1.0, 3.0, 0.05):
             start = ee + scale * offset
             start[2] = max(start[2], 0.06)
-            clearance = np.linalg.norm(kin.sphere_positions - start, axis=1) - kin.sphere_radii - radius
-            if clearance.min() > 0.02:
+            if clear_of_robot(kin, start, radius):
                 break
         by_name[name]["motion"]["start"] = [float(v) for v in start]
 
