@@ -37,13 +37,9 @@ CANDIDATES = ("hcbf", "lexicographic", "cbf")
 def missed_runs(rows: list[dict], method: str) -> dict[str, int]:
     """Per target, the runs in which ``method`` misses it (module doc), and ``total`` (runs
     missing at least one)."""
-    by = {(r["scenario"], r["seed"], r["method"]): r for r in rows}
     out = {"red_lost_while_feasible": 0, "red_lost_where_cbf_kept_it": 0, "red_lost_where_cbf_lost_it": 0,
            "lower_given_up_where_cbf_kept_it": 0, "total": 0, "runs": 0}
-    for (scenario, seed, m), a in by.items():
-        c = by.get((scenario, seed, "cbf"))
-        if m != method or c is None:
-            continue
+    for a, c in table3.paired(rows, method):
         out["runs"] += 1
         miss = set()
         if a.get("red_violated_feasible", 0) > 0:

@@ -230,6 +230,12 @@ def methods_of(result: dict[str, Any]) -> list[str]:
     return [m for m in result["summary"]["config"]["methods"] if m in present]
 
 
+def paired(rows: list[dict], method: str) -> list[tuple[dict, dict]]:
+    """``(run of method, run of cbf)`` for every (scenario, seed) both ran (paired runs)."""
+    by = {(r["scenario"], r["seed"], r["method"]): r for r in rows}
+    return [(r, by[(k[0], k[1], "cbf")]) for k, r in by.items() if k[2] == method and (k[0], k[1], "cbf") in by]
+
+
 def targets(rows: list[dict], level: float = 0.95) -> dict[str, Any]:
     """Issue 12's targets for every method against the plain CBF on the same (scenario, seed):
 
@@ -239,11 +245,10 @@ def targets(rows: list[dict], level: float = 0.95) -> dict[str, Any]:
     * where cbf kept red: blue / green violated runs and the deepest violation (m), method vs cbf
       (target: no more often, by no more);
     * the paired RMSE difference to cbf."""
-    by = {(r["scenario"], r["seed"], r["method"]): r for r in rows}
     methods = sorted({r["method"] for r in rows})
     out: dict[str, Any] = {}
     for m in methods:
-        pairs = [(by[k], by[(k[0], k[1], "cbf")]) for k in by if k[2] == m and (k[0], k[1], "cbf") in by]
+        pairs = paired(rows, m)
         if not pairs:
             continue
         cbf_red = [(a, c) for a, c in pairs if c["violated"]["red"]]
