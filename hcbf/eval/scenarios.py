@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from hcbf.eval.output import Bundle, csv_text, fmt, md_table
+from services.safety.params import filter_config
 from hcbf.eval.progress import parallel_map
 
 SCENARIOS: dict[str, list[dict[str, Any]]] = {
@@ -71,6 +72,13 @@ SCENARIOS: dict[str, list[dict[str, Any]]] = {
 }
 
 
+def setup_safety(cfg: dict[str, Any], setup: str) -> dict[str, Any]:
+    """The safety section a set-up's runs use: the scenarios' section, the set-up's own over it,
+    and its epsilon."""
+    s = cfg["setups"][setup]
+    return copy.deepcopy(cfg["safety"]) | copy.deepcopy(s.get("safety") or {}) | {"epsilon": float(s["epsilon"])}
+
+
 def scenario_for(name: str, setup: str, seed: int, cfg: dict[str, Any]):
     """The ``Scenario`` of one run (motions jittered by the seed)."""
     from services.scenario import DEFAULT_TRAJECTORY, parse_scenario
@@ -89,7 +97,7 @@ def scenario_for(name: str, setup: str, seed: int, cfg: dict[str, Any]):
         "dt": float(cfg["dt"]),
         "trajectory": dict(DEFAULT_TRAJECTORY),
         "obstacles": obstacles,
-        "safety": copy.deepcopy(cfg["safety"]) | copy.deepcopy(s.get("safety") or {}) | {"epsilon": float(s["epsilon"])},
+        "safety": setup_safety(cfg, setup),
         "robot": {"geometry": s["geometry"]},
         "perception": copy.deepcopy(s.get("perception") or {}),
         "seed": int(seed),
@@ -177,7 +185,7 @@ def markdown(result: dict[str, Any]) -> str:
                 table.append([m, *cells, fmt(x["rmse_mean"], 4),
                               f"{100 * st['relaxed']:.1f} / {100 * st['degraded']:.1f} / {100 * st['infeasible']:.1f} %"])
             per = cfg["setups"][s]
-            aware = (per.get("safety") or {}).get("acceleration_aware", {0: True})
+            aware = filter_config(setup_safety(cfg, s)).acceleration_aware  # what the runs used
             barrier = (f"acceleration-aware on level(s) {sorted(int(k) for k, v in aware.items() if v)}"
                        if any(aware.values()) else "velocity-level barrier")
             parts.append(f"\n### {n}, set-up `{s}` (geometry {per['geometry']}, epsilon {per['epsilon']}, perception "
