@@ -20,6 +20,8 @@ Per case: ``median_us`` / ``p99_us`` / ``max_us`` of the whole step; ``stages`` 
 filter stage) and ``stage_us`` (per stage: ``median``, ``p99`` and the median
 ``python_overhead``); ``python_overhead_us``, the median over all calls of the step's wall time
 minus the time inside ProxSuite's init/update/solve calls (``FilterResult.qp_us``);
+``proxsuite_iterations`` (mean / median / p99 of ProxSuite's outer iterations per call, and the
+median per stage: a measure of the solver's work that the machine's load does not change);
 ``alloc_bytes_per_call`` and ``alloc_peak_bytes`` from separate, untimed tracemalloc passes over
 the same states after the timed one (:func:`_allocations`: net growth per call, 0 without
 growth, and the largest transient peak of one call).
@@ -178,6 +180,7 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         step(q, qdot_perf, obstacles)
     times = np.empty(samples)
     overhead = np.empty(samples)
+    iterations = np.empty(samples)
     stages: dict[str, int] = {}
     by_stage: dict[str, list[int]] = {}
     for i, (q, qdot_perf, obstacles) in enumerate(states):
@@ -185,6 +188,7 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         result = step(q, qdot_perf, obstacles)
         times[i] = (time.perf_counter_ns() - t0) / 1e3
         overhead[i] = times[i] - result.qp_us
+        iterations[i] = result.iterations
         stages[result.stage] = stages.get(result.stage, 0) + 1
         by_stage.setdefault(result.stage, []).append(i)
     alloc_net, alloc_peak = _allocations(step, states)
@@ -202,6 +206,11 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         "p99_us": float(np.percentile(times, 99)),
         "max_us": float(times.max()),
         "python_overhead_us": float(np.median(overhead)),
+        "proxsuite_iterations": {
+            "mean": float(iterations.mean()),
+            "median": float(np.median(iterations)),
+            "p99": float(np.percentile(iterations, 99)),
+        },
         "alloc_bytes_per_call": float(alloc_net),
         "alloc_peak_bytes": alloc_peak,
         "stages": stages,
@@ -210,6 +219,7 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
                 "median": float(np.median(times[v])),
                 "p99": float(np.percentile(times[v], 99)),
                 "python_overhead": float(np.median(overhead[v])),
+                "proxsuite_iterations": float(np.median(iterations[v])),
             }
             for k, v in sorted(by_stage.items())
         },

@@ -102,11 +102,20 @@ stage of every mode.
 Infeasible stages are recognised cheaply, without changing any outcome (a stage only ends early
 when no answer of it could pass its strict-row test, which accepts violations up to
 ``check_tolerance``): a strict row whose largest value over the box is below its bound by more
-than that tolerance skips the stage's QP (row-wise Farkas); and the primary and secondary solves
-first run ``probe_iter`` outer iterations - unsolved by then, a Farkas certificate built from
-ProxSuite's dual iterate and checked exactly here ends the stage, otherwise the solve continues
-warm-started up to ``max_iter``. Most fallbacks thus cost one or two QPs instead of two or three
-iteration-capped ones.
+than that tolerance skips the stage's QP (row-wise Farkas); and in the primary and secondary
+solves, a Farkas certificate built from ProxSuite's dual iterate and checked exactly here ends the
+stage (tried after ``polish_iter`` outer iterations, each doubling of it, and ``probe_iter``).
+Most fallbacks thus cost one or two QPs instead of two or three iteration-capped ones.
+
+Every solve is also cut short once its active set is known (``polish``): after ``polish_iter``
+outer iterations (then after each doubling) the exact optimum of the active set ProxSuite's
+multipliers show is computed and, if it passes the full KKT test, is the answer
+(``services.safety.polish``). Otherwise the solve continues from its iterate. Half the ProxSuite
+iterations of the benchmark's states are saved this way (primary solves: 11.5 -> 5.6 outer
+iterations on average, lexicographic cycles 108 -> 53), the answers are exact rather than within
+``eps_abs`` (no excursion out of the box), and reproducible: without it, with ``primary_mu_in``
+1e-3, ``hcbf eval table3`` came out in one of two variants of its last digits from run to run,
+as ProxSuite's arithmetic does when its buffers' alignment changes.
 
 Per cycle, the padded QP is filled and each working-set answer checked by compiled kernels
 (``services.safety.kernels``; the NumPy code beside them is the reference, ``HCBF_KERNELS=0``
@@ -122,7 +131,7 @@ from typing import Literal
 import numpy as np
 import proxsuite
 
-from services.safety import kernels
+from services.safety import kernels, polish
 from services.safety.barrier import (
     MAX_LEVEL,
     BarrierRows,
@@ -196,18 +205,22 @@ class FilterConfig:
     #: (warm start) up to ``max_iter`` (``_solve_qp``). >= max_iter: off.
     probe_iter: int = 12
     eps_abs: float = 1.0e-7
-    #: ProxSuite's initial inequality penalty (``default_mu_in``) in the primary solves
-    #: (default: ProxSuite's own, 0.1). The problem is handed over well scaled (H = 2 I, unit
-    #: rows), where 1e-3 needs fewer ALM iterations (bench QPs: median 5 instead of 9 outer,
-    #: 39 instead of 58 us; primary cycles ~15% faster) at the same accuracy (against eps 1e-11
-    #: solves: median error 1e-8, max 1e-5 for both); not the default yet: with it,
-    #: ``hcbf eval table3`` differs in the last digits between ``--jobs 1`` and ``--jobs 2``
-    #: (tests/unit/test_eval_commands.py), a history dependence not understood yet. The other
-    #: stages always use 0.1 (the lexicographic stages' 1e6 weight ratio does not reach the
-    #: staged answer with 1e-3).
-    primary_mu_in: float = _PROXSUITE_MU_IN
+    #: ProxSuite's initial inequality penalty (``default_mu_in``) in the primary solves. The
+    #: problem is handed over well scaled (H = 2 I, unit rows), where 1e-3 needs fewer ALM
+    #: iterations than ProxSuite's own 0.1 (bench QPs: median 5 instead of 9 outer, 39 instead of
+    #: 58 us) at the same accuracy (against eps 1e-11 solves: median error 1e-8, max 1e-5 for
+    #: both). It became the default with ``polish``: before, ``hcbf eval table3`` came out in one
+    #: of two variants of its last digits from run to run (module doc). The other stages keep 0.1 (1e-2 and 1e-3 there saved < 5 % of the iterations).
+    primary_mu_in: float = 1e-3
     #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
     warm_start: bool = False
+    #: Replace each QP's answer by the exact optimum of the active set ProxSuite's multipliers
+    #: identify, when that point passes the KKT test (``services.safety.polish``): exact and
+    #: reproducible answers, and an iterate that has the active set right counts as solved.
+    polish: bool = True
+    #: With ``polish``, each solve first runs at most this many outer iterations, then tries the
+    #: polish; only if that fails does it carry on (its iterate as the warm start).
+    polish_iter: int = 3
     #: Accepted violation of a strict row or of the box by a "solved" answer.
     check_tolerance: float = 1.0e-5
     #: Relaxation below this counts as none (status ok rather than relaxed).
@@ -255,7 +268,7 @@ class FilterConfig:
             raise ValueError(f"safety.epsilon must be >= 0, got {self.epsilon}")
         if not (np.isfinite(self.fallback_level_ratio) and self.fallback_level_ratio > 1):
             raise ValueError(f"safety.fallback_level_ratio must be finite and > 1, got {self.fallback_level_ratio}")
-        for name in ("max_iter", "max_iter_in", "probe_iter", "working_set_rounds"):
+        for name in ("max_iter", "max_iter_in", "probe_iter", "polish_iter", "working_set_rounds"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"safety.{name} must be a whole number >= 1, got {value!r}")
@@ -451,7 +464,7 @@ class HierarchicalCBFFilter:
                 body = rows.h.size
                 rows.lower[:body] += kernels.braking(
                     rows.C[:body], rows.normal, obstacles.velocities,
-                    np.zeros(n) if dq is None else np.asarray(dq, dtype=float), _per_joint(a_max, n),
+                    _per_joint(0.0, n) if dq is None else np.asarray(dq, dtype=float), _per_joint(a_max, n),
                     _per_joint(j_max, n), _per_joint(v_max, n), float(self.config.braking_fraction),
                     rows.actuated[:body], aware[:body], gamma[rows.obstacle_of_row[:body]])
             else:
@@ -932,18 +945,29 @@ class HierarchicalCBFFilter:
         # and the lexicographic stages (after a solved stage; ill-conditioned) run their cap in
         # one go, so their answers do not depend on the probe.
         first = min(cfg.probe_iter, max_iter) if stage in ("primary", "secondary") else max_iter
+        # The solve runs in segments (cumulative outer-iteration caps), each continuing from the
+        # previous iterate: after each, an exactly checked answer from the active set the
+        # multipliers show ends the solve (polish); in the probed stages a Farkas certificate
+        # from the multipliers may end it as infeasible.
+        caps = {first, max_iter}
+        if cfg.polish:  # polish after polish_iter, then after every doubling of it
+            cap = cfg.polish_iter
+            while cap < max_iter:
+                caps.add(cap)
+                cap *= 2
+        caps = sorted(caps)
         # ``ns`` (FilterResult.qp_us) is the time inside ProxSuite's init/update and solve calls.
         mu_in = cfg.primary_mu_in if stage == "primary" else _PROXSUITE_MU_IN
         qp = self._qps.get(key)
         if qp is None:
             qp = self._qps[key] = self._new_qp(nv, bucket)
             qp.settings.default_mu_in = ws.mu_in = mu_in
-            qp.settings.max_iter = ws.max_iter = first
+            qp.settings.max_iter = ws.max_iter = caps[0]
             t = time.perf_counter_ns()
             qp.init(ws.H, g, None, None, C, lower, ws.upper, l_box, u_box, compute_preconditioner=False)
         else:
-            if ws.max_iter != first:
-                qp.settings.max_iter = ws.max_iter = first
+            if ws.max_iter != caps[0]:
+                qp.settings.max_iter = ws.max_iter = caps[0]
             if ws.mu_in != mu_in:
                 qp.settings.default_mu_in = ws.mu_in = mu_in
             t = time.perf_counter_ns()
@@ -954,13 +978,18 @@ class HierarchicalCBFFilter:
         results = qp.results
         info = results.info
         iterations = int(info.iter)
-        if info.status != _SOLVED and first < max_iter:
-            if self._certified_infeasible(np.array(results.z), problem, rows, idx, lo, hi):
+        done = caps[0]
+        settings = qp.settings
+        for cap in caps[1:]:
+            z = np.array(results.z, dtype=float)
+            x = self._polished(ws, k, z)
+            if x is not None or info.status == _SOLVED:
+                break
+            if first < max_iter and self._certified_infeasible(z, problem, rows, idx, lo, hi):
                 return np.array(results.x, dtype=float) * np.nan, False, iterations, ns
-            # Not proven infeasible: carry on from the iterate (x, y, z) up to the full cap.
-            settings = qp.settings
+            # Not solved, not proven infeasible: carry on from the iterate (x, y, z).
             settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            settings.max_iter = ws.max_iter = max_iter - first
+            settings.max_iter = ws.max_iter = cap - done
             t = time.perf_counter_ns()
             qp.solve()
             ns += time.perf_counter_ns() - t
@@ -968,14 +997,30 @@ class HierarchicalCBFFilter:
             results = qp.results
             info = results.info
             iterations += int(info.iter)
-        x = np.array(results.x, dtype=float)
-        if x.shape == (nv,):
-            if n_groups:
-                x[n:] *= c[:n_groups]
-            solved = info.status == _SOLVED and bool(np.isfinite(x).all())
+            done = cap
         else:
-            solved = False
+            x = self._polished(ws, k, np.array(results.z, dtype=float))
+        if x is not None:  # the exact optimum (polish: passed the KKT test)
+            solved = True
+        else:
+            x = np.array(results.x, dtype=float)
+            solved = x.shape == (nv,) and info.status == _SOLVED and bool(np.isfinite(x).all())
+        if x.shape == (nv,) and n_groups:
+            x[n:] *= c[:n_groups]
         return x, solved, iterations, ns
+
+    def _polished(self, ws: _Workspace, k: int, z: np.ndarray) -> np.ndarray | None:
+        """The exact optimum of the QP in ``ws`` for the active set of the multipliers ``z``
+        (``services.safety.polish``), or None if it fails the KKT test or polishing is off."""
+        if not self.config.polish:
+            return None
+        if self.use_kernels:
+            out = np.empty(ws.g.shape[0])
+            ok = kernels.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, polish.PRIMAL_TOLERANCE,
+                                polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS,
+                                out)
+            return out if ok else None
+        return polish.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z)
 
     def _certified_infeasible(self, z: np.ndarray, problem: _Problem, rows: BarrierRows, idx: np.ndarray,
                               lo: np.ndarray, hi: np.ndarray) -> bool:
@@ -1092,8 +1137,25 @@ class HierarchicalCBFFilter:
         )
 
 
+_SCALAR_LIMITS: dict[tuple[float, int], np.ndarray] = {}
+
+
 def _per_joint(value: np.ndarray | float, n: int) -> np.ndarray:
-    """A limit as one contiguous float per joint (a scalar is every joint's)."""
+    """A limit as one contiguous float per joint (a scalar is every joint's).
+
+    Called three times per cycle with the model's arrays and the module's scalar defaults: an
+    array already in that form is returned as it is, a scalar's array is cached (read-only)."""
+    if type(value) is np.ndarray and value.shape == (n,) and value.dtype == np.float64 \
+            and value.flags.c_contiguous:
+        return value
+    if isinstance(value, float):
+        cached = _SCALAR_LIMITS.get((value, n))
+        if cached is None:
+            if len(_SCALAR_LIMITS) > 64:
+                _SCALAR_LIMITS.clear()
+            cached = _SCALAR_LIMITS[(value, n)] = np.full(n, value)
+            cached.flags.writeable = False
+        return cached
     return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float), (n,)))
 
 

@@ -15,6 +15,9 @@ is kept as the tested reference (``tests/unit/test_kernels.py``). ``ENABLED`` fo
 :func:`fill_qp` and :func:`check_answer` - the padded, normalised QP rows of one working-set
 round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
 ``_solve_working_set``, whose NumPy code is the reference the kernels are compared against).
+
+:func:`polish` - the exact optimum of a QP from the active set ProxSuite's multipliers identify,
+accepted only if it passes the KKT test (``services.safety.polish`` is the reference).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "out_of_reach", "rows",
+__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "out_of_reach", "polish", "rows",
            "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
@@ -299,3 +302,167 @@ def braking(C, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, 
                 T = 2.0 * np.sqrt(v / jr)
             out[r] = scale[r] * v * T / 2.0
     return out
+
+
+@_jit
+def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out):  # pragma: no cover
+    """``services.safety.polish.polish`` (its NumPy code is the reference), into ``out``.
+
+    Returns True if the active set of ``z``, after at most ``rounds`` corrections, gives a point
+    passing the KKT test (``out`` is then that point, clipped to the box), False otherwise
+    (``out`` is then undefined). The rows' system is factorised in order (Cholesky, no BLAS),
+    so the answer is the same bits for the same data and active set."""
+    nv = g.shape[0]
+    bucket = C.shape[0]
+    if z.shape[0] != bucket + nv:
+        return False
+    state = np.zeros(nv, dtype=np.int64)  # 0 free, 1 at the lower bound, 2 at the upper one
+    for j in range(nv):
+        zb = z[bucket + j]
+        if l_box[j] >= u_box[j] or zb < -active_tol:
+            state[j] = 1
+            if not np.isfinite(l_box[j]):
+                return False
+        elif zb > active_tol:
+            state[j] = 2
+            if not np.isfinite(u_box[j]):
+                return False
+    cap = k + rounds + 1
+    rows = np.empty(cap, dtype=np.int64)
+    weight = np.zeros(cap)
+    na = 0
+    for i in range(k):
+        if z[i] < -active_tol and np.isfinite(lower[i]):
+            rows[na] = i
+            weight[na] = -z[i]
+            na += 1
+    x = np.zeros(nv)
+    L = np.zeros((cap, cap))
+    ell = np.zeros(cap)
+    lam = np.zeros(cap)
+    for _ in range(rounds):
+        # Strongest rows first (stable insertion sort, as the reference's sort).
+        for a in range(1, na):
+            r, w = rows[a], weight[a]
+            b = a - 1
+            while b >= 0 and weight[b] < w:
+                rows[b + 1] = rows[b]
+                weight[b + 1] = weight[b]
+                b -= 1
+            rows[b + 1] = r
+            weight[b + 1] = w
+        for j in range(nv):
+            x[j] = l_box[j] if state[j] == 1 else (u_box[j] if state[j] == 2 else 0.0)
+        scale = 1.0
+        for a in range(na):
+            s = 0.0
+            for j in range(nv):
+                if state[j] == 0:
+                    s += C[rows[a], j] * C[rows[a], j]
+            if s > scale:
+                scale = s
+        # Row-by-row Cholesky of C_AF C_AF^T; a row depending on the ones before is left out.
+        kept = 0
+        for a in range(na):
+            i = rows[a]
+            for p in range(kept):
+                col = 0.0
+                for j in range(nv):
+                    if state[j] == 0:
+                        col += C[i, j] * C[rows[p], j]
+                for t in range(p):
+                    col -= L[p, t] * ell[t]
+                ell[p] = col / L[p, p]
+            d = 0.0
+            for j in range(nv):
+                if state[j] == 0:
+                    d += C[i, j] * C[i, j]
+            for p in range(kept):
+                d -= ell[p] * ell[p]
+            if d < pivot_tol * scale:
+                continue
+            for p in range(kept):
+                L[kept, p] = ell[p]
+            L[kept, kept] = np.sqrt(d)
+            rows[kept] = i
+            weight[kept] = weight[a]
+            kept += 1
+        na = kept
+        for a in range(na):  # L y = rhs, then L^T lam = y
+            i = rows[a]
+            r = lower[i]
+            cg = 0.0
+            for j in range(nv):
+                if state[j] != 0:
+                    r -= C[i, j] * x[j]
+                else:
+                    cg += C[i, j] * g[j]
+            s = 2.0 * r + cg
+            for p in range(a):
+                s -= L[a, p] * lam[p]
+            lam[a] = s / L[a, a]
+        for a in range(na - 1, -1, -1):
+            s = lam[a]
+            for p in range(a + 1, na):
+                s -= L[p, a] * lam[p]
+            lam[a] = s / L[a, a]
+        for j in range(nv):
+            if state[j] == 0:
+                ctl = 0.0
+                for a in range(na):
+                    ctl += C[rows[a], j] * lam[a]
+                x[j] = (ctl - g[j]) / 2.0
+        worst, at = -dtol, -1
+        for a in range(na):
+            if lam[a] < worst:
+                worst, at = lam[a], a
+        if at >= 0:  # drop the row with the most negative multiplier
+            for a in range(at, na - 1):
+                rows[a] = rows[a + 1]
+                weight[a] = weight[a + 1]
+            na -= 1
+            continue
+        worst, at = dtol, -1
+        for j in range(nv):
+            if state[j] == 0 or (state[j] == 1 and l_box[j] >= u_box[j]):
+                continue
+            s = 2.0 * x[j] + g[j]
+            for a in range(na):
+                s -= C[rows[a], j] * lam[a]
+            wrong = -s if state[j] == 1 else s
+            if wrong > worst:
+                worst, at = wrong, j
+        if at >= 0:  # free the most wrongly held bound
+            state[at] = 0
+            continue
+        worst, at = ptol, -1
+        for j in range(nv):
+            if state[j] == 0:
+                o = max(l_box[j] - x[j], x[j] - u_box[j])
+                if o > worst:
+                    worst, at = o, j
+        if at >= 0:  # hold the entry furthest outside the box
+            state[at] = 1 if x[at] < l_box[at] else 2
+            continue
+        for j in range(nv):
+            x[j] = min(max(x[j], l_box[j]), u_box[j])
+        worst, at = -ptol, -1
+        for i in range(k):
+            if not np.isfinite(lower[i]):
+                continue
+            s = -lower[i]
+            for j in range(nv):
+                s += C[i, j] * x[j]
+            if s < worst:
+                worst, at = s, i
+        if at >= 0:  # add the most violated row
+            if na >= cap:
+                return False
+            rows[na] = at
+            weight[na] = 0.0
+            na += 1
+            continue
+        for j in range(nv):
+            out[j] = x[j]
+        return True
+    return False

@@ -35,7 +35,10 @@ def test_case_reports_overhead_allocations_and_stage_times():
         assert isinstance(case["alloc_peak_bytes"], int) and 0 < case["alloc_peak_bytes"] < 10_000_000
         assert set(case["stage_us"]) == set(case["stages"])
         for stage in case["stage_us"].values():
-            assert set(stage) == {"median", "p99", "python_overhead"}
+            assert set(stage) == {"median", "p99", "python_overhead", "proxsuite_iterations"}
             assert stage["p99"] >= stage["median"] > 0 and 0 < stage["python_overhead"] <= stage["p99"]
         if "fast" in case["stage_us"]:  # no QP on the fast path: all of it is overhead
             assert case["stage_us"]["fast"]["python_overhead"] == case["stage_us"]["fast"]["median"]
+            assert case["stage_us"]["fast"]["proxsuite_iterations"] == 0
+        its = case["proxsuite_iterations"]
+        assert its["p99"] >= its["median"] >= 0 and its["mean"] > 0  # paper_active: a QP every call

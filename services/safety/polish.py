@@ -1,0 +1,150 @@
+"""Exact answer of a filter QP from the active set an (early) ProxSuite iterate identifies.
+
+Every QP ``filter._solve_qp`` hands to ProxSuite has, after its scaling, the form::
+
+    min_x  x^T x + g^T x    s.t.  C_i x >= l_i  (i < k),   lo <= x <= hi
+
+(``H = 2 I``; padding rows have ``l_i = -inf``). ProxSuite's proximal ALM converges to the
+optimum only up to ``eps_abs`` and, at paper size, spends most of its ~10-70 outer iterations
+refining an answer whose active set it already knows. Given a guess of that set (rows with a
+negative multiplier ``z_i``, box entries with a non-zero one: ProxSuite's sign convention), the
+optimum is the solution of a small linear system: with ``B`` the box entries held at a bound
+(``x_B`` fixed), ``F`` the free ones and ``A`` the active rows,
+
+    x_F = (C_AF^T lam - g_F) / 2,     (C_AF C_AF^T) lam = 2 (l_A - C_AB x_B) + C_AF g_F
+
+(stationarity ``2 x + g - C^T lam - mu_lo + mu_hi = 0`` with the active rows as equalities).
+The candidate is **accepted only if it passes the full KKT test**: primal feasibility of every
+row and of the box (within ``ptol``), ``lam >= -dtol`` on the active rows, and the right sign of
+the box multipliers ``s_j = 2 x_j + g_j - (C_A^T lam)_j`` (``>= -dtol`` at a lower bound, ``<=
+dtol`` at an upper one). The QP is strictly convex, so a point passing the test *is* its unique
+optimum (to the tolerances), whatever produced the guess; a wrong guess only fails the test
+(then ProxSuite carries on). Rows that depend on stronger ones (a degenerate active set, e.g.
+two spheres of one link) are left out of the system: their multiplier is 0.
+
+An early iterate's set is often one entry off. A few rounds of correction (a primal-dual
+active-set step: drop a row with a negative multiplier, free a wrongly held bound, hold a
+free entry outside the box, add a violated row) each followed by the same test fix most of
+these; the test, not the correction, is what makes the answer optimal.
+
+What it buys: the answer is exact (no ``eps_abs`` excursion out of the box), it is a
+deterministic function of the data and the active set (ProxSuite's last digits depend on the
+memory alignment of its buffers: seen as run-to-run differences of ``hcbf eval table3``), and a
+solve can stop as soon as the active set is right (``FilterConfig.polish_iter``).
+
+``polish`` here is the NumPy reference; ``services.safety.kernels.polish`` is the compiled
+version the filter runs (same arithmetic; tests/unit/test_polish.py compares them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Primal (row / box) and dual (multiplier sign) tolerances of the KKT test, in the scaled QP's
+#: units (unit-norm rows, Hessian 2 I): far below the filter's check_tolerance (1e-5).
+PRIMAL_TOLERANCE = 1e-9
+DUAL_TOLERANCE = 1e-9
+#: Smallest Cholesky pivot (relative to the largest diagonal) of a row kept in the system.
+PIVOT_TOLERANCE = 1e-10
+#: A multiplier this far from 0 marks its row / box entry active.
+ACTIVE_MULTIPLIER = 1e-12
+#: Corrections of the active set tried before giving up (each: one small linear solve).
+ROUNDS = 8
+
+
+def _kkt_point(C, lower, l_box, u_box, g, rows, state):
+    """``(x, lam, kept)`` of the equality-constrained QP of one active set.
+
+    ``M = C_AF C_AF^T`` is factorised row by row in the order given (strongest first); a row
+    whose pivot is below ``PIVOT_TOLERANCE`` (relative) depends on the rows before it and is left
+    out (``kept`` lists the rows used)."""
+    fixed = state != 0
+    free = ~fixed
+    x = np.where(state == 1, l_box, np.where(state == 2, u_box, 0.0))
+    CF = C[:, free]
+    scale = max(1.0, max(((CF[i] @ CF[i]) for i in rows), default=1.0))
+    kept: list[int] = []
+    L = np.zeros((len(rows), len(rows)))
+    for i in rows:
+        a = len(kept)
+        col = np.array([CF[i] @ CF[j] for j in kept])
+        ell = np.zeros(a)
+        for p in range(a):  # forward substitution, in order
+            ell[p] = (col[p] - L[p, :p] @ ell[:p]) / L[p, p]
+        d = CF[i] @ CF[i] - ell @ ell
+        if d < PIVOT_TOLERANCE * scale:
+            continue
+        L[a, :a] = ell
+        L[a, a] = np.sqrt(d)
+        kept.append(i)
+    a = len(kept)
+    L = L[:a, :a]
+    lam = np.zeros(a)
+    if a:
+        CA = C[kept]
+        rhs = 2.0 * (lower[kept] - CA[:, fixed] @ x[fixed]) + CA[:, free] @ g[free]
+        y = np.zeros(a)
+        for p in range(a):
+            y[p] = (rhs[p] - L[p, :p] @ y[:p]) / L[p, p]
+        for p in range(a - 1, -1, -1):
+            lam[p] = (y[p] - L[p + 1:, p] @ lam[p + 1:]) / L[p, p]
+        x[free] = (CA[:, free].T @ lam - g[free]) / 2.0
+    else:
+        x[free] = -g[free] / 2.0
+    return x, lam, kept
+
+
+def polish(
+    C: np.ndarray,
+    lower: np.ndarray,
+    k: int,
+    l_box: np.ndarray,
+    u_box: np.ndarray,
+    g: np.ndarray,
+    z: np.ndarray,
+    ptol: float = PRIMAL_TOLERANCE,
+    dtol: float = DUAL_TOLERANCE,
+    rounds: int = ROUNDS,
+) -> np.ndarray | None:
+    """The exact optimum from the active set of ``z`` (rows ``0..k-1`` of ``C`` / ``lower``, then
+    the box; ProxSuite's ``results.z``), corrected for at most ``rounds`` rounds, or None.
+
+    Each round solves the KKT system of the current set and, if the point fails the test,
+    changes the set by one entry, in this order: drop the active row with the most negative
+    multiplier; free the bound entry with the most wrongly signed multiplier; hold the free entry
+    furthest outside the box at that bound; add the most violated row."""
+    nv = g.shape[0]
+    bucket = C.shape[0]
+    if z.shape[0] != bucket + nv:
+        return None
+    zr, zb = z[:k], z[bucket:]
+    finite = np.isfinite(lower[:k])
+    rows = [int(i) for i in np.flatnonzero((zr < -ACTIVE_MULTIPLIER) & finite)]
+    weight = {i: -float(zr[i]) for i in rows}  # factorisation order; rows added later weigh 0
+    pinned = l_box >= u_box
+    state = np.where(pinned | (zb < -ACTIVE_MULTIPLIER), 1, np.where(zb > ACTIVE_MULTIPLIER, 2, 0))
+    if not np.isfinite(np.where(state == 1, l_box, np.where(state == 2, u_box, 0.0))).all():
+        return None
+    for _ in range(rounds):
+        rows.sort(key=lambda i: -weight.get(i, 0.0))
+        x, lam, rows = _kkt_point(C, lower, l_box, u_box, g, rows, state)
+        if len(rows) and lam.min() < -dtol:
+            del rows[int(np.argmin(lam))]
+            continue
+        s = 2.0 * x + g - C[rows].T @ lam
+        wrong = np.where((state == 1) & ~pinned, -s, np.where(state == 2, s, -np.inf))
+        if wrong.max() > dtol:
+            state[int(np.argmax(wrong))] = 0
+            continue
+        out = np.where(state == 0, np.maximum(l_box - x, x - u_box), -np.inf)
+        if out.max() > ptol:
+            j = int(np.argmax(out))
+            state[j] = 1 if x[j] < l_box[j] else 2
+            continue
+        x = np.minimum(np.maximum(x, l_box), u_box)
+        slack = np.where(finite, C[:k] @ x - lower[:k], np.inf)
+        if k and slack.min() < -ptol:
+            rows.append(int(np.argmin(slack)))
+            continue
+        return x
+    return None

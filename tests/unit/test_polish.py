@@ -1,0 +1,132 @@
+"""The polish of a filter QP (services/safety/polish.py): the exact optimum of the active set
+ProxSuite's multipliers identify, accepted only through the KKT test.
+
+* on random QPs of the filter's scaled form, the polished point is the high-accuracy ProxSuite
+  optimum, and the compiled kernel gives the reference's point;
+* from a wrong or empty guess it returns either that optimum or None, never another point;
+* an infeasible problem gives None; dependent (duplicated) rows do not stop it;
+* through the filter: answers with and without the polish agree to the solver's tolerance, and
+  polished answers lie inside the joint box exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import proxsuite
+import pytest
+
+from services.safety import kernels, polish
+from services.safety.filter import FilterConfig, HierarchicalCBFFilter
+from services.safety.step import SafetyStep
+from shared.robot.model import RobotModel
+
+
+def _qp(rng: np.random.Generator, nv: int = 8, k: int = 6, bucket: int = 8, feasible: bool = True):
+    """A QP as ``filter._solve_qp`` hands it over: H = 2 I, unit-norm rows, padding rows."""
+    C = np.zeros((bucket, nv))
+    C[:k] = rng.normal(size=(k, nv))
+    C[:k] /= np.linalg.norm(C[:k], axis=1, keepdims=True)
+    lo, hi = -rng.uniform(0.2, 2.0, nv), rng.uniform(0.2, 2.0, nv)
+    x0 = rng.uniform(0.5 * lo, 0.5 * hi)
+    lower = np.full(bucket, -np.inf)
+    lower[:k] = C[:k] @ x0 + rng.uniform(-0.3, 0.3, k)
+    if not feasible:
+        lower[:k] = C[:k] @ x0 + 50.0
+    g = rng.normal(scale=3.0, size=nv)
+    return C, lower, k, lo, hi, g
+
+
+def _proxsuite(C, lower, lo, hi, g, eps=1e-12, max_iter=10_000):
+    bucket, nv = C.shape
+    qp = proxsuite.proxqp.dense.QP(nv, 0, bucket, True)
+    s = qp.settings
+    s.eps_abs, s.eps_rel, s.max_iter, s.verbose = eps, 0.0, max_iter, False
+    qp.init(2.0 * np.eye(nv), g, None, None, C, lower, np.full(bucket, np.inf), lo, hi, compute_preconditioner=False)
+    qp.solve()
+    return qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED, \
+        np.array(qp.results.x), np.array(qp.results.z)
+
+
+def _kernel(C, lower, k, lo, hi, g, z):
+    out = np.empty(g.shape[0])
+    ok = kernels.polish(C, lower, k, lo, hi, g, z, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
+                        polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS, out)
+    return out if ok else None
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_polished_point_is_the_optimum_and_the_kernel_agrees(seed):
+    rng = np.random.default_rng(seed)
+    C, lower, k, lo, hi, g = _qp(rng, nv=int(rng.integers(7, 11)), k=int(rng.integers(1, 9)), bucket=8)
+    solved, x_ref, z = _proxsuite(C, lower, lo, hi, g)
+    assert solved
+    x = polish.polish(C, lower, k, lo, hi, g, z)
+    assert x is not None
+    np.testing.assert_allclose(x, x_ref, atol=1e-7)
+    assert np.all(x >= lo) and np.all(x <= hi)  # exactly inside the box
+    xk = _kernel(C, lower, k, lo, hi, g, z)
+    assert xk is not None
+    np.testing.assert_allclose(xk, x, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_a_wrong_guess_gives_the_optimum_or_nothing(seed):
+    rng = np.random.default_rng(100 + seed)
+    C, lower, k, lo, hi, g = _qp(rng)
+    solved, x_ref, z_ref = _proxsuite(C, lower, lo, hi, g)
+    assert solved
+    for z in (np.zeros_like(z_ref), -np.abs(rng.normal(size=z_ref.shape)), rng.normal(size=z_ref.shape),
+              np.where(rng.random(z_ref.shape) < 0.3, 0.0, z_ref)):
+        for x in (polish.polish(C, lower, k, lo, hi, g, z), _kernel(C, lower, k, lo, hi, g, z)):
+            if x is not None:
+                np.testing.assert_allclose(x, x_ref, atol=1e-7)
+
+
+def test_an_infeasible_problem_is_never_polished():
+    for seed in range(20):
+        rng = np.random.default_rng(200 + seed)
+        C, lower, k, lo, hi, g = _qp(rng, feasible=False)
+        solved, _, z = _proxsuite(C, lower, lo, hi, g, eps=1e-9, max_iter=200)
+        assert not solved
+        for guess in (z, np.zeros_like(z), -np.ones_like(z)):
+            assert polish.polish(C, lower, k, lo, hi, g, guess) is None
+            assert _kernel(C, lower, k, lo, hi, g, guess) is None
+
+
+def test_dependent_rows_are_left_out_of_the_system():
+    rng = np.random.default_rng(7)
+    C, lower, k, lo, hi, g = _qp(rng, nv=8, k=4, bucket=8)
+    C[4:8] = C[0:4]  # every row twice: the active set is degenerate
+    lower[4:8] = lower[0:4]
+    solved, x_ref, z = _proxsuite(C, lower, lo, hi, g)
+    assert solved
+    assert (z[:8] < 0).any()
+    z_both = z.copy()  # both copies of every active row marked active
+    z_both[:4] = z_both[4:8] = np.minimum(z[:4], z[4:8])
+    for x in (polish.polish(C, lower, 8, lo, hi, g, z_both), _kernel(C, lower, 8, lo, hi, g, z_both)):
+        assert x is not None
+        np.testing.assert_allclose(x, x_ref, atol=1e-7)
+
+
+def test_the_filter_gives_the_same_answers_with_and_without_the_polish():
+    from hcbf.bench.filter import _random_state
+
+    model = RobotModel()
+    on = SafetyStep(model, FilterConfig(mode="hcbf"))
+    off = SafetyStep(model, FilterConfig(mode="hcbf", polish=False))
+    rng = np.random.default_rng(3)
+    compared = 0
+    for _ in range(300):
+        q, kin, qdot_perf, obstacles = _random_state(rng, model, 3)
+        a, b = on(q, qdot_perf, obstacles, kin=kin), off(q, qdot_perf, obstacles, kin=kin)
+        lo, hi = on.bounds(q)
+        assert np.all(a.qdot >= lo) and np.all(a.qdot <= hi)
+        if a.stage == b.stage and a.stage in ("primary", "secondary", "last_resort"):
+            np.testing.assert_allclose(a.qdot, b.qdot, atol=2e-5)
+            compared += 1
+    assert compared > 100
+
+
+def test_polish_settings_are_validated():
+    with pytest.raises(ValueError, match="polish_iter"):
+        HierarchicalCBFFilter(7, FilterConfig(polish_iter=0))
