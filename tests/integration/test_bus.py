@@ -20,7 +20,8 @@ from contextlib import contextmanager
 import pytest
 import zenoh
 
-from shared.bus import Bus, BusError, _insert, router_config, zenoh_config
+from shared.bus import Bus, BusError, router_config, zenoh_config
+from shared.bus.config import _insert
 from shared.config import BusConfig, ConfigError
 from support import REPO, readline_within, wait_until
 
