@@ -225,7 +225,7 @@ def test_capsule_geometry_and_margins_are_drawn(tmp_path, capsys, strict_rerun):
 
 
 def test_rerun_capsule_quaternions_map_z_onto_the_axis() -> None:
-    from services.monitor.rerun_log import _z_to
+    from services.monitor.rerun_log.quaternions import _z_to
 
     rng = np.random.default_rng(0)
     axes = np.vstack([rng.normal(size=(20, 3)), [[0, 0, -1.0], [0, 0, 2.0]]])

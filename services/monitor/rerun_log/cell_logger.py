@@ -1,197 +1,37 @@
-"""What the safety layer sees, as a rerun recording: one logger for the monitor and ``hcbf sim``.
+"""One cell's robot, person, commands and safety diagnostics as rerun entities.
 
-:class:`CellLogger` turns the state of one robot cell into rerun entities. The monitor service
-feeds it from the bus (through :class:`services.monitor.dispatch.WireLogger`), ``hcbf sim --rerun``
-from the in-process loop (:mod:`hcbf.observe.sim`); both therefore write the same entity paths:
-
-=====================================  ===================================================
-entity                                 contents
-=====================================  ===================================================
-``world``                              3D scene, robot base frame, z up (static view coords)
-``world/robot/urdf/...``               the FR3 from ``shared/robot/fr3.urdf`` (static; frames
-                                       ``fr3_link0..7``, ``fr3_flange``)
-``world/robot/base``                   attaches the URDF root frame to the scene (static)
-``world/robot/joint_transforms``       ``Transform3D`` per revolute joint from the robot state
-                                       (animates the URDF frames)
-``world/robot/frames/<link>``          axes of each URDF link frame (static, moved by the above)
-``world/robot/links``                  the arm as a line strip base -> joints -> flange
-``world/robot/ee``                     end effector; ``world/robot/target``: controller's p_des
-``world/robot/spheres``                barrier spheres, coloured by their smallest barrier
-                                       value h: green >= ``h_safe``, yellow, red at h <= 0
-``world/robot/capsules``, ``.../boxes``  barrier capsules and boxes (``fr3_hand``), same colours
-``world/person/margins``               each body part inflated by the separation margin the
-                                       filter used (``SafetyStatus.margins``), wireframe
-``world/person/parts``                 body-part spheres, coloured by priority level
-``world/person/velocity``              body-part velocity arrows (1 s of motion)
-``world/person/keypoints``             raw skeleton keypoints; ``world/person/skeleton`` lines
-``timeseries/qdot/joint<i>/perf|safe`` per joint: the controller's vs the filter's command
-``timeseries/delta/level<k>``          relaxation used per priority level (safety status)
-``timeseries/distance/<part>``         smallest surface distance robot <-> body part (m)
-``timeseries/min_h/<part>``            the filter's own smallest h per part (safety status)
-``timeseries/safety/status``           0 ok, 1 relaxed, 2 degraded, 3 infeasible, 4 stop, 5 hold
-``timeseries/safety/solve_us``         filter time per cycle; ``.../iterations``: QP iterations
-``timeseries/tracking_error_m``        |end effector - p_des|
-``timeseries/latency_ms``              body-part stamp -> arrival of the first qdot_safe from it
-``timeseries/rate_hz/<stream>``        messages per second per bus stream
-``timeseries/bad_messages/<who>/<in>`` rejected payloads: ``monitor/<stream>`` (seen by the
-                                       monitor), ``safety/<input>`` (reported by safety)
-``timeseries/stale/<input>``           1 while safety reports that input stale
-``timeseries/perception/fps``          perception frame rate (perception status)
-``timeseries/monitor/dropped|queue``   the monitor's own backlog: dropped messages, queue depth
-``log/safety``, ``log/perception``,    text events: status changes, stop reasons, robot mode,
-``log/robot``, ``log/monitor``         stale perception, monitor drops
-=====================================  ===================================================
-
-Cost: a ``RecordingStream.log`` call costs ~0.2-0.5 ms of Python here (building the arrow
-batches), so nothing per-sample goes through it: time series, joint transforms and the 3D
-frames are buffered and sent as columns (``send_columns``, one call per entity per
-:meth:`CellLogger.flush`, a few us per sample), and the 3D scene is decimated to ``scene_hz``
-(robot and person each) on the data's own clock. Only rare text events are logged at once.
-A viewer therefore sees the data in steps of the flush interval. Not thread-safe: one thread
-logs (the monitor's worker).
+The entity paths and the cost of logging are described in :mod:`services.monitor.rerun_log`.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 from rerun.urdf import UrdfTree
 
 from shared.robot.model import RobotModel
 
-from .skeleton import skeleton_strips
+from ..skeleton import skeleton_strips
+from .colors import _ARM_COLOR, _PERF_COLOR, _SAFE_COLOR, h_colors, priority_color
+from .columns import _SceneColumns, _Series
+from .quaternions import _rows_to_quat, _z_to
 
-__all__ = [
-    "APPLICATION_ID",
-    "CellLogger",
-    "STATUS_CODES",
-    "default_blueprint",
-    "h_colors",
-    "open_stream",
-    "priority_color",
-]
+__all__ = ["STATUS_CODES", "CellLogger"]
 
-APPLICATION_ID = "hcbf"
 TIMELINE = "time"
 
 #: Safety status -> the value plotted on ``timeseries/safety/status``.
 STATUS_CODES: dict[str, int] = {"ok": 0, "relaxed": 1, "degraded": 2, "infeasible": 3, "stop": 4, "hold": 5}
 
-#: Priority level -> colour (0 red, 1 blue, 2 green as in the paper's figures), then a cycle.
-_PRIORITY_COLORS = [
-    (230, 40, 40),
-    (40, 100, 235),
-    (40, 180, 70),
-    (235, 150, 30),
-    (160, 70, 210),
-    (0, 170, 170),
-    (200, 200, 60),
-    (240, 110, 180),
-]
-_PERF_COLOR = (255, 150, 30)
-_SAFE_COLOR = (30, 120, 255)
-_ARM_COLOR = (180, 180, 190)
-
-
-def priority_color(level: int) -> tuple[int, int, int]:
-    return _PRIORITY_COLORS[int(level) % len(_PRIORITY_COLORS)]
-
-
-def h_colors(h: np.ndarray, h_safe: float) -> np.ndarray:
-    """RGB (uint8, (m, 3)) per barrier value: red at h <= 0, yellow at h_safe / 2, green >= h_safe."""
-    h = np.asarray(h, dtype=float)
-    x = np.clip(np.where(np.isfinite(h), h, h_safe) / max(h_safe, 1e-9), 0.0, 1.0)
-    red = np.where(x < 0.5, 1.0, 2.0 * (1.0 - x))
-    green = np.where(x < 0.5, 2.0 * x, 1.0)
-    rgb = np.stack([red, green * 0.8, np.full_like(x, 0.1)], axis=-1)
-    return (rgb * 255).astype(np.uint8)
-
 
 def _part(name: str) -> str:
     return rr.escape_entity_path_part(str(name))
-
-
-def default_blueprint(n_joints: int = 7) -> rrb.Blueprint:
-    """The viewer layout: the cell in 3D with the event log, and tabs of time series."""
-    joints = [
-        rrb.TimeSeriesView(origin=f"timeseries/qdot/joint{j}", name=f"joint {j}: qdot perf vs safe")
-        for j in range(1, n_joints + 1)
-    ]
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial3DView(origin="world", name="cell"),
-                rrb.TextLogView(origin="log", name="events"),
-                row_shares=[4, 1],
-            ),
-            rrb.Tabs(
-                rrb.Vertical(
-                    rrb.TimeSeriesView(origin="timeseries/distance", name="min distance per body part (m)"),
-                    rrb.TimeSeriesView(origin="timeseries/delta", name="relaxation per level"),
-                    rrb.TimeSeriesView(origin="timeseries/safety/status", name="safety status"),
-                    rrb.TimeSeriesView(origin="timeseries/safety/solve_us", name="filter time (us)"),
-                    name="safety",
-                ),
-                rrb.Grid(*joints, name="qdot perf vs safe"),
-                rrb.Vertical(
-                    rrb.TimeSeriesView(origin="timeseries/latency_ms", name="end-to-end latency (ms)"),
-                    rrb.TimeSeriesView(origin="timeseries/rate_hz", name="message rates (Hz)"),
-                    rrb.TimeSeriesView(origin="timeseries/bad_messages", name="bad messages"),
-                    rrb.TimeSeriesView(origin="timeseries/monitor", name="monitor backlog"),
-                    name="bus",
-                ),
-            ),
-            column_shares=[3, 2],
-        ),
-        collapse_panels=False,
-    )
-
-
-def open_stream(
-    *,
-    save: str | Path | None = None,
-    spawn: bool = False,
-    viewer: str | None = None,
-    spawn_port: int = 9876,
-    recording_id: str | None = None,
-    application_id: str = APPLICATION_ID,
-    blueprint: rrb.Blueprint | None = None,
-) -> rr.RecordingStream:
-    """A recording stream with its sinks: a file (``save``), a spawned viewer, a viewer URL.
-
-    At least one sink is required (a stream without one buffers everything in memory).
-    """
-    if not (save or spawn or viewer):
-        raise ValueError("no rerun sink: give a file to save to, spawn a viewer, or a viewer URL to connect to")
-    rec = rr.RecordingStream(application_id, recording_id=recording_id or f"{application_id}-{time.time_ns()}")
-    sinks: list[Any] = []
-    if save:
-        path = Path(save)
-        if path.is_dir():
-            raise ValueError(f"{path} is a directory: give a file name, e.g. {path / 'run.rrd'}")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        sinks.append(rr.FileSink(str(path)))
-    if spawn:
-        rr.spawn(port=spawn_port, connect=False, recording=rec)
-        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
-    if viewer:
-        sinks.append(rr.GrpcSink(viewer))
-    rec.set_sinks(*sinks, default_blueprint=blueprint if blueprint is not None else default_blueprint())
-    return rec
-
-
-@dataclass
-class _Series:
-    times: list[int] = field(default_factory=list)
-    values: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -200,67 +40,6 @@ class _Parts:
     positions: np.ndarray
     radii: np.ndarray
     priorities: np.ndarray
-
-
-def _z_to(axis: np.ndarray) -> np.ndarray:
-    """Quaternions (x, y, z, w) rotating +z onto each row of ``axis`` (rerun's capsule axis)."""
-    u = axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
-    z = np.array([0.0, 0.0, 1.0])
-    cross = np.cross(np.broadcast_to(z, u.shape), u)
-    w = 1.0 + u[:, 2]
-    q = np.column_stack([cross, w])
-    flip = w < 1e-9  # axis = -z: half a turn about x
-    q[flip] = (1.0, 0.0, 0.0, 0.0)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-def _rows_to_quat(axes: np.ndarray) -> np.ndarray:
-    """Quaternions (x, y, z, w) of rotations whose columns are the box axes (given as rows)."""
-    import pinocchio as pin
-
-    out = []
-    for rows in axes:
-        R = rows.T
-        if np.linalg.det(R) < 0:
-            R = R.copy()
-            R[:, 2] *= -1  # the box is symmetric: a right-handed frame with the same faces
-        q = pin.Quaternion(R)
-        out.append([q.x, q.y, q.z, q.w])
-    return np.array(out, dtype=float)
-
-
-class _SceneColumns:
-    """Frames of one 3D entity, buffered and sent as columns (one ``send_columns`` per flush).
-
-    Each frame holds ``n`` instances; every field is a per-instance array (or list, for
-    strips and labels). Fields that never change are logged once, statically, instead.
-    """
-
-    def __init__(self, archetype: Any) -> None:
-        self.archetype = archetype
-        self.times: list[int] = []
-        self.lengths: list[int] = []
-        self.fields: dict[str, list[Any]] = {}
-
-    def add(self, t_ns: int, n: int, **fields: Any) -> None:
-        self.times.append(int(t_ns))
-        self.lengths.append(int(n))
-        for name, value in fields.items():
-            self.fields.setdefault(name, []).append(value)
-
-    def columns(self) -> Any:
-        kwargs: dict[str, Any] = {}
-        for name, parts in self.fields.items():
-            if name in ("strips", "labels"):
-                kwargs[name] = [x for part in parts for x in part]
-            else:
-                kwargs[name] = np.concatenate([np.asarray(part) for part in parts])
-        return self.archetype.columns(**kwargs).partition(self.lengths)
-
-    def clear(self) -> None:
-        self.times.clear()
-        self.lengths.clear()
-        self.fields.clear()
 
 
 class CellLogger:
