@@ -1,7 +1,7 @@
 """Which qdot_safe may reach the shaping stage: source, safety liveliness, sequence, clocks.
 
 Pure bookkeeping (no transport, no clock reads), used on the thread that decodes commands.
-Rules, in order (the first that fails names the rejection; see ``RejectKind``):
+Rules, in order (the first that fails names the rejection; see ``GateRejectKind``):
 
 * ``source``: the command says it comes from the safety service;
 * ``token``: exactly one safety *instance* token (``hcbf/<cell>/alive/safety/<zid>``, one per
@@ -31,8 +31,22 @@ from __future__ import annotations
 
 import threading
 from collections import deque
+from enum import StrEnum
 
-__all__ = ["ClockOffset", "CommandGate"]
+from shared.reason import Reason
+
+__all__ = ["ClockOffset", "CommandGate", "GateRejectKind"]
+
+
+class GateRejectKind(StrEnum):
+    """Which admission rule a qdot_safe failed (module docstring; the keys of ``rejected``)."""
+
+    SOURCE = "source"
+    TOKEN = "token"
+    INTERLEAVED = "interleaved"
+    FUTURE_STATE = "future_state"
+    LATE = "late"
+    FUTURE = "future"
 
 
 class ClockOffset:
@@ -68,7 +82,7 @@ class CommandGate:
         self._last_seq: int | None = None
         self._last_epoch = -1
         self.clock = ClockOffset()
-        #: Rejections by kind.
+        #: Rejections by kind (``GateRejectKind`` values).
         self.rejected: dict[str, int] = {}
 
     @property
@@ -95,36 +109,40 @@ class CommandGate:
                     self.epoch += 1
                     self._epoch_key = current
 
-    def admit(self, source: str, seq: int, stamp_ns: int, state_stamp_ns: int, wall_now_ns: int) -> tuple[str, str]:
-        """``("", "")`` if the command may be used, else ``(kind, why)``."""
+    def admit(
+        self, source: str, seq: int, stamp_ns: int, state_stamp_ns: int, wall_now_ns: int
+    ) -> Reason[GateRejectKind] | None:
+        """None if the command may be used, else why not."""
         with self._lock:
-            kind, why = self._check(source, seq, stamp_ns, state_stamp_ns, wall_now_ns)
-            if kind:
-                self.rejected[kind] = self.rejected.get(kind, 0) + 1
-                return kind, why
+            why = self._check(source, seq, stamp_ns, state_stamp_ns, wall_now_ns)
+            if why is not None:
+                self.rejected[why.kind.value] = self.rejected.get(why.kind.value, 0) + 1
+                return why
             self._last_seq, self._last_epoch = seq, self.epoch
             if state_stamp_ns > 0:
                 self.clock.add(state_stamp_ns, stamp_ns, wall_now_ns)
-            return "", ""
+            return None
 
-    def _check(self, source: str, seq: int, stamp_ns: int, state_stamp_ns: int, wall_now_ns: int) -> tuple[str, str]:
+    def _check(
+        self, source: str, seq: int, stamp_ns: int, state_stamp_ns: int, wall_now_ns: int
+    ) -> Reason[GateRejectKind] | None:
         if source != "safety":
-            return "source", f"qdot_safe from a non-safety source ({source!r})"
+            return Reason(GateRejectKind.SOURCE, f"qdot_safe from a non-safety source ({source!r})")
         if self.require_token and self.tokens != 1:
             if self.tokens == 0:
-                return "token", "no safety liveliness token is alive: qdot_safe not from a running safety service"
-            return "token", f"{self.tokens} safety liveliness tokens are alive: refusing commands while more than one safety service runs"
+                return Reason(GateRejectKind.TOKEN, "no safety liveliness token is alive: qdot_safe not from a running safety service")
+            return Reason(GateRejectKind.TOKEN, f"{self.tokens} safety liveliness tokens are alive: refusing commands while more than one safety service runs")
         if self._last_seq is not None and self._last_epoch == self.epoch and seq <= self._last_seq:
-            return "interleaved", (
+            return Reason(GateRejectKind.INTERLEAVED, (
                 f"qdot_safe sequence went from {self._last_seq} to {seq} without a safety restart: "
                 "a second publisher (or a replay) on qdot_safe"
-            )
+            ))
         if state_stamp_ns > wall_now_ns + 1_000_000:
-            return "future_state", f"state_stamp_ns lies {(state_stamp_ns - wall_now_ns) / 1e9:.3f} s in this bridge's future"
+            return Reason(GateRejectKind.FUTURE_STATE, f"state_stamp_ns lies {(state_stamp_ns - wall_now_ns) / 1e9:.3f} s in this bridge's future")
         if self.max_command_delay_ns > 0:
             delay = wall_now_ns - stamp_ns
             if delay > self.max_command_delay_ns:
-                return "late", f"qdot_safe {delay / 1e9:.3f} s old on arrival by the wall clocks (> {self.max_command_delay_ns / 1e9} s)"
+                return Reason(GateRejectKind.LATE, f"qdot_safe {delay / 1e9:.3f} s old on arrival by the wall clocks (> {self.max_command_delay_ns / 1e9} s)")
             if -delay > self.max_command_delay_ns:
-                return "future", f"qdot_safe stamped {-delay / 1e9:.3f} s in the future by the wall clocks (> {self.max_command_delay_ns / 1e9} s)"
-        return "", ""
+                return Reason(GateRejectKind.FUTURE, f"qdot_safe stamped {-delay / 1e9:.3f} s in the future by the wall clocks (> {self.max_command_delay_ns / 1e9} s)")
+        return None

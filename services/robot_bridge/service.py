@@ -42,10 +42,11 @@ import numpy as np
 
 from services.robot_bridge.backends import Backend, BackendError, make_backend
 from services.robot_bridge.config import RobotBridgeConfig
-from services.robot_bridge.gate import CommandGate
+from services.robot_bridge.gate import CommandGate, GateRejectKind
 from services.robot_bridge.shaping import MotionShaper, ShapingLimits
-from services.robot_bridge.watchdog import Watchdog
+from services.robot_bridge.watchdog import Watchdog, WatchdogRejectKind
 from shared.bus import Bus, Received
+from shared.reason import Reason
 from shared.robot.model import RobotModel
 from shared.service import Inbound, Service
 from shared.wire import (
@@ -118,7 +119,7 @@ class RobotBridgeService(Service):
         self._next_state_ns: int | None = None
         self._slot_lock = threading.Lock()
         self._slot: Admitted | None = None
-        self._pending_fault = ""
+        self._pending_fault: Reason[GateRejectKind] | None = None  # latched on the control thread
         self._recover_requested: RecoverRequest | None = None
         self.periods = 0
         self.states = 0
@@ -239,12 +240,12 @@ class RobotBridgeService(Service):
 
     def admit(self, message: JointVelocityCommand, recv_ns: int) -> Admitted | None:
         """Gate a decoded qdot_safe; None if rejected (counted; interleaving latches a fault)."""
-        kind, why = self.gate.admit(
+        why = self.gate.admit(
             message.source, message.header.seq, message.header.stamp_ns, message.state_stamp_ns, self.wall_ns(recv_ns)
         )
-        if kind:
-            self.bad.record("qdot_safe", ValueError(why))
-            if kind == "interleaved":
+        if why is not None:
+            self.bad.record("qdot_safe", ValueError(str(why)))
+            if why.kind is GateRejectKind.INTERLEAVED:
                 self._pending_fault = why
             return None
         return Admitted(message, recv_ns)
@@ -256,12 +257,12 @@ class RobotBridgeService(Service):
 
     def _accept(self, admitted: Admitted) -> bool:
         if self.mode == "fault":
-            self.watchdog.rejected["fault"] = self.watchdog.rejected.get("fault", 0) + 1
+            self.watchdog.reject(Reason(WatchdogRejectKind.FAULT))
             return False
         m = admitted.message
         why = self.watchdog.offer(m.qdot, admitted.recv_ns, m.state_stamp_ns)
-        if why:
-            self.bad.record("qdot_safe", ValueError(why))
+        if why is not None:
+            self.bad.record("qdot_safe", ValueError(str(why)))
             return False
         self.last_command_stamp_ns = m.header.stamp_ns
         self.last_body_parts_stamp_ns = m.body_parts_stamp_ns
@@ -282,9 +283,9 @@ class RobotBridgeService(Service):
             self._accept(command)
         elif command is not None:
             self.offer(command.message, command.recv_ns)
-        if self._pending_fault:
-            self._latch(self._pending_fault, robot=False)
-            self._pending_fault = ""
+        if self._pending_fault is not None:
+            self._latch(str(self._pending_fault), robot=False)
+            self._pending_fault = None
         self._maybe_recover(now_ns)
         if self.robot_fault:
             self._read_while_faulted()

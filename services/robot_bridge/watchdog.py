@@ -14,22 +14,35 @@ bridge's wall clock derived from it): nothing here reads a clock.
 
 from __future__ import annotations
 
+from enum import StrEnum
+
 import numpy as np
 
-__all__ = ["Watchdog", "check_command"]
+from shared.reason import Reason
+
+__all__ = ["Watchdog", "WatchdogRejectKind", "check_command"]
 
 
-def check_command(qdot: object, n: int) -> tuple[np.ndarray | None, str]:
-    """``(vector, "")`` for a usable command of ``n`` joints, else ``(None, reason)``."""
+class WatchdogRejectKind(StrEnum):
+    """Why the watchdog did not take a command (the keys of ``Watchdog.rejected``)."""
+
+    HALTED = "halted"  # the bridge is shutting down
+    SHAPE = "shape"  # not a vector of numbers, or not one value per joint
+    NON_FINITE = "non_finite"
+    FAULT = "fault"  # the bridge is in mode fault (counted by the bridge)
+
+
+def check_command(qdot: object, n: int) -> tuple[np.ndarray | None, Reason[WatchdogRejectKind] | None]:
+    """``(vector, None)`` for a usable command of ``n`` joints, else ``(None, reason)``."""
     try:
         v = np.array(qdot, dtype=float)
     except (TypeError, ValueError):
-        return None, f"not a vector of numbers: {qdot!r:.80}"
+        return None, Reason(WatchdogRejectKind.SHAPE, f"not a vector of numbers: {qdot!r:.80}")
     if v.shape != (n,):
-        return None, f"expected {n} joint velocities, got shape {v.shape}"
+        return None, Reason(WatchdogRejectKind.SHAPE, f"expected {n} joint velocities, got shape {v.shape}")
     if not np.all(np.isfinite(v)):
-        return None, f"non-finite joint velocity {v.tolist()}"
-    return v, ""
+        return None, Reason(WatchdogRejectKind.NON_FINITE, f"non-finite joint velocity {v.tolist()}")
+    return v, None
 
 
 class Watchdog:
@@ -49,22 +62,23 @@ class Watchdog:
         self._state_stamp_ns = 0
         self._halted = False
         self.accepted = 0
+        #: Rejections by kind (``WatchdogRejectKind`` values).
         self.rejected: dict[str, int] = {}
         #: Periods in which a fresh command was not used because its state was too old.
         self.state_too_old = 0
 
-    def offer(self, qdot: object, recv_ns: int, state_stamp_ns: int = 0) -> str:
-        """Offer a command; ``""`` if accepted, else why not (the previous one keeps ageing)."""
+    def offer(self, qdot: object, recv_ns: int, state_stamp_ns: int = 0) -> Reason[WatchdogRejectKind] | None:
+        """Offer a command; None if accepted, else why not (the previous one keeps ageing)."""
         if self._halted:
-            return self._reject("halted", "the bridge is stopping; commands are ignored")
+            return self.reject(Reason(WatchdogRejectKind.HALTED, "the bridge is stopping; commands are ignored"))
         v, why = check_command(qdot, self.n)
         if v is None:
-            return self._reject("non_finite" if "non-finite" in why else "shape", why)
+            return self.reject(why)
         self._command = v
         self._recv_ns = int(recv_ns)
         self._state_stamp_ns = int(state_stamp_ns)
         self.accepted += 1
-        return ""
+        return None
 
     def forget(self) -> None:
         """Drop the held command (after a fault: only a new command may move the arm)."""
@@ -99,6 +113,8 @@ class Watchdog:
             return None
         return self._command
 
-    def _reject(self, kind: str, why: str) -> str:
-        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+    def reject(self, why: Reason[WatchdogRejectKind]) -> Reason[WatchdogRejectKind]:
+        """Count a rejection under its kind's value and return it."""
+        key = why.kind.value
+        self.rejected[key] = self.rejected.get(key, 0) + 1
         return why

@@ -609,22 +609,82 @@ def test_controller_cycle_follows_the_trajectory():
 def test_instance_tokens_count_per_key_and_a_new_instance_starts_an_epoch():
     """Per-session safety tokens (alive/safety/<zid>): a key is alive or not; two keys = two
     safety services (reject); the survivor of two is a new instance, so its sequence may restart."""
-    from services.robot_bridge.gate import CommandGate
+    from services.robot_bridge.gate import CommandGate, GateRejectKind
 
     gate = CommandGate(max_command_delay_s=0)
     a, b = "hcbf/c/alive/safety/aa", "hcbf/c/alive/safety/bb"
     gate.token_changed(True, a)
     gate.token_changed(True, a)  # a repeated report is the same token
     assert gate.tokens == 1
-    assert gate.admit("safety", 10, 1, 0, 1) == ("", "")
+    assert gate.admit("safety", 10, 1, 0, 1) is None
     gate.token_changed(True, b)
-    kind, why = gate.admit("safety", 11, 1, 0, 1)
-    assert kind == "token" and "2 safety" in why
+    why = gate.admit("safety", 11, 1, 0, 1)
+    assert why.kind is GateRejectKind.TOKEN and "2 safety" in why.detail
     gate.token_changed(False, a)
     assert gate.tokens == 1
-    assert gate.admit("safety", 0, 1, 0, 1) == ("", ""), "b is a new instance: its numbering may restart"
-    kind, _ = gate.admit("safety", 0, 1, 0, 1)
-    assert kind == "interleaved"
+    assert gate.admit("safety", 0, 1, 0, 1) is None, "b is a new instance: its numbering may restart"
+    assert gate.admit("safety", 0, 1, 0, 1).kind is GateRejectKind.INTERLEAVED
     gate.token_changed(False, b)
     gate.token_changed(False, b)
-    assert gate.tokens == 0 and gate.admit("safety", 1, 1, 0, 1)[0] == "token"
+    assert gate.tokens == 0 and gate.admit("safety", 1, 1, 0, 1).kind is GateRejectKind.TOKEN
+
+
+def test_watchdog_rejections_carry_their_kind_and_the_text_they_always_had(monkeypatch):
+    """The watchdog counts a rejection by its kind (the same counter keys as ever), never by
+    reading the text."""
+    from services.robot_bridge import watchdog as wd
+    from services.robot_bridge.watchdog import Watchdog, WatchdogRejectKind, check_command
+    from shared.reason import Reason
+
+    assert check_command([0.0, float("nan")], 2) == (
+        None, Reason(WatchdogRejectKind.NON_FINITE, "non-finite joint velocity [0.0, nan]"))
+    assert check_command([0.0] * 6, 7) == (
+        None, Reason(WatchdogRejectKind.SHAPE, "expected 7 joint velocities, got shape (6,)"))
+    assert check_command("abc", 7) == (None, Reason(WatchdogRejectKind.SHAPE, "not a vector of numbers: 'abc'"))
+    w = Watchdog(7)
+    assert w.offer(np.full(7, np.inf), 0).kind is WatchdogRejectKind.NON_FINITE
+    assert w.offer(np.zeros(3), 0).kind is WatchdogRejectKind.SHAPE
+    # whatever the detail says, the kind decides
+    monkeypatch.setattr(wd, "check_command", lambda qdot, n: (None, Reason(WatchdogRejectKind.NON_FINITE, "shape?")))
+    assert w.offer(np.zeros(7), 0) == Reason(WatchdogRejectKind.NON_FINITE, "shape?")
+    w.halt()
+    assert str(w.offer(np.zeros(7), 0)) == "the bridge is stopping; commands are ignored"
+    assert w.rejected == {"non_finite": 2, "shape": 1, "halted": 1} and w.accepted == 0
+
+
+def test_gate_rejections_carry_their_kind_and_the_text_they_always_had():
+    from services.robot_bridge.gate import CommandGate, GateRejectKind
+
+    gate = CommandGate(max_command_delay_s=0.25)
+    gate.token_changed(True)
+    wall = 10**18
+    source = gate.admit("controller", 1, wall, 0, wall)
+    assert (source.kind, str(source)) == (GateRejectKind.SOURCE, "qdot_safe from a non-safety source ('controller')")
+    late = gate.admit("safety", 1, wall - 500_000_000, 0, wall)
+    assert (late.kind, str(late)) == (GateRejectKind.LATE, "qdot_safe 0.500 s old on arrival by the wall clocks (> 0.25 s)")
+    future = gate.admit("safety", 1, wall + 500_000_000, 0, wall)
+    assert future.kind is GateRejectKind.FUTURE and str(future).startswith("qdot_safe stamped 0.500 s in the future")
+    ahead = gate.admit("safety", 1, wall, wall + 2 * 10**9, wall)
+    assert (ahead.kind, str(ahead)) == (GateRejectKind.FUTURE_STATE, "state_stamp_ns lies 2.000 s in this bridge's future")
+    assert gate.admit("safety", 1, wall, 0, wall) is None
+    assert gate.rejected == {"source": 1, "late": 1, "future": 1, "future_state": 1}
+
+
+@pytest.mark.parametrize("kind, latched", [("interleaved", True), ("late", False), ("token", False)])
+def test_the_bridge_latches_a_fault_on_the_interleaved_kind_only(bridge, kind, latched):
+    """The fault follows the rejection's kind; the text (here the same for all) is only reported."""
+    from services.robot_bridge.gate import GateRejectKind
+    from shared.reason import Reason
+
+    why = Reason(GateRejectKind(kind), "a second publisher (or a replay) on qdot_safe")
+    bridge.gate.admit = lambda *args: why
+    assert not bridge.offer(safe_cmd(np.full(7, 0.2)), bridge.clock.now)
+    state = periods(bridge, 1)[0]
+    assert (state.mode == "fault") == latched
+    assert state.fault == (str(why) if latched else "")
+
+
+def test_commands_in_mode_fault_are_counted_as_fault(bridge):
+    bridge.mode = "fault"
+    assert not bridge.offer(safe_cmd(np.full(7, 0.2)), bridge.clock.now)
+    assert bridge.watchdog.rejected == {"fault": 1}
