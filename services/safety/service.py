@@ -19,7 +19,6 @@ unfiltered and nothing non-finite is ever sent.
 from __future__ import annotations
 
 import logging
-import re
 import time
 
 import numpy as np
@@ -32,11 +31,12 @@ from services.safety.staleness import assess
 from services.safety.step import SafetyStep
 from shared.robot.braking import settle_reach
 from shared.bus import Bus
+from shared.reason import Reason
 from shared.robot.geometry import load_collision_model
 from shared.robot.model import RobotModel
 from shared.sequence import SequenceGuard
 from shared.service import Inbox, Service
-from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, encode, make_header
+from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, StopKind, encode, make_header
 
 log = logging.getLogger("hcbf")
 
@@ -47,6 +47,12 @@ def _per_name(names, values, pick) -> dict[str, float]:
     for n, v in zip(names, values):
         out[n] = float(v) if n not in out else float(pick(out[n], v))
     return out
+
+
+def _episode(reason: Reason[StopKind]) -> str:
+    """What a run of stops is logged once for: its kind (not the age that changes every cycle);
+    for a filter error its whole text, so each different error is logged."""
+    return reason.detail if reason.kind is StopKind.FILTER_ERROR else reason.kind.value
 
 
 class SafetyService(Service):
@@ -69,7 +75,8 @@ class SafetyService(Service):
         reach = float(settle_reach(horizon, config.shaping_max_acceleration, config.shaping_max_jerk))
         self._window_dt = reach / float(np.min(self.model.a_max)) if horizon > 0 else 0.0
         self._last_result = None
-        self._last_stop_reason = ""
+        #: Why the last cycle stopped; None while the filter's answers go out.
+        self.last_stop: Reason[StopKind] | None = None
         self.commands = 0
         self.stops = 0
         self.parts_guard = SequenceGuard()
@@ -115,7 +122,7 @@ class SafetyService(Service):
     def teardown(self) -> None:
         # Leave the robot with an explicit stop rather than a silence it must time out on.
         if hasattr(self, "out"):
-            self.out.put(encode(self._stop_command("safety service stopping", None, None, None)[0]))
+            self.out.put(encode(self._stop_command(Reason(StopKind.SHUTDOWN), None, None, None)[0]))
 
     # -- one cycle (no transport: tested directly) ----------------------------------------
     def cycle(self, now_ns: int, wall_ns: int, state, parts, perf, want_status: bool = True):
@@ -127,16 +134,15 @@ class SafetyService(Service):
         if self.parts_guard.interleaved_recently(now_ns, cfg.second_publisher_hold_s):
             # Two publishers on body_parts (a stolen perception certificate next to the real
             # one): neither can be trusted to show where the person is.
-            return self._stop_command(
-                f"two publishers on body_parts ({self.parts_guard.interleaved} non-advancing sequence numbers)",
-                state, parts, perf, {"body_parts": True}, want_status)
+            why = Reason.noted(StopKind.SECOND_PUBLISHER, f"{self.parts_guard.interleaved} non-advancing sequence numbers")
+            return self._stop_command(why, state, parts, perf, {"body_parts": True}, want_status)
         # A state the bridge flags stale (not a measurement) or in mode fault (the robot is not
         # following commands) is treated as missing: stop. Mode "stopped" is a valid state (the
         # arm at rest, ready to follow): treating it as missing would never start the arm.
         if state is not None and (state.message.stale or state.message.mode == "fault"):
-            why = state.message.fault or "state stale"
-            reason = f"robot {'fault' if state.message.mode == 'fault' else 'state stale'} ({why[:120]})"
-            return self._stop_command(reason, state, parts, perf, {"robot_state": True}, want_status)
+            kind = StopKind.ROBOT_FAULT if state.message.mode == "fault" else StopKind.ROBOT_STATE_STALE
+            why = Reason.noted(kind, (state.message.fault or "state stale")[:120])
+            return self._stop_command(why, state, parts, perf, {"robot_state": True}, want_status)
         state_age = self._age(state, now_ns, wall_ns)
         perf_age = self._age(perf, now_ns, wall_ns)
         parts_age = self._age(parts, now_ns, wall_ns)
@@ -150,7 +156,7 @@ class SafetyService(Service):
             msg.names if msg is not None else [],
             have_parts=msg is not None,
         )
-        if decision.stop_reason:
+        if decision.stop_reason is not None:
             return self._stop_command(decision.stop_reason, state, parts, perf, decision.stale, want_status)
         st: RobotState = state.message
         margins = np.zeros(0)
@@ -171,13 +177,12 @@ class SafetyService(Service):
             self.tick_errors += 1
             if self.tick_errors <= 3:
                 log.exception("safety: filter failed")
-            return self._stop_command(
-                f"filter error: {type(exc).__name__}: {exc}", state, parts, perf, decision.stale, want_status
-            )
+            why = Reason(StopKind.FILTER_ERROR, f"{StopKind.FILTER_ERROR.value}: {type(exc).__name__}: {exc}")
+            return self._stop_command(why, state, parts, perf, decision.stale, want_status)
         self._last_result = result
-        if self._last_stop_reason:
-            log.info("safety: resuming after stop (%s)", self._last_stop_reason)
-            self._last_stop_reason = ""
+        if self.last_stop is not None:
+            log.info("safety: resuming after stop (%s)", _episode(self.last_stop))
+            self.last_stop = None
         command = JointVelocityCommand(
             header=make_header(self.next_seq("qdot_safe")),
             qdot=result.qdot,
@@ -217,11 +222,10 @@ class SafetyService(Service):
         since_source = (wall_ns - inbound.message.header.stamp_ns) / 1e9
         return max(since_arrival, since_source)
 
-    def _stop_command(self, reason: str, state, parts, perf, stale=None, want_status: bool = True):
-        kind = re.sub(r"\s*\(.*\)$", "", reason)  # "robot state stale (3.07 s)" -> "robot state stale"
-        if kind != self._last_stop_reason:
+    def _stop_command(self, reason: Reason[StopKind], state, parts, perf, stale=None, want_status: bool = True):
+        if self.last_stop is None or _episode(reason) != _episode(self.last_stop):
             log.warning("safety: controlled stop: %s", reason)
-            self._last_stop_reason = kind
+        self.last_stop = reason
         self.stops += 1
         command = JointVelocityCommand(
             header=make_header(self.next_seq("qdot_safe")),
@@ -240,6 +244,6 @@ class SafetyService(Service):
             status="stop",
             stale=stale or {},
             bad_messages=self.bad.snapshot(),
-            stop_reason=reason[:200],
+            stop_reason=str(reason)[:200],
         )
         return command, status

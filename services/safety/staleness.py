@@ -19,6 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.reason import Reason
+from shared.wire import StopKind
+
+
 @dataclass
 class StalenessConfig:
     robot_state_s: float = 0.05
@@ -47,7 +51,7 @@ class StalenessConfig:
 class Assessment:
     """The outcome of the policy for one cycle."""
 
-    stop_reason: str  # "" = go on filtering
+    stop_reason: Reason[StopKind] | None  # None = go on filtering
     zero_task: bool  # qdot_perf stale or missing: use zero task velocity
     reaction_s: np.ndarray  # (k,) s: age of each part's data when the command acts
     stale: dict[str, bool]
@@ -71,17 +75,18 @@ def assess(
         "body_parts": have_parts and not parts_age_s <= config.body_parts_soft_s,
     }
     if stale["robot_state"]:
-        reason = "robot state missing" if not np.isfinite(state_age_s) else f"robot state stale ({state_age_s:.3f} s)"
-        return Assessment(reason, True, margin, stale)
+        if not np.isfinite(state_age_s):
+            return Assessment(Reason(StopKind.ROBOT_STATE_MISSING), True, margin, stale)
+        return Assessment(Reason.noted(StopKind.ROBOT_STATE_STALE, f"{state_age_s:.3f} s"), True, margin, stale)
     if not have_parts:
         if config.require_body_parts:
             stale["body_parts"] = True
-            return Assessment("no body parts received yet", stale["qdot_perf"], margin, stale)
-        return Assessment("", stale["qdot_perf"], margin, stale)
+            return Assessment(Reason(StopKind.NO_BODY_PARTS), stale["qdot_perf"], margin, stale)
+        return Assessment(None, stale["qdot_perf"], margin, stale)
     ages = parts_age_s + np.asarray(part_ages_s, dtype=float)
     if k and ages.max() > config.body_parts_hard_s or (k == 0 and parts_age_s > config.body_parts_hard_s):
         worst = float(ages.max()) if k else parts_age_s
-        return Assessment(f"body parts stale ({worst:.3f} s)", stale["qdot_perf"], margin, stale)
+        return Assessment(Reason.noted(StopKind.BODY_PARTS_STALE, f"{worst:.3f} s"), stale["qdot_perf"], margin, stale)
     if (ages > config.body_parts_soft_s).any():
         stale["body_parts"] = True
-    return Assessment("", stale["qdot_perf"], ages + config.command_latency_s, stale)
+    return Assessment(None, stale["qdot_perf"], ages + config.command_latency_s, stale)

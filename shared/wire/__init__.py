@@ -62,6 +62,7 @@ from .messages import (
     SafetyStatus,
     make_header,
 )
+from .reasons import StopKind
 
 __all__ = [
     # keys
@@ -90,6 +91,8 @@ __all__ = [
     "SafetyStatus",
     "PerceptionStatus",
     "RecoverRequest",
+    # reasons
+    "StopKind",
     # codec
     "MAX_PAYLOAD_BYTES",
     "SUPPORTED_SCHEMAS",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -13,7 +14,7 @@ from services.safety.staleness import StalenessConfig, assess
 from shared.config import ConfigError, load_config
 from shared.robot.model import RobotModel
 from shared.service import Inbound
-from shared.wire import BodyParts, JointVelocityCommand, RobotState, encode, make_header
+from shared.wire import BodyParts, JointVelocityCommand, RobotState, StopKind, encode, make_header
 
 Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
 MODEL = RobotModel()
@@ -87,26 +88,27 @@ def test_head_in_the_way_changes_the_command(service):
 
 
 @pytest.mark.parametrize(
-    "inputs, reason",
+    "inputs, kind, text",
     [
-        (dict(state=False), "robot state missing"),
-        (dict(parts=False), "no body parts"),
+        (dict(state=False), StopKind.ROBOT_STATE_MISSING, "robot state missing"),
+        (dict(parts=False), StopKind.NO_BODY_PARTS, "no body parts received yet"),
     ],
 )
-def test_missing_inputs_stop(service, inputs, reason):
+def test_missing_inputs_stop(service, inputs, kind, text):
     now = time.time_ns()
     state = None if inputs.get("state") is False else _state(now)
     parts = None if inputs.get("parts") is False else _parts(now, [[2, 2, 1]])
     cmd, status = _run(service, state, parts, _perf(now, np.full(7, 0.3)))
     assert cmd.status == "stop" and np.all(cmd.qdot == 0)
-    assert reason in status.stop_reason
+    assert service.last_stop.kind is kind and status.stop_reason == text
 
 
 def test_stale_robot_state_stops(service):
     now = time.time_ns()
     old = now - int(0.2e9)
     cmd, status = _run(service, _state(old), _parts(now, [[2, 2, 1]]), _perf(now, np.full(7, 0.3)))
-    assert cmd.status == "stop" and "robot state stale" in status.stop_reason
+    assert cmd.status == "stop" and service.last_stop.kind is StopKind.ROBOT_STATE_STALE
+    assert re.fullmatch(r"robot state stale \(0\.2\d\d s\)", status.stop_reason), status.stop_reason
 
 
 def test_stale_qdot_perf_is_zero_task_velocity(service):
@@ -122,7 +124,7 @@ def test_stale_body_parts_inflate_then_stop(service):
     names = ["head", "left_hand"]
     lat = cfg.command_latency_s
     soft = assess(cfg, 0.0, 0.0, 0.2, np.array([0.0, 0.05]), names, True)
-    assert soft.stop_reason == "" and soft.stale["body_parts"]
+    assert soft.stop_reason is None and soft.stale["body_parts"]
     np.testing.assert_allclose(soft.reaction_s, [0.2 + lat, 0.25 + lat])
     fresh = assess(cfg, 0.0, 0.0, 0.01, np.zeros(2), names, True)
     np.testing.assert_allclose(fresh.reaction_s, 0.01 + lat)
@@ -132,10 +134,21 @@ def test_stale_body_parts_inflate_then_stop(service):
     t = [assess(cfg, 0.0, 0.0, a, np.zeros(2), names, True).reaction_s[0] for a in ages]
     assert np.all(np.diff(t) > 0) and np.max(np.diff(t)) < 2 * (ages[1] - ages[0])
     hard = assess(cfg, 0.0, 0.0, 0.6, np.zeros(2), names, True)
-    assert "body parts stale" in hard.stop_reason
+    assert hard.stop_reason.kind is StopKind.BODY_PARTS_STALE and str(hard.stop_reason) == "body parts stale (0.600 s)"
     # A part predicted (not seen) for long enough also triggers the stop.
     predicted = assess(cfg, 0.0, 0.0, 0.01, np.array([0.0, 0.7]), names, True)
-    assert "body parts stale" in predicted.stop_reason
+    assert predicted.stop_reason.kind is StopKind.BODY_PARTS_STALE and str(predicted.stop_reason) == "body parts stale (0.710 s)"
+
+
+def test_staleness_stops_carry_their_kind_and_the_text_they_always_had():
+    cfg = StalenessConfig()
+    missing = assess(cfg, float("inf"), 0.0, 0.0, np.zeros(0), [], True).stop_reason
+    old = assess(cfg, 0.0612, 0.0, 0.0, np.zeros(0), [], True).stop_reason
+    no_parts = assess(cfg, 0.0, 0.0, float("inf"), np.zeros(0), [], False).stop_reason
+    assert (missing.kind, str(missing)) == (StopKind.ROBOT_STATE_MISSING, "robot state missing")
+    assert (old.kind, str(old)) == (StopKind.ROBOT_STATE_STALE, "robot state stale (0.061 s)")
+    assert (no_parts.kind, str(no_parts)) == (StopKind.NO_BODY_PARTS, "no body parts received yet")
+    assert assess(StalenessConfig(require_body_parts=False), 0.0, 0.0, float("inf"), np.zeros(0), [], False).stop_reason is None
 
 
 def test_stale_parts_command_through_the_service(service):
@@ -147,7 +160,8 @@ def test_stale_parts_command_through_the_service(service):
     assert fresh.status == "ok" and np.allclose(fresh.qdot, 0)
     assert old.status != "stop" and not np.allclose(old.qdot, 0)
     very_old, st = _run(service, _state(now), _parts(now - int(0.6e9), [head], names=["head"]), _perf(now, np.zeros(7)))
-    assert very_old.status == "stop" and "body parts stale" in st.stop_reason
+    assert very_old.status == "stop" and service.last_stop.kind is StopKind.BODY_PARTS_STALE
+    assert st.stop_reason.startswith("body parts stale (")
 
 
 def test_filter_failure_is_a_stop_not_a_crash(service):
@@ -155,8 +169,25 @@ def test_filter_failure_is_a_stop_not_a_crash(service):
     bad_q = RobotState(header=make_header(1, stamp_ns=now), q=np.zeros(6), dq=np.zeros(6),
                        ee_position=np.zeros(3), mode="moving")
     cmd, status = _run(service, bad_q, _parts(now, [[2, 2, 1]]), _perf(now, np.zeros(7)))
-    assert cmd.status == "stop" and "filter error" in status.stop_reason
+    assert cmd.status == "stop" and service.last_stop.kind is StopKind.FILTER_ERROR
+    assert status.stop_reason == "filter error: ValueError: expected 7 joints, got q (6,), qdot_perf (7,)"
     assert np.all(np.isfinite(cmd.qdot))
+
+
+def test_a_run_of_stops_is_logged_once_per_kind_whatever_its_detail(service, caplog):
+    """The age in "robot state stale (0.2.. s)" changes every cycle: one warning per run of
+    one kind, a new one when the kind changes, and the resume names the kind."""
+    now = time.time_ns()
+    parts, perf = _parts(now, [[2, 2, 1]]), _perf(now, np.zeros(7))
+    with caplog.at_level("INFO", logger="hcbf"):
+        for age in (0.2, 0.3, 0.4):
+            _run(service, _state(now - int(age * 1e9)), parts, perf)
+        _run(service, None, parts, perf)
+        _run(service, _state(now), parts, perf)
+    lines = [r.getMessage() for r in caplog.records if r.name == "hcbf"]
+    assert len([m for m in lines if m.startswith("safety: controlled stop: robot state stale (")]) == 1
+    assert "safety: controlled stop: robot state missing" in lines
+    assert lines[-1] == "safety: resuming after stop (robot state missing)"
 
 
 def test_config_validation_names_the_field():
@@ -207,7 +238,10 @@ def test_a_faulted_or_stale_robot_state_counts_as_missing(service, mode, stale):
     st.mode, st.stale, st.fault = mode, stale, "reflex: joint_motion_generator_velocity_discontinuity" if mode == "fault" else ""
     cmd, status = _run(service, st, _parts(now, [[2.0, 2.0, 1.0]]), _perf(now, np.full(7, 0.01)))
     assert cmd.status == "stop" and not np.any(cmd.qdot)
-    assert status.stop_reason.startswith("robot fault" if mode == "fault" else "robot state stale")
+    kind = StopKind.ROBOT_FAULT if mode == "fault" else StopKind.ROBOT_STATE_STALE
+    assert service.last_stop.kind is kind
+    assert status.stop_reason == ("robot fault (reflex: joint_motion_generator_velocity_discontinuity)"
+                                  if mode == "fault" else "robot state stale (state stale)")
     assert status.stale["robot_state"]
 
 
@@ -233,7 +267,8 @@ def test_two_publishers_on_body_parts_stop_until_the_hold_passes(service):
     assert not guard.admit(11, mono)  # the real perception's next one: interleaved
     cmd, status = _run(service, *args)
     assert cmd.status == "stop" and not np.any(cmd.qdot)
-    assert "two publishers on body_parts" in status.stop_reason and status.stale.get("body_parts")
+    assert service.last_stop.kind is StopKind.SECOND_PUBLISHER and status.stale.get("body_parts")
+    assert status.stop_reason == "two publishers on body_parts (1 non-advancing sequence numbers)"
     # once nothing interleaves for the hold, filtering resumes
     guard.last_interleaved_ns = time.monotonic_ns() - int((service.config.second_publisher_hold_s + 0.01) * 1e9)
     cmd, _ = _run(service, *args)
