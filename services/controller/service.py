@@ -17,17 +17,28 @@ from __future__ import annotations
 
 import logging
 import threading
+from enum import StrEnum
 
 import numpy as np
 
 from services.controller.config import ControllerConfig
 from services.controller.ik import PerformanceController
 from shared.bus import Bus
+from shared.reason import Reason
 from shared.robot.model import RobotModel
 from shared.service import Inbound, Service
 from shared.wire import JointVelocityCommand, Keys, RobotState, encode, make_header
 
 log = logging.getLogger("hcbf")
+
+
+class SkipKind(StrEnum):
+    """Why a cycle published no qdot_perf."""
+
+    NO_STATE = "no_state"
+    STALE_STATE = "stale_state"
+    JOINT_COUNT = "joint_count"  # the state's joints are not the model's
+    NON_FINITE = "non_finite"  # the controller's own output
 
 
 class ControllerService(Service):
@@ -47,7 +58,7 @@ class ControllerService(Service):
         self.t0_ns: int | None = None
         self.published = 0
         self.skipped = 0
-        self._waiting = ""  # why the last cycle published nothing ("" while publishing)
+        self.waiting: Reason[SkipKind] | None = None  # why the last cycle published nothing
         self.state_in = None
         self.out = None
 
@@ -73,20 +84,24 @@ class ControllerService(Service):
         """This cycle's qdot_perf, or None without a fresh, usable robot state."""
         t = self.task_time(now_ns)
         if state is None:
-            return self._skip("no robot state received yet")
+            return self._skip(Reason(SkipKind.NO_STATE, "no robot state received yet"))
         age_ns = now_ns - state.recv_ns
         if age_ns > self.state_timeout_ns:
-            return self._skip(f"robot state is stale (older than {self.config.state_timeout_s:g} s)")
+            return self._skip(
+                Reason(SkipKind.STALE_STATE, f"robot state is stale (older than {self.config.state_timeout_s:g} s)")
+            )
         msg = state.message
         if msg.q.shape != (self.model.n,):
-            return self._skip(f"robot state has {msg.q.shape[0]} joints, the model {self.model.n}")
+            return self._skip(
+                Reason(SkipKind.JOINT_COUNT, f"robot state has {msg.q.shape[0]} joints, the model {self.model.n}")
+            )
         p_des, pdot_des = self.trajectory.sample(t)
         qdot = self.controller.qdot_perf(msg.q, p_des, pdot_des)
         if not np.all(np.isfinite(qdot)):  # cannot happen for finite inputs; never publish it
-            return self._skip("performance controller returned a non-finite command")
-        if self._waiting:
-            log.info("controller: publishing qdot_perf again (was: %s)", self._waiting)
-            self._waiting = ""
+            return self._skip(Reason(SkipKind.NON_FINITE, "performance controller returned a non-finite command"))
+        if self.waiting is not None:
+            log.info("controller: publishing qdot_perf again (was: %s)", self.waiting)
+            self.waiting = None
         self.published += 1
         return JointVelocityCommand(
             header=make_header(self.next_seq("qdot_perf")),
@@ -98,9 +113,9 @@ class ControllerService(Service):
             pdot_des=pdot_des,
         )
 
-    def _skip(self, why: str) -> None:
+    def _skip(self, why: Reason[SkipKind]) -> None:
         self.skipped += 1
-        if why != self._waiting:
+        if why != self.waiting:
             log.warning("controller: not publishing qdot_perf: %s", why)
-            self._waiting = why
+            self.waiting = why
         return None

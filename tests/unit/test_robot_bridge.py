@@ -16,7 +16,7 @@ import pytest
 
 from services.controller.config import ControllerConfig
 from services.controller.ik import PerformanceController, PerformanceControllerConfig
-from services.controller.service import ControllerService
+from services.controller.service import ControllerService, SkipKind
 from services.controller.trajectories import CircleXY
 from services.robot_bridge.backends import (
     BACKENDS,
@@ -579,10 +579,11 @@ def test_controller_publishes_nothing_without_a_fresh_state_and_logs_once(caplog
     now = 5 * 10**12
     assert svc.cycle(now, None) is None
     assert svc.cycle(now + 10 * MS, None) is None
-    assert caplog.text.count("no robot state") == 1
+    assert caplog.text.count("no robot state") == 1 and svc.waiting.kind is SkipKind.NO_STATE
     stale = Inbound(robot_state(), now)
     assert svc.cycle(now + 101 * MS, stale) is None
-    assert "stale" in caplog.text
+    assert svc.waiting.kind is SkipKind.STALE_STATE
+    assert "controller: not publishing qdot_perf: robot state is stale (older than 0.1 s)" in caplog.text
     assert svc.published == 0 and svc.skipped == 3
 
 
