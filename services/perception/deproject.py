@@ -28,11 +28,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
 __all__ = [
     "DeprojectConfig",
+    "DeprojectReason",
     "Deprojection",
     "Intrinsics",
     "deproject_keypoints",
@@ -43,8 +45,15 @@ __all__ = [
     "transform_points",
 ]
 
-#: Reasons a keypoint has no 3D point (``Deprojection.reasons``).
-OK, LOW_CONFIDENCE, OUTSIDE, HOLE, AMBIGUOUS, BONE = "ok", "low_confidence", "outside", "hole", "ambiguous", "bone"
+class DeprojectReason(StrEnum):
+    """Why a keypoint has no 3D point, or ``OK`` (``Deprojection.reasons``)."""
+
+    OK = "ok"
+    LOW_CONFIDENCE = "low_confidence"
+    OUTSIDE = "outside"  # the pixel is not in the image
+    HOLE = "hole"  # too few valid depth pixels in the patch
+    AMBIGUOUS = "ambiguous"  # no surface at the chosen depth (an edge)
+    BONE = "bone"  # too far from its parent (drop_implausible_bones reports indices, not this)
 
 
 @dataclass(frozen=True)
@@ -149,29 +158,29 @@ class Deprojection:
     points: np.ndarray
     valid: np.ndarray
     confidences: np.ndarray
-    reasons: list[str]
+    reasons: list[DeprojectReason]
     depths: np.ndarray  # (K,) the chosen depth, NaN where none
 
 
 def sample_depth(
     depth_m: np.ndarray, u: float, v: float, radius: int, percentile: float, cfg: DeprojectConfig
-) -> tuple[float, str]:
+) -> tuple[float, DeprojectReason]:
     """Depth at ``(u, v)`` from the patch (``nan`` and a reason when there is none)."""
     h, w = depth_m.shape
     if not (math.isfinite(u) and math.isfinite(v)) or not (0 <= u <= w - 1 and 0 <= v <= h - 1):
-        return math.nan, OUTSIDE
+        return math.nan, DeprojectReason.OUTSIDE
     ui, vi = int(round(u)), int(round(v))
     patch = depth_m[max(0, vi - radius) : vi + radius + 1, max(0, ui - radius) : ui + radius + 1]
     n = (2 * radius + 1) ** 2  # the full patch: pixels outside the image count as holes
     with np.errstate(invalid="ignore"):
         good = patch[np.isfinite(patch) & (patch >= cfg.z_min) & (patch <= cfg.z_max)]
     if good.size == 0 or good.size < cfg.min_valid_fraction * n:
-        return math.nan, HOLE
+        return math.nan, DeprojectReason.HOLE
     z = float(np.percentile(good, percentile)) if percentile != 50.0 else float(np.median(good))
     support = np.count_nonzero(np.abs(good - z) <= cfg.support_tol_m) / good.size
     if support < cfg.min_support:
-        return math.nan, AMBIGUOUS
-    return z, OK
+        return math.nan, DeprojectReason.AMBIGUOUS
+    return z, DeprojectReason.OK
 
 
 def deproject_pixels(uv: np.ndarray, z: np.ndarray, K: Intrinsics) -> np.ndarray:
@@ -209,7 +218,7 @@ def deproject_keypoints(
     reasons = []
     for i, name in enumerate(names):
         if not (math.isfinite(conf[i]) and conf[i] >= cfg.min_keypoint_confidence):
-            reasons.append(LOW_CONFIDENCE)
+            reasons.append(DeprojectReason.LOW_CONFIDENCE)
             continue
         pct = cfg.thin_percentile if name in thin else 50.0
         z[i], why = sample_depth(depth_m, uv[i, 0], uv[i, 1], radius, pct, cfg)

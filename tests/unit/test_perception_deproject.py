@@ -6,12 +6,8 @@ import numpy as np
 import pytest
 
 from services.perception.deproject import (
-    AMBIGUOUS,
-    HOLE,
-    LOW_CONFIDENCE,
-    OK,
-    OUTSIDE,
     DeprojectConfig,
+    DeprojectReason,
     Intrinsics,
     deproject_keypoints,
     deproject_pixels,
@@ -19,6 +15,8 @@ from services.perception.deproject import (
     measurement_covariance,
     transform_points,
 )
+
+R = DeprojectReason
 
 K = Intrinsics(600.0, 600.0, 319.5, 239.5, 640, 480)
 
@@ -37,7 +35,8 @@ def test_pinhole_round_trip():
 def test_plane_at_known_depth():
     uv = np.array([[100.0, 100.0], [319.5, 239.5], [600.0, 400.0]])
     d = deproject_keypoints(["nose", "neck", "left_hip"], uv, np.ones(3), plane(1.5), K)
-    assert d.valid.all() and d.reasons == [OK] * 3
+    assert d.valid.all() and d.reasons == [R.OK] * 3 and d.reasons[0] is R.OK
+    assert d.reasons == ["ok"] * 3  # the values are the strings they always were
     np.testing.assert_allclose(d.points[:, 2], 1.5, atol=1e-6)
     np.testing.assert_allclose(d.points[1], [0.0, 0.0, 1.5], atol=1e-6)
     np.testing.assert_allclose(d.points[0, 0], (100 - K.cx) * 1.5 / K.fx, atol=1e-6)
@@ -64,7 +63,7 @@ def test_holes_are_invalid_not_zero():
     depth[200:260, 300:340] = 0.0  # RealSense "no depth"
     depth[100:140, 100:140] = np.nan  # NaN holes
     d = deproject_keypoints(["nose", "neck", "left_hip"], [[320, 230], [120, 120], [500, 300]], np.ones(3), depth, K)
-    assert d.reasons == [HOLE, HOLE, OK]
+    assert d.reasons == [R.HOLE, R.HOLE, R.OK]
     assert np.isnan(d.points[:2]).all() and np.isfinite(d.points[2]).all()
     assert d.confidences[:2].tolist() == [0.0, 0.0]
 
@@ -96,16 +95,16 @@ def test_edge_between_two_surfaces_without_support_is_ambiguous():
     depth[:, 325:] = 3.0
     cfg = DeprojectConfig(patch_radius_px=4, min_support=0.5, support_tol_m=0.05)
     d = deproject_keypoints(["neck"], [[320.0, 240.0]], [1.0], depth, K, cfg)
-    assert d.reasons == [AMBIGUOUS] and not d.valid[0]
+    assert d.reasons == [R.AMBIGUOUS] and not d.valid[0]
 
 
 def test_out_of_range_low_confidence_and_outside_the_image():
     depth = plane(9.0)  # beyond z_max: not a person
     d = deproject_keypoints(["neck"], [[320, 240]], [1.0], depth, K)
-    assert d.reasons == [HOLE]
+    assert d.reasons == [R.HOLE]
     d = deproject_keypoints(["neck", "nose", "left_hip", "right_hip"],
                             [[320, 240], [-5, 10], [700, 10], [np.nan, 3]], [0.2, 1, 1, 1], plane(1.0), K)
-    assert d.reasons == [LOW_CONFIDENCE, OUTSIDE, OUTSIDE, OUTSIDE]
+    assert d.reasons == [R.LOW_CONFIDENCE, R.OUTSIDE, R.OUTSIDE, R.OUTSIDE]
     assert not np.isfinite(d.points).any()
 
 
