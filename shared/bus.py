@@ -40,6 +40,7 @@ import time
 import warnings
 import weakref
 from collections.abc import Callable, Iterable, Sequence
+from enum import StrEnum
 from typing import Any, NamedTuple
 
 import zenoh
@@ -49,6 +50,7 @@ from shared.config import BusConfig
 __all__ = [
     "Bus",
     "BusError",
+    "DropKind",
     "Gate",
     "LatestValue",
     "LivelinessWatch",
@@ -278,16 +280,23 @@ class Publisher(_Entity):
         return bool(zpub is not None and zpub.matching_status)
 
 
+class DropKind(StrEnum):
+    """Why a :class:`Gate` dropped a sample."""
+
+    OVERSIZE = "oversize"  # larger than the message type's max_bytes
+    RATE = "rate"  # over the flood rate limit
+
+
 class Gate:
     """Size and rate bound checked in the subscriber callback before the payload is copied.
 
     ``limit`` is a ``shared.wire.limits.Limit`` (or anything with ``max_bytes``,
     ``max_rate_hz``, ``burst``). Dropped samples are counted (``oversize``, ``rate_limited``)
-    and reported to ``on_drop(reason, size)``; callbacks of one subscriber run one at a time,
-    so the bucket needs no lock.
+    and reported to ``on_drop(kind, size)`` (``kind`` a :class:`DropKind`); callbacks of one
+    subscriber run one at a time, so the bucket needs no lock.
     """
 
-    def __init__(self, limit: Any, on_drop: Callable[[str, int], Any] | None = None) -> None:
+    def __init__(self, limit: Any, on_drop: Callable[[DropKind, int], Any] | None = None) -> None:
         self.max_bytes = int(limit.max_bytes)
         self.rate = float(limit.max_rate_hz)
         self.burst = float(limit.burst)
@@ -300,22 +309,22 @@ class Gate:
     def admit(self, size: int, now_ns: int) -> bool:
         if size > self.max_bytes:
             self.oversize += 1
-            self._drop("oversize", size)
+            self._drop(DropKind.OVERSIZE, size)
             return False
         elapsed = max(0, now_ns - self._last_ns)  # never negative (a caller's other clock)
         self._tokens = min(self.burst, self._tokens + elapsed * 1e-9 * self.rate)
         self._last_ns = max(self._last_ns, now_ns)
         if self._tokens < 1.0:
             self.rate_limited += 1
-            self._drop("rate", size)
+            self._drop(DropKind.RATE, size)
             return False
         self._tokens -= 1.0
         return True
 
-    def _drop(self, reason: str, size: int) -> None:
+    def _drop(self, kind: DropKind, size: int) -> None:
         if self.on_drop is not None:
             try:
-                self.on_drop(reason, size)
+                self.on_drop(kind, size)
             except Exception:
                 log.exception("on_drop callback failed")
 

@@ -36,7 +36,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
 
-from shared.bus import Bus, BusError, Gate, Received, install_signal_handlers
+from shared.bus import Bus, BusError, DropKind, Gate, Received, install_signal_handlers
 from shared.health import Health, rss_mb
 from shared.cli_support import ArgumentParser, add_log_level_argument, configure_logging, exit_missing_extra
 from shared.config import ConfigError, add_config_arguments, config_from_args, dump_config
@@ -123,8 +123,8 @@ class Inbox(Generic[M]):
         self.gate = Gate(limit if limit is not None else limit_for(message_type), self._on_drop)
         self._sub = bus.subscribe(key, self._on_sample, gate=self.gate)
 
-    def _on_drop(self, reason: str, size: int) -> None:
-        what = "oversize message dropped unread" if reason == "oversize" else "flood: message dropped (rate limit)"
+    def _on_drop(self, kind: DropKind, size: int) -> None:
+        what = "oversize message dropped unread" if kind is DropKind.OVERSIZE else "flood: message dropped (rate limit)"
         self._bad.record(f"{self.name}.dropped", ValueError(f"{size} B on {self.key}"), what=what)
 
     def _on_sample(self, rec: Received) -> None:
