@@ -45,7 +45,7 @@ from __future__ import annotations
 
 from .config import router_config, zenoh_config
 from .errors import BusError
-from .handles import Gate, LatestValue, LivelinessWatch, Publisher, Queryable, Received, Subscription, Token
+from .handles import DropKind, Gate, LatestValue, LivelinessWatch, Publisher, Queryable, Received, Subscription, Token
 from .router import run_router
 from .session import Bus
 from .signals import install_signal_handlers
@@ -53,6 +53,7 @@ from .signals import install_signal_handlers
 __all__ = [
     "Bus",
     "BusError",
+    "DropKind",
     "Gate",
     "LatestValue",
     "LivelinessWatch",
