@@ -54,7 +54,8 @@ def bench_input(width: int = 640, height: int = 480, seed: int = 0):
 def run(frames: int = 300, width: int = 640, height: int = 480, warmup: int = 10) -> dict:
     from services.perception.calibration import make_T, so3_exp
     from services.perception.pose import make_pose_model
-    from services.perception.sources.rgbd import RgbdFrame, RgbdPipeline, StageTimes, check_frame
+    from services.perception.rgbd.frame import RgbdFrame, check_frame
+    from services.perception.rgbd.pipeline import RgbdPipeline, StageTimes
     from shared.wire import encode
 
     rgb0, depth0, K = bench_input(width, height)

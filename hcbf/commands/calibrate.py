@@ -20,6 +20,7 @@ Exit codes: 0 done, 2 bad option / too few usable samples / missing camera or ro
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -143,8 +144,8 @@ def _solve(args: argparse.Namespace) -> int:
 def _camera(cfg):
     """(grab() -> RGB image or None, Intrinsics, distortion, close()) of the config's camera."""
     from services.perception.deproject import Intrinsics
+    from services.perception.rgbd.devices import make_device
     from services.perception.sources.base import SourceError
-    from services.perception.sources.rgbd import OpenCVDepthDevice, RealSenseDevice, SequenceDevice
 
     if cfg.source == "zed":
         from services.perception.sources.zed import _enum, import_sl
@@ -175,13 +176,8 @@ def _camera(cfg):
             return np.ascontiguousarray(bgra[:, :, 2::-1])
 
         return grab, K, None, cam.close
-    c = cfg.camera
-    if c.device == "recording":
-        dev = SequenceDevice(c.recording_path, realtime=False)
-    elif c.device == "realsense":
-        dev = RealSenseDevice(c.width, c.height, c.fps, c.serial)
-    else:
-        dev = OpenCVDepthDevice(c.opencv_index, c.opencv_api, c.intrinsics, c.depth_scale)
+    # a recording is read once, as fast as images are asked for
+    dev = make_device(dataclasses.replace(cfg.camera, loop=False, realtime=False))
     dev.start()
     first = None
     for _ in range(50):

@@ -25,7 +25,7 @@ class CameraConfig:
 
     #: "realsense" (pyrealsense2), "opencv" (OpenNI2 / Orbbec capture) or "recording".
     device: str = "realsense"
-    #: recording: an RGB-D sequence directory (services.perception.sources.rgbd.write_sequence).
+    #: recording: an RGB-D sequence directory (services.perception.rgbd.devices.sequence.write_sequence).
     recording_path: str = ""
     #: recording: start over at the end (else the camera "stops" and perception goes stale).
     loop: bool = False

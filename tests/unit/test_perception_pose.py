@@ -134,7 +134,8 @@ def test_rgbd_pipeline_on_the_photo_with_synthetic_depth_puts_the_nose_where_it_
     import skimage.data
 
     from services.perception.deproject import Intrinsics
-    from services.perception.sources.rgbd import RgbdFrame, RgbdPipeline
+    from services.perception.rgbd.frame import RgbdFrame
+    from services.perception.rgbd.pipeline import RgbdPipeline
 
     img = skimage.data.astronaut()
     mask = np.zeros(img.shape[:2], np.uint8)

@@ -19,18 +19,13 @@ from services.perception.config import PerceptionConfig
 from services.perception.deproject import Intrinsics
 from services.perception.pose import BLAZEPOSE_NAMES, Pose2D, PoseModel
 from services.perception.service import PerceptionService
-from services.perception.sources import SourceError, make_source
-from services.perception.sources.rgbd import (
-    FrameError,
-    OpenCVDepthDevice,
-    RealSenseDevice,
-    RgbdFrame,
-    RgbdPipeline,
-    RgbdSource,
-    SequenceDevice,
-    check_frame,
-    write_sequence,
-)
+from services.perception.rgbd.devices.opencv_depth import OpenCVDepthDevice
+from services.perception.rgbd.devices.realsense import RealSenseDevice
+from services.perception.rgbd.devices.sequence import SequenceDevice, write_sequence
+from services.perception.rgbd.frame import RgbdFrame, check_frame
+from services.perception.rgbd.pipeline import RgbdPipeline
+from services.perception.sources import FrameError, SourceError, make_source
+from services.perception.sources.rgbd import RgbdSource
 from shared.config import ConfigError, load_config
 from shared.wire import BodyParts, PerceptionStatus, decode
 

@@ -15,9 +15,9 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from .base import BodyPartSource, BodyPartsFrame, Clock, SourceError
+from .base import BodyPartSource, BodyPartsFrame, Clock, FrameError, SourceError
 
-__all__ = ["PLANNED", "SOURCES", "BodyPartSource", "BodyPartsFrame", "Clock", "SourceError", "make_source"]
+__all__ = ["PLANNED", "SOURCES", "BodyPartSource", "BodyPartsFrame", "Clock", "FrameError", "SourceError", "make_source"]
 
 #: Sources that exist.
 SOURCES: tuple[str, ...] = ("sim", "replay", "zed", "rgbd")

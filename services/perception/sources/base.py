@@ -36,7 +36,7 @@ import numpy as np
 
 from shared.wire import BodyParts, Header, RobotState
 
-__all__ = ["BodyPartSource", "BodyPartsFrame", "Clock", "SourceError"]
+__all__ = ["BodyPartSource", "BodyPartsFrame", "Clock", "FrameError", "SourceError"]
 
 #: A wall clock in nanoseconds (``time.time_ns``); sources take one so tests can fake it.
 Clock = Callable[[], int]
@@ -44,6 +44,10 @@ Clock = Callable[[], int]
 
 class SourceError(ValueError):
     """A source cannot be built or started (bad option, missing file...); says which option."""
+
+
+class FrameError(ValueError):
+    """A frame that cannot be used (wrong size, empty, mismatched depth...): skipped, counted."""
 
 
 @dataclass

@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from .base import BodyPartsFrame, Clock, SourceError
-from .rgbd import CameraSource, FrameError
+from .base import BodyPartsFrame, Clock, FrameError, SourceError
+from .camera import CameraSource
 
 __all__ = ["BODY_34", "BODY_34_TO_CANONICAL", "ZedSource", "ZedSnapshot", "import_sl"]
 
