@@ -132,7 +132,6 @@ def configure_logging(level: str | None, *, default: str = "WARNING", name: str 
 #: top-level module -> the extra of pyproject.toml that installs it
 EXTRAS: dict[str, str] = {
     "matplotlib": "eval",
-    "scipy": "eval",
     "franky": "fr3-franky",
     "pylibfranka": "fr3-libfranka",
     "mediapipe": "pose",
@@ -142,6 +141,7 @@ EXTRAS: dict[str, str] = {
 #: top-level modules of the required dependencies (a missing one is a broken installation)
 DEPENDENCIES = frozenset({
     "numpy", "msgpack", "pinocchio", "proxsuite", "zenoh", "rerun", "cv2", "yaml", "ruckig", "cryptography", "numba",
+    "scipy",
 })
 
 

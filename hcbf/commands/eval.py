@@ -121,7 +121,7 @@ def _config(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace) -> int:
     from shared.cli_support import require_extra
 
-    require_extra("eval", "matplotlib", "scipy")  # before minutes of runs, not at the first figure
+    require_extra("eval", "matplotlib")  # before minutes of runs, not at the first figure
     try:
         cfg = _config(args)
     except (OSError, ValueError) as exc:

@@ -95,7 +95,7 @@ def test_a_missing_extra_is_one_line_and_exit_code_2(monkeypatch, capsys):
 
 def test_an_import_error_of_an_extra_inside_a_command_is_one_line(monkeypatch, capsys):
     def run(args):
-        raise ModuleNotFoundError("No module named 'scipy'", name="scipy")
+        raise ModuleNotFoundError("No module named 'matplotlib'", name="matplotlib")
 
     monkeypatch.setattr(sim_command, "run", run)
     assert main(["sim"]) == 2
