@@ -52,7 +52,8 @@ def bench_input(width: int = 640, height: int = 480, seed: int = 0):
 
 
 def run(frames: int = 300, width: int = 640, height: int = 480, warmup: int = 10) -> dict:
-    from services.perception.calibration import make_T, so3_exp
+    import pinocchio as pin
+
     from services.perception.pose import make_pose_model
     from services.perception.rgbd.frame import RgbdFrame, check_frame
     from services.perception.rgbd.pipeline import RgbdPipeline, StageTimes
@@ -60,7 +61,8 @@ def run(frames: int = 300, width: int = 640, height: int = 480, warmup: int = 10
 
     rgb0, depth0, K = bench_input(width, height)
     model = make_pose_model("mediapipe", static_image_mode=False)
-    T = make_T(so3_exp([-np.pi / 2, 0.0, 0.0]), [1.6, 0.0, 0.9])  # camera 1.6 m in front of the base
+    # camera 1.6 m in front of the base
+    T = pin.SE3(pin.exp3(np.array([-np.pi / 2, 0.0, 0.0])), np.array([1.6, 0.0, 0.9])).homogeneous
     pipe = RgbdPipeline(model, T)
     stages: dict[str, list[float]] = {k: [] for k in ("pose", "deproject", "tracking", "body_model", "encode", "total")}
     found = 0

@@ -82,7 +82,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _spec(args: argparse.Namespace):
-    from services.perception.calibration import BoardSpec
+    from services.perception.calibration.board import BoardSpec
 
     spec = BoardSpec(args.squares_x, args.squares_y, args.square, args.marker, args.dictionary)
     spec.validate()
@@ -97,7 +97,7 @@ def _fail(msg: str) -> int:
 def _board(args: argparse.Namespace) -> int:
     import cv2
 
-    from services.perception.calibration import board_image
+    from services.perception.calibration.board import board_image
 
     try:
         spec = _spec(args)
@@ -113,7 +113,7 @@ def _board(args: argparse.Namespace) -> int:
 
 
 def _write(result, report: dict, out: str, camera: str) -> None:
-    from services.perception.calibration import save_extrinsic
+    from services.perception.calibration.extrinsic import save_extrinsic
 
     save_extrinsic(out, result.T_base_camera, camera=camera, method=result.method, samples=result.samples,
                    residual_mm_rms=round(result.rms_m * 1e3, 4), residual_deg_rms=round(result.rms_deg, 5),
@@ -128,7 +128,8 @@ def _write(result, report: dict, out: str, camera: str) -> None:
 
 
 def _solve(args: argparse.Namespace) -> int:
-    from services.perception.calibration import CalibrationError, solve_samples
+    from services.perception.calibration import CalibrationError
+    from services.perception.calibration.samples import solve_samples
     from services.perception.config import DEFAULT_EXTRINSIC
 
     try:
@@ -197,7 +198,8 @@ def _camera(cfg):
 
 
 def _capture(args: argparse.Namespace) -> int:
-    from services.perception.calibration import CalibrationError, capture_samples, solve_samples
+    from services.perception.calibration import CalibrationError
+    from services.perception.calibration.samples import capture_samples, solve_samples
     from services.perception.config import PerceptionConfig
     from services.perception.sources.base import SourceError
     from shared.bus import Bus, BusError
@@ -260,26 +262,18 @@ def _capture(args: argparse.Namespace) -> int:
 def synthetic_check(views: int = 20, noise_px: float = 0.3, render: bool = False, seed: int = 0, method: str = "park",
                     spec=None) -> dict:
     """Calibrate against a known ground truth; the errors of the OpenCV solve and the refined one."""
-    from services.perception.calibration import (
-        BoardSpec,
-        board_image,
-        detect_board,
-        inv_T,
-        look_at_board,
-        make_T,
-        pose_error,
-        render_board_view,
-        so3_exp,
-        solve_eye_to_hand,
-        synthetic_views,
-    )
+    import pinocchio as pin
+
+    from services.perception.calibration.board import BoardSpec, board_image, detect_board
+    from services.perception.calibration.hand_eye import pose_error, solve_eye_to_hand
+    from services.perception.calibration.synthetic import look_at_board, render_board_view, synthetic_views
     from services.perception.deproject import Intrinsics
 
     spec = spec or BoardSpec()
     rng = np.random.default_rng(seed)
     K = Intrinsics(700.0, 700.0, 639.5, 359.5, 1280, 720)  # a ZED 2i / RealSense-like HD camera
-    X = make_T(so3_exp([2.2, -0.2, 0.3]), [1.3, 0.25, 0.9])  # camera -> base, ground truth
-    Y = make_T(so3_exp([0.05, -0.1, 0.8]), [0.01, -0.04, 0.05])  # flange -> board
+    X = pin.SE3(pin.exp3(np.array([2.2, -0.2, 0.3])), np.array([1.3, 0.25, 0.9]))  # camera -> base, ground truth
+    Y = pin.SE3(pin.exp3(np.array([0.05, -0.1, 0.8])), np.array([0.01, -0.04, 0.05]))  # flange -> board
     robot_noise_m, robot_noise_deg = 1e-4, 0.01  # FR3 pose repeatability +-0.1 mm
     if render:
         tex = board_image(spec)
@@ -292,16 +286,16 @@ def synthetic_check(views: int = 20, noise_px: float = 0.3, render: bool = False
             o = detect_board(img, spec, K)
             if o is None:
                 continue
-            noise = make_T(so3_exp(np.radians(rng.normal(0, robot_noise_deg, 3))), rng.normal(0, robot_noise_m, 3))
-            A.append(X @ Bt @ inv_T(Y) @ noise)
+            noise = pin.SE3(pin.exp3(np.radians(rng.normal(0, robot_noise_deg, 3))), rng.normal(0, robot_noise_m, 3))
+            A.append((X * pin.SE3(Bt) * Y.inverse() * noise).homogeneous)
             B.append(o.T_cam_board)
             obs.append(o)
     else:
-        A, B, obs, _ = synthetic_views(rng, views, X, Y, K, spec, pixel_noise=noise_px, robot_noise_m=robot_noise_m,
-                                       robot_noise_deg=robot_noise_deg)
+        A, B, obs, _ = synthetic_views(rng, views, X.homogeneous, Y.homogeneous, K, spec, pixel_noise=noise_px,
+                                       robot_noise_m=robot_noise_m, robot_noise_deg=robot_noise_deg)
     plain = solve_eye_to_hand(A, B, method=method, refine=False)
     refined = solve_eye_to_hand(A, B, method=method, observations=obs, K=K)
-    e0, e1 = pose_error(plain.T_base_camera, X), pose_error(refined.T_base_camera, X)
+    e0, e1 = pose_error(plain.T_base_camera, X.homogeneous), pose_error(refined.T_base_camera, X.homogeneous)
     return {
         "views": len(A),
         "input": "rendered images" if render else f"corner noise {noise_px} px",

@@ -6,34 +6,24 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from hcbf.cli import main as hcbf_main
-from services.perception.calibration import (
-    BoardSpec,
-    CalibrationError,
-    board_image,
-    capture_samples,
-    detect_board,
-    flange_pose,
-    inv_T,
-    load_extrinsic,
-    look_at_board,
-    make_T,
-    pose_error,
-    render_board_view,
-    save_extrinsic,
-    so3_exp,
-    solve_eye_to_hand,
-    synthetic_views,
-)
+from services.perception.calibration import CalibrationError
+from services.perception.calibration.board import BoardSpec, board_image, detect_board
+from services.perception.calibration.extrinsic import load_extrinsic, save_extrinsic
+from services.perception.calibration.flange import flange_pose
+from services.perception.calibration.hand_eye import pose_error, solve_eye_to_hand
+from services.perception.calibration.samples import capture_samples
+from services.perception.calibration.synthetic import look_at_board, render_board_view, synthetic_views
 from services.perception.deproject import Intrinsics
 from shared.robot.model import RobotModel
 
 K = Intrinsics(700.0, 700.0, 639.5, 359.5, 1280, 720)
 SPEC = BoardSpec()
-X_TRUE = make_T(so3_exp([2.2, -0.2, 0.3]), [1.3, 0.25, 0.9])  # camera -> base
-Y_TRUE = make_T(so3_exp([0.05, -0.1, 0.8]), [0.01, -0.04, 0.05])  # flange -> board
+X_TRUE = pin.SE3(pin.exp3(np.array([2.2, -0.2, 0.3])), np.array([1.3, 0.25, 0.9])).homogeneous  # camera -> base
+Y_TRUE = pin.SE3(pin.exp3(np.array([0.05, -0.1, 0.8])), np.array([0.01, -0.04, 0.05])).homogeneous  # flange -> board
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -70,8 +60,8 @@ def test_rendered_charuco_images():
         if o is None:
             continue
         assert pose_error(o.T_cam_board, Bt)[0] < 3e-3  # single view
-        noise = make_T(so3_exp(np.radians(rng.normal(0, 0.01, 3))), rng.normal(0, 1e-4, 3))
-        A.append(X_TRUE @ Bt @ inv_T(Y_TRUE) @ noise)
+        noise = pin.SE3(pin.exp3(np.radians(rng.normal(0, 0.01, 3))), rng.normal(0, 1e-4, 3)).homogeneous
+        A.append(X_TRUE @ Bt @ np.linalg.inv(Y_TRUE) @ noise)
         B.append(o.T_cam_board)
         obs.append(o)
     res = solve_eye_to_hand(A, B, observations=obs, K=K)
@@ -89,7 +79,7 @@ def test_degenerate_and_too_few_samples_are_refused():
     T = np.eye(4)
     with pytest.raises(CalibrationError, match="at least 3"):
         solve_eye_to_hand([T, T], [T, T])
-    shifted = [make_T(np.eye(3), [0.1 * i, 0, 0]) for i in range(5)]
+    shifted = [pin.SE3(np.eye(3), np.array([0.1 * i, 0.0, 0.0])).homogeneous for i in range(5)]
     with pytest.raises(CalibrationError, match="tilt the board"):
         solve_eye_to_hand(shifted, shifted)
     with pytest.raises(CalibrationError, match="unknown hand-eye method"):
@@ -118,7 +108,7 @@ def fr3_samples(rng, n, X, Y):
     qs, Bs = [], []
     while len(qs) < n:
         q = q0 + rng.uniform(-0.35, 0.35, 7)
-        B = inv_T(X) @ flange_pose(q) @ Y
+        B = np.linalg.inv(X) @ flange_pose(q) @ Y
         if B[2, 3] < 0.4 or B[2, 2] < 0.3:  # behind the camera, or its back to the camera
             continue
         corners = np.array([[0, 0, 0], [0.2, 0, 0], [0, 0.28, 0], [0.2, 0.28, 0]]) @ B[:3, :3].T + B[:3, 3]
@@ -135,8 +125,10 @@ def test_capture_then_hcbf_calibrate_solve_writes_the_extrinsic_perception_loads
     rng = np.random.default_rng(3)
     # a camera 1.1 m above the flange's workspace, looking down at it
     flange0 = flange_pose([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])[:3, 3]
-    X = make_T(np.column_stack([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]), flange0 + [0.0, 0.0, 1.1])
-    Y = make_T(np.eye(3), [-0.1, -0.14, 0.01])  # board centred on the flange, facing along its z
+    X = pin.SE3(
+        np.column_stack([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]), flange0 + [0.0, 0.0, 1.1]
+    ).homogeneous
+    Y = pin.SE3(np.eye(3), np.array([-0.1, -0.14, 0.01])).homogeneous  # board centred on the flange, facing along its z
     qs, Bs = fr3_samples(rng, 10, X, Y)
     tex = board_image(SPEC)
     images = iter([render_board_view(SPEC, K, B, rng, texture=tex) for B in Bs])
@@ -159,7 +151,7 @@ def test_capture_then_hcbf_calibrate_solve_writes_the_extrinsic_perception_loads
     from shared.config import load_config
 
     cfg = load_config(PerceptionConfig, overrides=["source=rgbd", f"extrinsic_path={out}"], env={})
-    from services.perception.calibration import load_extrinsic as le
+    from services.perception.calibration.extrinsic import load_extrinsic as le
 
     np.testing.assert_allclose(le(cfg.extrinsic_path), load_extrinsic(out))
 

@@ -12,9 +12,10 @@ import types
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
-from services.perception.calibration import make_T, save_extrinsic
+from services.perception.calibration.extrinsic import save_extrinsic
 from services.perception.config import PerceptionConfig
 from services.perception.deproject import Intrinsics
 from services.perception.pose import BLAZEPOSE_NAMES, Pose2D, PoseModel
@@ -34,7 +35,9 @@ T0 = 1_700_000_000_000_000_000
 K = Intrinsics(500.0, 500.0, 319.5, 239.5, 640, 480)
 # optical frame -> base: camera 2 m in front of the robot, 1.2 m up, looking back at it
 # (camera x = base +y, camera y = base -z, camera z = base -x)
-T_BASE_CAM = make_T(np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]), [2.0, 0.0, 1.2])
+T_BASE_CAM = pin.SE3(
+    np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]), np.array([2.0, 0.0, 1.2])
+).homogeneous
 
 # pixel positions of a person facing the camera (640x480)
 PIXELS = {"nose": (320, 120), "left_ear": (340, 115), "right_ear": (300, 115), "left_shoulder": (380, 190),
@@ -258,7 +261,7 @@ def test_missing_extrinsic_file_is_a_clear_error(tmp_path):
 
 
 def test_bad_extrinsic_files(tmp_path):
-    from services.perception.calibration import load_extrinsic
+    from services.perception.calibration.extrinsic import load_extrinsic
 
     p = tmp_path / "e.yaml"
     for text, match in [("T_base_camera: [[1, 0], [0, 1]]", "4x4"), ("foo: 1", "no T_base_camera"),

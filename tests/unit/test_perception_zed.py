@@ -16,9 +16,10 @@ import enum
 import types
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
-from services.perception.calibration import make_T, save_extrinsic
+from services.perception.calibration.extrinsic import save_extrinsic
 from services.perception.config import PerceptionConfig, ZedConfig
 from services.perception.service import PerceptionService
 from services.perception.sources import SourceError, make_source
@@ -213,7 +214,9 @@ def body(id_, dx=0.0, state="OK", invalid=()):
 
 # camera 2.5 m in front of the robot looking back at it: optical z -> base -x, x -> base y, y -> -z
 # (camera x = base +y, camera y = base -z, camera z = base -x)
-T_BASE_CAM = make_T(np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]), [2.5, 0.0, 1.2])
+T_BASE_CAM = pin.SE3(
+    np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]), np.array([2.5, 0.0, 1.2])
+).homogeneous
 
 
 def zed_source(script, **cfg):

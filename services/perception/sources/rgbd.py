@@ -36,7 +36,7 @@ class RgbdSource(CameraSource):
                     threaded: bool = True) -> RgbdSource:
         """Build from a PerceptionConfig (checks everything before any device is opened)."""
         from ..body_model import load_body_model
-        from ..calibration import load_extrinsic
+        from ..calibration.extrinsic import load_extrinsic
         from ..pose import PoseModelUnavailable, make_pose_model
 
         T = load_extrinsic(config.extrinsic_path)

@@ -127,7 +127,7 @@ class ZedSource(CameraSource):
     @classmethod
     def from_config(cls, config: Any, *, clock: Clock = time.time_ns, sl: Any = None, threaded: bool = True) -> ZedSource:
         from ..body_model import load_body_model
-        from ..calibration import load_extrinsic
+        from ..calibration.extrinsic import load_extrinsic
 
         sl = sl if sl is not None else import_sl()  # the SDK first: without it nothing else matters
         T = load_extrinsic(config.extrinsic_path)
