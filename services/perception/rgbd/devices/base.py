@@ -1,4 +1,4 @@
-"""The RGB-D device interface: where :class:`~..frame.RgbdFrame` s come from."""
+"""The interface every RGB-D device (camera driver or recording) implements."""
 
 from __future__ import annotations
 
