@@ -37,6 +37,8 @@ HAND_EYE_METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 
 @dataclass
 class HandEyeResult:
+    """The solved poses (4x4), how they were found, and how well the two chains agree."""
+
     T_base_camera: np.ndarray
     T_flange_board: np.ndarray
     method: str
