@@ -20,7 +20,6 @@ Exit codes: 0 done, 2 bad option / too few usable samples / missing camera or ro
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -177,8 +176,7 @@ def _camera(cfg):
             return np.ascontiguousarray(bgra[:, :, 2::-1])
 
         return grab, K, None, cam.close
-    # a recording is read once, as fast as images are asked for
-    dev = make_device(dataclasses.replace(cfg.camera, loop=False, realtime=False))
+    dev = make_device(cfg.camera, realtime=False, loop=False)  # a recording: read once, as fast as asked
     dev.start()
     first = None
     for _ in range(50):

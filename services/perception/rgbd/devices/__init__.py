@@ -22,14 +22,19 @@ from .base import RgbdDevice
 __all__ = ["RgbdDevice", "make_device"]
 
 
-def make_device(camera: Any, *, clock: Clock = time.time_ns) -> RgbdDevice:
-    """The device a ``CameraConfig`` names (not started); :class:`SourceError` if it cannot be."""
+def make_device(camera: Any, *, clock: Clock = time.time_ns, realtime: bool | None = None,
+                loop: bool | None = None) -> RgbdDevice:
+    """The device a ``CameraConfig`` names (not started); :class:`SourceError` if it cannot be.
+
+    ``realtime`` and ``loop``, when given, replace the config's for a recording.
+    """
     if camera.device == "recording":
         from .sequence import SequenceDevice
 
         if not camera.recording_path:
             raise SourceError("camera.recording_path: camera.device 'recording' needs an RGB-D sequence directory")
-        return SequenceDevice(camera.recording_path, loop=camera.loop, realtime=camera.realtime, clock=clock)
+        return SequenceDevice(camera.recording_path, loop=camera.loop if loop is None else loop,
+                              realtime=camera.realtime if realtime is None else realtime, clock=clock)
     if camera.device == "realsense":
         from .realsense import RealSenseDevice
 
