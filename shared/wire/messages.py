@@ -1,9 +1,11 @@
 """Message dataclasses: what travels on the bus, defined once.
 
 The classes here are plain records; they do not validate on construction (so building one in
-a 1 kHz loop stays cheap). Validation happens in :mod:`shared.wire.codec`, on *both* sides:
-``encode`` refuses to put a bad message on the wire and ``decode`` refuses to hand a bad one
-to a service. ``codec.validate(msg)`` runs the same checks without encoding.
+a 1 kHz loop stays cheap). Each field is declared once, with its wire kind
+(:mod:`shared.wire.kinds`: type, shape, range, choices); :mod:`shared.wire.codec` derives the
+checks from these, on *both* sides: ``encode`` refuses to put a bad message on the wire and
+``decode`` refuses to hand a bad one to a service. ``codec.validate(msg)`` runs the same checks
+without encoding.
 
 Conventions shared by all messages:
 
@@ -23,10 +25,27 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+
+from .kinds import (
+    MAX_KEY_LEN,
+    MAX_TEXT_LEN,
+    Bool,
+    By,
+    Float,
+    FloatRows,
+    FloatVec,
+    Int,
+    IntVec,
+    Map,
+    Size,
+    Str,
+    StrList,
+    wire,
+)
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -88,6 +107,14 @@ MAX_JOINTS: int = 32
 #: Body-part priorities are 0 (highest, e.g. the head) .. MAX_PRIORITY (lowest).
 MAX_PRIORITY: int = 15
 
+# Array sizes and strings shared by several fields (a size's first argument is said in errors).
+_XYZ = Size("x, y, z", n=3)
+_JOINTS = Size("joints", lo=1, hi=MAX_JOINTS)
+_PER_PART = Size("one per part, k = len(names)", like="names")
+_NAME = Str()  # 1..MAX_NAME_LEN characters
+_TEXT = Str(max_len=MAX_TEXT_LEN, allow_empty=True)  # free text, may be empty
+_LONG_KEY = Str(max_len=MAX_KEY_LEN)  # map keys that may be key expressions
+
 
 @dataclass(frozen=True, slots=True)
 class Header:
@@ -98,10 +125,10 @@ class Header:
     (from 0) so gaps and reordering are visible.
     """
 
-    stamp_ns: int
-    seq: int
-    frame: str = DEFAULT_FRAME
-    schema: int = SCHEMA_VERSION
+    stamp_ns: int = wire(Int())
+    seq: int = wire(Int())
+    frame: str = wire(_NAME, default=DEFAULT_FRAME)
+    schema: int = SCHEMA_VERSION  # checked first, by the codec (a version it reads), before the type
 
 
 def make_header(seq: int, frame: str = DEFAULT_FRAME, stamp_ns: int | None = None) -> Header:
@@ -159,16 +186,21 @@ class BodyParts(Message):
     TYPE: ClassVar[str] = "body_parts"
 
     header: Header
-    names: list[str]
-    track_ids: np.ndarray  # (k,) int64, person track id (>= -1; -1 if the source does not track)
-    positions: np.ndarray  # (k, 3) m, sphere centres
-    velocities: np.ndarray  # (k, 3) m/s
-    radii: np.ndarray  # (k,) m, >= 0
-    priorities: np.ndarray  # (k,) int64 in [0, MAX_PRIORITY]
-    ages_s: np.ndarray  # (k,) s >= 0 since the part was last measured
-    confidences: np.ndarray  # (k,) in [0, 1]
-    keypoints: np.ndarray = field(default_factory=_empty_points)  # (K, 3) m, K <= MAX_KEYPOINTS
-    keypoint_names: list[str] = field(default_factory=list)  # (K,)
+    names: list[str] = wire(StrList(Size(f"at most {MAX_PARTS} parts", hi=MAX_PARTS)))  # (k,), defines k
+    #: (k,) person track id; -1 if the source does not track.
+    track_ids: np.ndarray = wire(IntVec(_PER_PART, lo=-1))
+    positions: np.ndarray = wire(FloatRows(_PER_PART))  # (k, 3) m, sphere centres
+    velocities: np.ndarray = wire(FloatRows(_PER_PART))  # (k, 3) m/s
+    radii: np.ndarray = wire(FloatVec(_PER_PART, lo=0.0))  # (k,) m
+    priorities: np.ndarray = wire(IntVec(_PER_PART, hi=MAX_PRIORITY))  # (k,), 0 = highest
+    ages_s: np.ndarray = wire(FloatVec(_PER_PART, lo=0.0))  # (k,) s since the part was last measured
+    confidences: np.ndarray = wire(FloatVec(_PER_PART, lo=0.0, hi=1.0))  # (k,)
+    keypoints: np.ndarray = wire(  # (K, 3) m
+        FloatRows(Size("one per keypoint name", like="keypoint_names")), default_factory=_empty_points
+    )
+    keypoint_names: list[str] = wire(  # (K,), defines K
+        StrList(Size(f"at most {MAX_KEYPOINTS}", hi=MAX_KEYPOINTS)), default_factory=list
+    )
 
     @property
     def k(self) -> int:
@@ -191,14 +223,15 @@ class JointVelocityCommand(Message):
     TYPE: ClassVar[str] = "joint_velocity_command"
 
     header: Header
-    qdot: np.ndarray  # (n,) rad/s, 1 <= n <= MAX_JOINTS
-    source: str  # one of COMMAND_SOURCES
-    status: str = ""  # "" from the controller, one of STATUSES from safety
-    body_parts_stamp_ns: int = 0  # stamp of the BodyParts used, 0 if none
-    state_stamp_ns: int = 0  # stamp of the RobotState used, 0 if none
-    perf_seq: int = -1  # seq of the qdot_perf filtered, -1 if none
-    p_des: np.ndarray = field(default_factory=_zeros3)  # (3,) m
-    pdot_des: np.ndarray = field(default_factory=_zeros3)  # (3,) m/s
+    qdot: np.ndarray = wire(FloatVec(_JOINTS))  # (n,) rad/s
+    source: str = wire(Str(COMMAND_SOURCES))
+    #: "" from the controller (it claims no safety status), one of STATUSES from safety.
+    status: str = wire(Str(By("source", {"controller": ("",), "safety": STATUSES})), default="")
+    body_parts_stamp_ns: int = wire(Int(), default=0)  # stamp of the BodyParts used, 0 if none
+    state_stamp_ns: int = wire(Int(), default=0)  # stamp of the RobotState used, 0 if none
+    perf_seq: int = wire(Int(lo=-1), default=-1)  # seq of the qdot_perf filtered, -1 if none
+    p_des: np.ndarray = wire(FloatVec(_XYZ), default_factory=_zeros3)  # (3,) m
+    pdot_des: np.ndarray = wire(FloatVec(_XYZ), default_factory=_zeros3)  # (3,) m/s
 
 
 @dataclass(eq=False, slots=True)
@@ -213,21 +246,21 @@ class RobotState(Message):
     TYPE: ClassVar[str] = "robot_state"
 
     header: Header
-    q: np.ndarray  # (n,) rad, 1 <= n <= MAX_JOINTS
-    dq: np.ndarray  # (n,) rad/s
-    ee_position: np.ndarray  # (3,) m
-    mode: str  # one of ROBOT_MODES
-    command_age_s: float = NEVER_COMMANDED_AGE_S  # s >= 0, finite
-    backend: str = "sim"  # e.g. "sim", "franky", "pylibfranka"
-    last_command_stamp_ns: int = 0  # header stamp of the last applied qdot_safe, 0 if none
-    last_body_parts_stamp_ns: int = 0  # its body_parts_stamp_ns, 0 if none
+    q: np.ndarray = wire(FloatVec(_JOINTS))  # (n,) rad
+    dq: np.ndarray = wire(FloatVec(Size("n = len(q)", like="q")))  # (n,) rad/s
+    ee_position: np.ndarray = wire(FloatVec(_XYZ))  # (3,) m
+    mode: str = wire(Str(ROBOT_MODES))
+    command_age_s: float = wire(Float(lo=0.0), default=NEVER_COMMANDED_AGE_S)  # s
+    backend: str = wire(_NAME, default="sim")  # e.g. "sim", "franky", "pylibfranka"
+    last_command_stamp_ns: int = wire(Int(), default=0)  # header stamp of the last qdot_safe applied, 0: none
+    last_body_parts_stamp_ns: int = wire(Int(), default=0)  # its body_parts_stamp_ns, 0 if none
     #: True when q/dq could not be read from the backend this period: they are the last known
     #: values, not a measurement at ``header.stamp_ns``. Subscribers treat a stale state as missing.
-    stale: bool = False
-    fault: str = ""  # why the bridge is in mode "fault" ("" otherwise)
+    stale: bool = wire(Bool(), default=False)
+    fault: str = wire(_TEXT, default="")  # why the bridge is in mode "fault" ("" otherwise)
     #: Estimated offset (s) of the commanding safety host's clock minus this bridge's clock,
     #: NTP-style from the command and state stamps; 0 before the first command.
-    clock_offset_s: float = 0.0
+    clock_offset_s: float = wire(Float(), default=0.0)
 
 
 @dataclass(eq=False, slots=True)
@@ -243,22 +276,24 @@ class SafetyStatus(Message):
     TYPE: ClassVar[str] = "safety_status"
 
     header: Header
-    mode: str  # e.g. one of SAFETY_MODES
-    status: str  # one of STATUSES
-    deltas: dict[int, float] = field(default_factory=dict)
-    min_h: dict[str, float] = field(default_factory=dict)
-    solve_us: float = 0.0  # QP solve time, microseconds >= 0
-    iterations: int = 0  # QP iterations >= 0
-    stale: dict[str, bool] = field(default_factory=dict)
-    bad_messages: dict[str, int] = field(default_factory=dict)
-    stop_reason: str = ""  # "" unless status == "stop" (or a stop is latched)
+    mode: str = wire(_NAME)  # e.g. one of SAFETY_MODES (an open set)
+    status: str = wire(Str(STATUSES))
+    deltas: dict[int, float] = wire(
+        Map(Int(hi=MAX_PRIORITY), Float(lo=0.0), MAX_PRIORITY + 1), default_factory=dict
+    )
+    min_h: dict[str, float] = wire(Map(_NAME, Float(), MAX_PARTS), default_factory=dict)
+    solve_us: float = wire(Float(lo=0.0), default=0.0)  # QP solve time, microseconds
+    iterations: int = wire(Int(), default=0)  # QP iterations
+    stale: dict[str, bool] = wire(Map(_LONG_KEY, Bool()), default_factory=dict)
+    bad_messages: dict[str, int] = wire(Map(_LONG_KEY, Int()), default_factory=dict)
+    stop_reason: str = wire(_TEXT, default="")  # "" unless status == "stop" (or a stop is latched)
     #: Filter stage that produced the command: fast | primary | secondary | last_resort | stop
     #: (or a mode-specific stage name); "" when no filter ran (hold / stop by a guard).
-    stage: str = ""
+    stage: str = wire(Str(allow_empty=True), default="")
     #: Body-part name -> radius inflation (m) used this cycle (separation margin v_h * T_r).
-    margins: dict[str, float] = field(default_factory=dict)
+    margins: dict[str, float] = wire(Map(_NAME, Float(lo=0.0), MAX_PARTS), default_factory=dict)
     #: Static workspace obstacle name -> smallest barrier value over the robot geometry.
-    environment_min_h: dict[str, float] = field(default_factory=dict)
+    environment_min_h: dict[str, float] = wire(Map(_NAME, Float()), default_factory=dict)
 
 
 @dataclass(eq=False, slots=True)
@@ -268,12 +303,12 @@ class PerceptionStatus(Message):
     TYPE: ClassVar[str] = "perception_status"
 
     header: Header
-    source: str  # e.g. "sim", "replay", "rgbd", "zed"
-    fps: float = 0.0  # measured frame rate, >= 0
-    stale: bool = False
-    people: int = 0  # people currently tracked, >= 0
-    bad_frames: int = 0  # frames dropped as unusable since start, >= 0
-    detail: str = ""  # free text for humans
+    source: str = wire(_NAME)  # e.g. "sim", "replay", "rgbd", "zed"
+    fps: float = wire(Float(lo=0.0), default=0.0)  # measured frame rate
+    stale: bool = wire(Bool(), default=False)
+    people: int = wire(Int(), default=0)  # people currently tracked
+    bad_frames: int = wire(Int(), default=0)  # frames dropped as unusable since start
+    detail: str = wire(_TEXT, default="")  # free text for humans
 
 
 @dataclass(eq=False, slots=True)
@@ -288,7 +323,7 @@ class RecoverRequest(Message):
     TYPE: ClassVar[str] = "recover_request"
 
     header: Header
-    reason: str = ""  # free text for the audit trail
+    reason: str = wire(_TEXT, default="")  # free text for the audit trail
 
 
 #: Type tag -> class, for every message type of this schema version.

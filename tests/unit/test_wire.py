@@ -856,3 +856,27 @@ def test_errors_carry_field_type_and_readable_message() -> None:
     assert issubclass(PayloadTooLargeError, DecodeError)
     assert issubclass(TypeTagError, ValidationError) and issubclass(MissingFieldError, ValidationError)
     assert not issubclass(SchemaVersionError, ValidationError)
+
+
+def test_fields_others_refer_to_are_checked_first() -> None:
+    """With several bad fields, the one the others depend on is reported (names defines k,
+    a command's source decides its status), whatever the declaration order."""
+    d = wire_of("body_parts")
+    d["radii"] = "x"
+    d["keypoint_names"] = [1]
+    rejects(d, ValidationError, "keypoint_names[0]")
+    d = wire_of("qdot_safe")
+    d["qdot"] = []
+    d["status"] = "fine"
+    rejects(d, ValidationError, "status")
+    d["source"] = "planner"
+    rejects(d, ValidationError, "source")
+
+
+def test_every_message_field_declares_its_wire_kind() -> None:
+    from shared.wire.kinds import Kind, kind_of
+
+    for cls in wire.MESSAGE_TYPES.values():
+        for f in dataclasses.fields(cls):
+            if f.name != "header":
+                assert isinstance(kind_of(f), Kind), f"{cls.__name__}.{f.name}"
