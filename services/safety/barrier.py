@@ -35,9 +35,11 @@ import numpy as np
 
 from services.safety import kernels
 from shared.robot.geometry import GeometryState
+from shared.wire import MAX_PRIORITY, BodyParts
 
-#: Largest priority level accepted (0 is the highest priority, e.g. the head).
-MAX_LEVEL = 15
+#: Largest priority level accepted (0 is the highest priority, e.g. the head): the wire's, so
+#: every decoded body part has a level the filter handles.
+MAX_LEVEL = MAX_PRIORITY
 #: Centres closer than this have no defined normal; the row then pushes along +z.
 _MIN_DISTANCE = 1e-9
 
@@ -73,9 +75,21 @@ def _finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray
     return arr
 
 
+def _radii(value, k: int) -> np.ndarray:
+    radii = _finite_array("obstacles.radii", value, (k,))
+    if np.any(radii < 0):
+        raise FilterInputError(f"obstacles.radii[{int(np.argmin(radii))}]", "must be >= 0")
+    return radii
+
+
 @dataclass
 class SphereObstacles:
-    """Obstacle spheres (body parts) with velocity and an integer priority level (0 highest)."""
+    """Obstacle spheres (body parts) with velocity and an integer priority level (0 highest).
+
+    Built from raw arrays (tests, the simulator, benchmarks: anything in-process), every field
+    is checked and a bad one raises :class:`FilterInputError`. Built from a decoded
+    :class:`~shared.wire.BodyParts` (:meth:`from_body_parts`), the codec's checks stand.
+    """
 
     positions: np.ndarray  # (k, 3) m, robot base frame
     velocities: np.ndarray  # (k, 3) m/s
@@ -87,9 +101,7 @@ class SphereObstacles:
         self.positions = _finite_array("obstacles.positions", self.positions, (None, 3))
         k = self.positions.shape[0]
         self.velocities = _finite_array("obstacles.velocities", self.velocities, (k, 3))
-        self.radii = _finite_array("obstacles.radii", self.radii, (k,))
-        if np.any(self.radii < 0):
-            raise FilterInputError(f"obstacles.radii[{int(np.argmin(self.radii))}]", "must be >= 0")
+        self.radii = _radii(self.radii, k)
         prio = _finite_array("obstacles.priorities", self.priorities, (k,))
         if np.any(prio != np.round(prio)) or np.any(prio < 0) or np.any(prio > MAX_LEVEL):
             raise FilterInputError("obstacles.priorities", f"must be integers in [0, {MAX_LEVEL}]")
@@ -105,6 +117,28 @@ class SphereObstacles:
     @classmethod
     def empty(cls) -> "SphereObstacles":
         return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int), [])
+
+    @classmethod
+    def from_body_parts(
+        cls, msg: BodyParts, positions: np.ndarray | None = None, radii: np.ndarray | None = None
+    ) -> "SphereObstacles":
+        """The spheres of a decoded (so valid) message, without checking them again.
+
+        The codec guarantees what ``__init__`` would check: float64 ``(k, 3)`` and ``(k,)``
+        arrays, all finite, radii >= 0, int64 priorities in 0..MAX_LEVEL, ``k`` names. Only
+        ``positions`` and ``radii`` given in place of the message's (derived from it, e.g. by the
+        separation margin) are checked here. The arrays are shared with ``msg``, not copied.
+        """
+        k = msg.k
+        obstacles = object.__new__(cls)
+        obstacles.positions = (
+            msg.positions if positions is None else _finite_array("obstacles.positions", positions, (k, 3))
+        )
+        obstacles.velocities = msg.velocities
+        obstacles.radii = msg.radii if radii is None else _radii(radii, k)
+        obstacles.priorities = msg.priorities
+        obstacles.names = list(msg.names)
+        return obstacles
 
     @classmethod
     def from_parts(cls, parts: Sequence[dict]) -> "SphereObstacles":

@@ -158,7 +158,7 @@ class SafetyService(Service):
             # Separation over the reaction time (services/safety/separation.py).
             speeds = cfg.separation.speeds(msg.names)
             positions, radii, margins = separate(msg.positions, msg.velocities, msg.radii, decision.reaction_s, speeds)
-            obstacles = SphereObstacles(positions, msg.velocities, radii, msg.priorities, list(msg.names))
+            obstacles = SphereObstacles.from_body_parts(msg, positions, radii)  # decoded: checked once, there
         else:
             obstacles = SphereObstacles.empty()
         qdot_perf = np.zeros(self.model.n) if decision.zero_task else perf.message.qdot

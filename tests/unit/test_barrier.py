@@ -260,6 +260,28 @@ def test_negative_radius_field_names_the_index():
     assert info.value.field == "obstacles.radii[1]"
 
 
+def test_from_body_parts_is_the_decoded_message_unchanged_and_checks_only_what_is_derived():
+    from shared.wire import decode, encode
+    from shared.wire.vectors import example_messages
+
+    msg = decode(encode(example_messages()["body_parts"]))
+    obs = SphereObstacles.from_body_parts(msg)
+    ref = SphereObstacles(msg.positions, msg.velocities, msg.radii, msg.priorities, list(msg.names))
+    for f in ("positions", "velocities", "radii", "priorities"):
+        a, b = getattr(obs, f), getattr(ref, f)
+        assert a.dtype == b.dtype and np.array_equal(a, b), f
+    assert obs.names == ref.names and len(obs) == msg.k
+    inflated = SphereObstacles.from_body_parts(msg, msg.positions + 0.1, msg.radii + 0.05)
+    assert np.allclose(inflated.radii, msg.radii + 0.05)
+    # Derived arrays (the separation margin) are not the codec's: still refused if non-finite.
+    with pytest.raises(FilterInputError) as info:
+        SphereObstacles.from_body_parts(msg, _bad(msg.positions, (2, 1), np.inf))
+    assert info.value.field == "obstacles.positions[2, 1]"
+    with pytest.raises(FilterInputError) as info:
+        SphereObstacles.from_body_parts(msg, radii=_bad(msg.radii, 3, -0.01))
+    assert info.value.field == "obstacles.radii[3]"
+
+
 def test_names_length_mismatch():
     with pytest.raises(FilterInputError) as info:
         SphereObstacles(**_with(), names=["head"])
