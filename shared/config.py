@@ -40,7 +40,8 @@ from typing import Any, Literal, TypeVar, Union
 
 import yaml
 
-from shared.config_errors import ConfigSyntaxError, parse_document, unknown_key_message
+from shared.config_errors import ConfigSyntaxError, parse_marked, unknown_key_message
+from shared.config_fields import bounded, field_problem
 
 __all__ = [
     "BusConfig",
@@ -50,23 +51,28 @@ __all__ = [
     "config_to_dict",
     "dump_config",
     "load_config",
+    "read_config_file",
 ]
 
 T = TypeVar("T")
 
 
 class ConfigError(ValueError):
-    """A configuration problem; ``field`` is the full dotted path of the offending key."""
+    """A configuration problem; ``field`` is the full dotted path of the offending key, ``where``
+    the place its value came from (``x.yaml:12``, ``--set a.b=1``, ``environment variable ...``;
+    empty if unknown or a default), printed first."""
 
-    def __init__(self, field: str, message: str):
+    def __init__(self, field: str, message: str, where: str = ""):
         self.field = field
         self.message = message
+        self.where = where
         super().__init__(field, message)
 
     def __str__(self) -> str:
-        if not self.field or f"'{self.field}'" in self.message:
-            return self.message
-        return f"config key '{self.field}': {self.message}"
+        text = self.message
+        if self.field and f"'{self.field}'" not in text:
+            text = f"config key '{self.field}': {text}"
+        return f"{self.where}: {text}" if self.where else text
 
 
 # --------------------------------------------------------------------------------------------
@@ -90,13 +96,13 @@ class BusConfig:
     cell: str = "cell0"
     #: Transport lease: a peer that stops sending keep-alives (hung, cable cut) is dropped and
     #: its liveliness tokens disappear after this long. Zenoh's default is 10 s.
-    lease_ms: int = 1000
+    lease_ms: int = bounded(1000, ge=100, le=600_000, unit="ms")
     #: How long ``Bus()`` waits for the first connection; -1 waits forever (Zenoh's client
     #: default is to fail at once when no router is reachable).
-    connect_timeout_ms: int = -1
+    connect_timeout_ms: int = bounded(-1, ge=-1, unit="ms", note="(-1 = forever)")
     #: Upper bound of the back-off between reconnection attempts after a router is lost
     #: (Zenoh's ``connect/retry/period_max_ms``, default 4000).
-    reconnect_max_ms: int = 1000
+    reconnect_max_ms: int = bounded(1000, ge=10, le=600_000, unit="ms")
     #: Certificate directory (``hcbf certs init``): TLS with mutual authentication, the
     #: session's identity proven by ``<certs>/<identity>.pem``. Empty: plain TCP (insecure).
     certs: str = ""
@@ -118,6 +124,9 @@ class BusConfig:
         return bool(self.certs)
 
     def validate(self) -> None:
+        problem = field_problem(self)  # also for a BusConfig built by hand (shared.bus)
+        if problem is not None:
+            raise ConfigError(*problem)
         if self.mode == "client" and not self.connect:
             raise ConfigError("connect", "a client needs at least one endpoint to connect to")
         if self.mode == "client" and self.listen:
@@ -134,16 +143,6 @@ class BusConfig:
         if not _KEY_CHUNK.fullmatch(self.cell):
             raise ConfigError(
                 "cell", f"must be 1-64 characters from [A-Za-z0-9_-], got {self.cell!r}"
-            )
-        if not 100 <= self.lease_ms <= 600_000:
-            raise ConfigError("lease_ms", f"must be within [100, 600000] ms, got {self.lease_ms}")
-        if self.connect_timeout_ms < -1:
-            raise ConfigError(
-                "connect_timeout_ms", f"must be -1 (forever) or >= 0, got {self.connect_timeout_ms}"
-            )
-        if not 10 <= self.reconnect_max_ms <= 600_000:
-            raise ConfigError(
-                "reconnect_max_ms", f"must be within [10, 600000] ms, got {self.reconnect_max_ms}"
             )
         # Nothing half-secured: with certificates every link is TLS, without them none is.
         secure_protos = ("tls", "quic")
@@ -227,9 +226,34 @@ def _describe(value: Any) -> str:
     return f"{type(value).__name__} {text}"
 
 
-def _unknown_key(path: str, name: str, known: Sequence[str], source: str) -> ConfigError:
+@dataclass(frozen=True)
+class _Where:
+    """Where a layer's values come from: ``name`` (a file, ``--set k=v``...), and for a file the
+    line of each key path."""
+
+    name: str
+    lines: Mapping[str, int] = field(default_factory=dict)
+    #: How errors call a key: "config key" (services) or "key" (scenarios, experiments).
+    noun: str = "config key"
+
+    def at(self, path: str) -> str:
+        """``name:line`` of ``path`` (or of its closest enclosing key), else ``name``."""
+        while path:
+            if path in self.lines:
+                return f"{self.name}:{self.lines[path]}"
+            path = _parent(path)
+        return self.name
+
+
+def _parent(path: str) -> str:
+    """``a.b[0].c`` -> ``a.b[0]`` -> ``a.b`` -> ``a`` -> ``""``."""
+    last = path.rpartition(".")[2]
+    return path.rpartition("[")[0] if "[" in last else path.rpartition(".")[0]
+
+
+def _unknown_key(path: str, name: str, known: Sequence[str], source: _Where) -> ConfigError:
     full = _join(path, name)
-    return ConfigError(full, unknown_key_message(full, name, known, what="config key", source=source))
+    return ConfigError(full, unknown_key_message(full, name, known, what=source.noun), source.at(full))
 
 
 def _parse_text(text: str) -> Any:
@@ -243,7 +267,7 @@ class _Mismatch(Exception):
     pass
 
 
-def _coerce(value: Any, tp: Any, path: str, source: str) -> Any:
+def _coerce(value: Any, tp: Any, path: str, source: _Where) -> Any:
     """Check ``value`` against ``tp``; returns the value to store (a ``_Partial`` for sections)."""
     raw_text: str | None = str(value) if isinstance(value, _Text) else None
     if raw_text is not None:
@@ -253,12 +277,11 @@ def _coerce(value: Any, tp: Any, path: str, source: str) -> Any:
     except _Mismatch:
         shown = raw_text if raw_text is not None else value
         raise ConfigError(
-            path,
-            f"config key '{path}' expects {_type_name(tp)}, got {_describe(shown)} {source}",
+            path, f"{source.noun} '{path}' expects {_type_name(tp)}, got {_describe(shown)}", source.at(path)
         ) from None
 
 
-def _coerce_parsed(value: Any, tp: Any, path: str, source: str, raw: str | None) -> Any:
+def _coerce_parsed(value: Any, tp: Any, path: str, source: _Where, raw: str | None) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
 
@@ -353,18 +376,22 @@ def _coerce_parsed(value: Any, tp: Any, path: str, source: str, raw: str | None)
         if isinstance(value, tp):
             return value
         raise _Mismatch
-    raise ConfigError(path, f"config key '{path}' has an unsupported type {tp!r}")
+    raise ConfigError(path, f"{source.noun} '{path}' has an unsupported type {tp!r}")
 
 
-def _item(value: Any, tp: Any, path: str, source: str) -> Any:
+def _item(value: Any, tp: Any, path: str, source: _Where) -> Any:
     """A container element: sections inside lists/dicts are built right away."""
     out = _coerce(value, tp, path, source)
     if isinstance(out, _Partial):
-        return _build(_section_type(tp), out, path)
+        try:
+            return _build(_section_type(tp), out, path, noun=source.noun)
+        except ConfigError as exc:
+            exc.where = exc.where or source.at(exc.field)
+            raise
     return out
 
 
-def _check_section(cls: type, values: Mapping[str, Any], path: str, source: str) -> _Partial:
+def _check_section(cls: type, values: Mapping[str, Any], path: str, source: _Where) -> _Partial:
     known = _fields(cls)
     out = _Partial()
     for name, value in values.items():
@@ -390,7 +417,7 @@ def _default_of(f: dataclasses.Field) -> Any:
     return dataclasses.MISSING
 
 
-def _build(cls: type, values: Mapping[str, Any], path: str, base: Any = None) -> Any:
+def _build(cls: type, values: Mapping[str, Any], path: str, base: Any = None, noun: str = "config key") -> Any:
     """Instantiate ``cls`` from checked ``values`` on top of ``base`` (or the defaults)."""
     kwargs: dict[str, Any] = {}
     hints = _fields(cls)
@@ -409,13 +436,13 @@ def _build(cls: type, values: Mapping[str, Any], path: str, base: Any = None) ->
                 if sub_cls is None:  # no default (or None default): build from the section type
                     sub_cls = _section_type(hints[f.name])
                     sub_base = None
-                kwargs[f.name] = _build(sub_cls, value, fpath, sub_base)
+                kwargs[f.name] = _build(sub_cls, value, fpath, sub_base, noun)
             else:
                 kwargs[f.name] = value
         elif base is not None:
             kwargs[f.name] = getattr(base, f.name)
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ConfigError(fpath, f"missing required config key '{fpath}'")
+            raise ConfigError(fpath, f"missing required {noun} '{fpath}'")
     try:
         return cls(**kwargs)
     except ConfigError:
@@ -433,21 +460,58 @@ def _section_type(tp: Any) -> type:
     raise TypeError(f"{tp!r} is not a dataclass section")
 
 
-def _validate(obj: Any, path: str) -> None:
-    """Call ``validate()`` on every nested dataclass, children first."""
+class _Origins(dict):
+    """Key path -> where its value came from (``x.yaml:12``, ``--set ...``), later layers winning."""
+
+    def record(self, data: Any, path: str, source: _Where) -> None:
+        if path:
+            for key in [k for k in self if k == path or k.startswith((path + ".", path + "["))]:
+                del self[key]  # a later layer replaced this part
+            self[path] = source.at(path)
+        if isinstance(data, Mapping):
+            for k, v in data.items():
+                self.record(v, _join(path, str(k)), source)
+        elif isinstance(data, (list, tuple)) and path:
+            for i, v in enumerate(data):
+                self.record(v, f"{path}[{i}]", source)
+
+    def of(self, path: str) -> str:
+        """Where ``path`` (or the closest enclosing key that was set) came from; "" = a default."""
+        probe = path
+        while probe:
+            if probe in self:
+                return self[probe]
+            probe = _parent(probe)
+        # a section-level problem: the first key set inside it
+        inside = [v for k, v in self.items() if not path or k.startswith((path + ".", path + "["))]
+        return inside[0] if inside else ""
+
+
+def _value_noun(noun: str) -> str:
+    """"config key" -> "config value", "key" -> "value"."""
+    return noun.removesuffix("key") + "value"
+
+
+def _validate(obj: Any, path: str, origins: _Origins, noun: str = "config key") -> None:
+    """Check the declared bounds, then call ``validate()``, on every nested dataclass, children first."""
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         fpath = _join(path, f.name)
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            _validate(value, fpath)
+            _validate(value, fpath, origins, noun)
         elif isinstance(value, (list, tuple)):
             for i, item in enumerate(value):
                 if dataclasses.is_dataclass(item) and not isinstance(item, type):
-                    _validate(item, f"{fpath}[{i}]")
+                    _validate(item, f"{fpath}[{i}]", origins, noun)
         elif isinstance(value, Mapping):
             for k, item in value.items():
                 if dataclasses.is_dataclass(item) and not isinstance(item, type):
-                    _validate(item, _join(fpath, str(k)))
+                    _validate(item, _join(fpath, str(k)), origins, noun)
+    problem = field_problem(obj)
+    if problem is not None:
+        name, text = problem
+        full = _join(path, name)
+        raise ConfigError(full, f"invalid {_value_noun(noun)} for '{full}': {text}", origins.of(full))
     check = getattr(obj, "validate", None)
     if not callable(check):
         return
@@ -455,27 +519,29 @@ def _validate(obj: Any, path: str) -> None:
         check()
     except ConfigError as exc:
         full = _join(path, exc.field) if exc.field else path
-        raise ConfigError(full, f"invalid config value for '{full}': {exc.message}") from exc
+        text = exc.message if f"'{full}'" in exc.message else f"invalid {_value_noun(noun)} for '{full}': {exc.message}"
+        raise ConfigError(full, text, exc.where or origins.of(full)) from exc
     except ValueError as exc:
         where = path or type(obj).__name__
-        raise ConfigError(path, f"invalid config section '{where}': {exc}") from exc
+        raise ConfigError(path, f"invalid config section '{where}': {exc}", origins.of(path)) from exc
 
 
-def _read_file(path: str | os.PathLike) -> Mapping[str, Any]:
+def read_config_file(path: str | os.PathLike) -> tuple[Mapping[str, Any], dict[str, int]]:
+    """The mapping in the YAML/JSON file ``path`` and the line of each key path (YAML only)."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError("", f"cannot read config file {str(p)!r}: {exc.strerror or exc}") from exc
     try:
-        data = parse_document(text, str(p))
+        data, lines = parse_marked(text, str(p))
     except ConfigSyntaxError as exc:
         raise ConfigError("", f"cannot parse config file {exc}") from exc
     if data is None:
-        return {}
+        return {}, {}
     if not isinstance(data, Mapping):
         raise ConfigError("", f"config file {str(p)!r} must contain a mapping at the top level")
-    return data
+    return data, lines
 
 
 def _lookup(fields: Mapping[str, Any], name: str) -> str | None:
@@ -486,21 +552,21 @@ def _lookup(fields: Mapping[str, Any], name: str) -> str | None:
     return None
 
 
-def _env_layer(cls: type, env: Mapping[str, str], prefix: str) -> list[tuple[dict, str]]:
+def _env_layer(cls: type, env: Mapping[str, str], prefix: str) -> list[tuple[dict, _Where]]:
     """Environment variables as (nested dict, source) pairs, least specific first.
 
     A variable whose first segment is not a top-level field is ignored (it belongs to another
     service sharing the environment, e.g. ``HCBF_SAFETY__GAMMA`` seen by the controller);
     an unknown key *inside* a known section is an error (a typo such as ``HCBF_BUS__CONECT``).
     """
-    found: list[tuple[int, str, dict, str]] = []
+    found: list[tuple[int, str, dict, _Where]] = []
     top = _fields(cls)
     plen = len(prefix)
     for var in sorted(env):
         if len(var) <= plen or var[:plen].upper() != prefix.upper():
             continue
         parts = var[plen:].split("__")
-        source = f"in environment variable {var}"
+        source = _Where(f"environment variable {var}")
         first = _lookup(top, parts[0])
         if first is None:
             continue
@@ -510,9 +576,7 @@ def _env_layer(cls: type, env: Mapping[str, str], prefix: str) -> list[tuple[dic
             try:
                 section = _section_type(tp)
             except TypeError:
-                raise ConfigError(
-                    path, f"config key '{path}' is not a section {source}"
-                ) from None
+                raise ConfigError(path, f"config key '{path}' is not a section", source.name) from None
             sub = _fields(section)
             name = _lookup(sub, part)
             if name is None:
@@ -527,16 +591,14 @@ def _env_layer(cls: type, env: Mapping[str, str], prefix: str) -> list[tuple[dic
     return [(nested, source) for _, _, nested, source in found]
 
 
-def _override_layer(overrides: Sequence[str]) -> list[tuple[dict, str]]:
+def _override_layer(overrides: Sequence[str], noun: str) -> list[tuple[dict, _Where]]:
     out = []
     for item in overrides:
         key, sep, value = item.partition("=")
         key = key.strip()
-        source = f"in --set {item}"
+        source = _Where(f"--set {item}", noun=noun)
         if not sep or not key or any(not part for part in key.split(".")):
-            raise ConfigError(
-                key, f"bad override {item!r}: expected --set section.field=value"
-            )
+            raise ConfigError(key, f"bad override {item!r}: expected --set section.field=value")
         nested: dict = {}
         cursor = nested
         parts = key.split(".")
@@ -554,27 +616,45 @@ def load_config(
     overrides: Sequence[str] = (),
     env: Mapping[str, str] | None = None,
     env_prefix: str = "HCBF_",
+    *,
+    data: Mapping[str, Any] | None = None,
+    data_name: str = "",
+    data_lines: Mapping[str, int] | None = None,
+    noun: str = "config key",
 ) -> T:
     """Build a ``cls`` instance from defaults < file < environment < ``--set`` overrides.
 
-    ``env`` defaults to ``os.environ``; pass ``{}`` to ignore the environment.
-    Raises :class:`ConfigError` (a ``ValueError``) naming the dotted key on any problem.
+    ``env`` defaults to ``os.environ``; pass ``{}`` (or ``env_prefix=""``) to ignore the
+    environment. ``data`` is a mapping already read (a built-in scenario, a file read by the
+    caller), in place of or before ``path``; ``data_name`` / ``data_lines`` say where it came
+    from. ``noun`` is how messages call a key ("config key" for services, "key" for scenarios).
+    Raises :class:`ConfigError` (a ``ValueError``) naming the dotted key and where its value
+    came from on any problem.
     """
     if not _is_dataclass_type(cls):
         raise TypeError(f"load_config needs a dataclass type, got {cls!r}")
     env = os.environ if env is None else env
-    layers: list[tuple[Mapping, str]] = []
+    layers: list[tuple[Mapping, _Where]] = []
+    if data is not None:
+        layers.append((data, _Where(data_name, data_lines or {}, noun)))
     if path is not None:
-        layers.append((_read_file(path), f"in file {os.fspath(path)}"))
+        file_data, lines = read_config_file(path)
+        layers.append((file_data, _Where(os.fspath(path), lines, noun)))
     if env_prefix:
         layers.extend(_env_layer(cls, env, env_prefix))
-    layers.extend(_override_layer(overrides))
+    layers.extend(_override_layer(overrides, noun))
 
     values: dict = {}
-    for data, source in layers:
-        _merge(values, _check_section(cls, data, "", source))
-    cfg = _build(cls, values, "")
-    _validate(cfg, "")
+    origins = _Origins()
+    for layer, source in layers:
+        _merge(values, _check_section(cls, layer, "", source))
+        origins.record(layer, "", source)
+    try:
+        cfg = _build(cls, values, "", noun=noun)
+    except ConfigError as exc:
+        exc.where = exc.where or origins.of(exc.field)
+        raise
+    _validate(cfg, "", origins, noun)
     return cfg
 
 

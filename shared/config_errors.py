@@ -8,6 +8,11 @@ Two things every loader gets wrong the same way if left alone:
   ``str`` ``"<unicode string>"`` (``yaml.reader.Reader``), so ``str(exc)`` of ``safe_load(text)``
   never says which file it was; :func:`parse_error_text` builds the text from ``problem_mark``.
 
+A third thing needs the document's positions after parsing: an error about a *value* should
+name the line too (``scenario.yaml:12: ...``). :func:`parse_marked` returns, beside the data,
+the 1-based line of every key path (``bus.lease_ms``, ``obstacles[0].radius``), read from the
+node tree PyYAML composes before it constructs the data.
+
 Used by ``shared.config`` (services), ``services.scenario`` and ``hcbf.eval.config``.
 """
 
@@ -30,6 +35,7 @@ __all__ = [
     "join_key",
     "parse_document",
     "parse_error_text",
+    "parse_marked",
     "read_document",
     "unknown_key_message",
 ]
@@ -120,6 +126,43 @@ def parse_document(text: str, filename: str) -> Any:
         return yaml.safe_load(text)
     except (yaml.YAMLError, json.JSONDecodeError) as exc:
         raise parse_error_text(exc, str(filename)) from None
+
+
+def _marks(node: yaml.Node, loader: yaml.SafeLoader, path: str, out: dict[str, int]) -> None:
+    """Record the line of every key / item under ``node`` (paths as the config loaders name them)."""
+    if isinstance(node, yaml.MappingNode):
+        for key_node, value_node in node.value:
+            try:
+                key = loader.construct_object(key_node, deep=True)
+            except yaml.YAMLError:
+                continue
+            sub = join_key(path, str(key))
+            out.setdefault(sub, key_node.start_mark.line + 1)
+            _marks(value_node, loader, sub, out)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            sub = f"{path}[{i}]"
+            out.setdefault(sub, item.start_mark.line + 1)
+            _marks(item, loader, sub, out)
+
+
+def parse_marked(text: str, filename: str) -> tuple[Any, dict[str, int]]:
+    """:func:`parse_document`, plus the 1-based line of each key path (none for JSON)."""
+    if str(filename).lower().endswith(".json"):
+        return parse_document(text, filename), {}
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None, {}
+        data = loader.construct_document(node)
+        marks: dict[str, int] = {}
+        _marks(node, loader, "", marks)
+        return data, marks
+    except yaml.YAMLError as exc:
+        raise parse_error_text(exc, str(filename)) from None
+    finally:
+        loader.dispose()
 
 
 def read_document(path: str | os.PathLike) -> Any:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -10,6 +9,7 @@ from typing import Any
 from services.controller.ik import PerformanceControllerConfig
 from services.controller.trajectories import Trajectory, trajectory_from_config
 from shared.config import BusConfig, ConfigError
+from shared.config_fields import bounded
 from shared.robot import limits
 
 #: The task of Table 1's "Circular X-Y" with the defaults of ``trajectories``.
@@ -20,7 +20,7 @@ DEFAULT_TRAJECTORY: dict[str, Any] = {"type": "circle_xy", "center": [0.45, 0.0,
 class ControllerConfig:
     bus: BusConfig = field(default_factory=BusConfig)
     #: qdot_perf messages per second (one controller cycle each).
-    rate_hz: float = 100.0
+    rate_hz: float = bounded(100.0, ge=1.0, le=1000.0, unit="Hz")
     #: The task: ``{type: circle_xy | circle_yz | square | pick_place | hold, ...fields}``
     #: (``services.controller.trajectories``). Without ``type`` the fields modify the default
     #: circle, so ``--set trajectory.radius=0.15`` works; a ``type`` starts from that type's
@@ -32,7 +32,7 @@ class ControllerConfig:
     damping: float = PerformanceControllerConfig.damping
     null_space_gain: float | list[float] = PerformanceControllerConfig.null_space_gain
     #: A RobotState older than this (since it arrived) is stale: no qdot_perf is published.
-    state_timeout_s: float = 0.1
+    state_timeout_s: float = bounded(0.1, gt=0.0, le=10.0, unit="s")
 
     def trajectory_config(self) -> dict[str, Any]:
         """The trajectory mapping with the default filled in where ``type`` is absent."""
@@ -64,9 +64,5 @@ class ControllerConfig:
         return out
 
     def validate(self) -> None:
-        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 1000.0):
-            raise ConfigError("rate_hz", f"must be in [1, 1000] Hz, got {self.rate_hz}")
-        if not (math.isfinite(self.state_timeout_s) and 0.0 < self.state_timeout_s <= 10.0):
-            raise ConfigError("state_timeout_s", f"must be in (0, 10] s, got {self.state_timeout_s}")
         self.build_trajectory()
         self.performance_config()

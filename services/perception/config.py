@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from shared.config import BusConfig, ConfigError
+from shared.config_fields import bounded
 from services.scenario import BUILTIN
 
 from .deproject import DeprojectConfig
@@ -24,7 +25,7 @@ class CameraConfig:
     """``camera``: the RGB-D device of the ``rgbd`` source (docs/perception.md)."""
 
     #: "realsense" (pyrealsense2), "opencv" (OpenNI2 / Orbbec capture) or "recording".
-    device: str = "realsense"
+    device: str = bounded("realsense", choices=("realsense", "opencv", "recording"))
     #: recording: an RGB-D sequence directory (services.perception.sources.rgbd.write_sequence).
     recording_path: str = ""
     #: recording: start over at the end (else the camera "stops" and perception goes stale).
@@ -32,36 +33,24 @@ class CameraConfig:
     #: recording: play with the recorded timing (false: as fast as frames are asked for).
     realtime: bool = True
     #: realsense: stream size and rate (colour and depth), and the camera's serial ("" = first).
-    width: int = 640
-    height: int = 480
-    fps: int = 30
+    width: int = bounded(640, ge=16, le=4096, unit="px")
+    height: int = bounded(480, ge=16, le=4096, unit="px")
+    fps: int = bounded(30, ge=1, le=240)
     serial: str = ""
     #: opencv: device index and capture API ("openni2" or "obsensor").
     opencv_index: int = 0
-    opencv_api: str = "openni2"
+    opencv_api: str = bounded("openni2", choices=("openni2", "obsensor"))
     #: opencv: [fx, fy, cx, cy] of the colour image (Orbbec: empty = from the device).
     intrinsics: list[float] = field(default_factory=list)
     #: opencv: metres per depth unit.
-    depth_scale: float = 0.001
+    depth_scale: float = bounded(0.001, gt=0.0, unit="m")
     #: How long the capture thread waits for a frame before looking again, s.
-    timeout_s: float = 0.5
+    timeout_s: float = bounded(0.5, gt=0.0, le=10.0, unit="s")
 
     def validate(self) -> None:
-        if self.device not in ("realsense", "opencv", "recording"):
-            raise ConfigError("device", f"must be realsense, opencv or recording, got {self.device!r}")
-        if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
-            raise ConfigError("width", f"image size must be in [16, 4096], got {self.width}x{self.height}")
-        if not 1 <= self.fps <= 240:
-            raise ConfigError("fps", f"must be in [1, 240], got {self.fps}")
-        if self.opencv_api not in ("openni2", "obsensor"):
-            raise ConfigError("opencv_api", f"must be openni2 or obsensor, got {self.opencv_api!r}")
         if self.intrinsics and (len(self.intrinsics) != 4 or not all(math.isfinite(v) for v in self.intrinsics)
                                 or min(self.intrinsics[:2]) <= 0):
             raise ConfigError("intrinsics", f"must be empty or [fx, fy, cx, cy] with fx, fy > 0, got {self.intrinsics}")
-        if not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
-            raise ConfigError("depth_scale", f"must be > 0, got {self.depth_scale}")
-        if not (math.isfinite(self.timeout_s) and 0 < self.timeout_s <= 10):
-            raise ConfigError("timeout_s", f"must be in (0, 10] s, got {self.timeout_s}")
         if self.device == "recording" and self.recording_path and not Path(self.recording_path).exists():
             raise ConfigError("recording_path", f"no such RGB-D sequence: {self.recording_path!r}")
 
@@ -71,37 +60,27 @@ class ZedConfig:
     """``zed``: ZED SDK settings of the ``zed`` source; defaults are the paper's."""
 
     resolution: str = "HD720"  # sl.RESOLUTION
-    fps: int = 60
+    fps: int = bounded(60, ge=1, le=120)
     depth_mode: str = "NEURAL"  # sl.DEPTH_MODE
     detection_model: str = "HUMAN_BODY_ACCURATE"  # sl.BODY_TRACKING_MODEL
     body_format: str = "BODY_34"  # sl.BODY_FORMAT (only BODY_34 is mapped)
     #: sl.BodyTrackingRuntimeParameters.detection_confidence_threshold (0-100).
-    confidence_threshold: float = 52.0
+    confidence_threshold: float = bounded(52.0, ge=1.0, le=99.0)
     enable_tracking: bool = True
     enable_body_fitting: bool = True
     #: Keypoints whose ZED confidence (scaled to [0, 1]) is below this are ignored.
-    keypoint_min_confidence: float = 0.0
+    keypoint_min_confidence: float = bounded(0.0, ge=0.0, le=1.0)
     #: 0 = the first camera found.
-    serial_number: int = 0
+    serial_number: int = bounded(0, ge=0, note="(0 = the first camera)")
     #: Play an SVO recording instead of a live camera ("" = live).
     svo_path: str = ""
     svo_loop: bool = False
     #: InitParameters.depth_maximum_distance, m (0 = SDK default).
-    max_range_m: float = 0.0
+    max_range_m: float = bounded(0.0, ge=0.0, le=40.0, unit="m", note="(0 = the SDK's default)")
 
     def validate(self) -> None:
-        if not 1 <= self.fps <= 120:
-            raise ConfigError("fps", f"must be in [1, 120], got {self.fps}")
-        if not (math.isfinite(self.confidence_threshold) and 1 <= self.confidence_threshold <= 99):
-            raise ConfigError("confidence_threshold", f"must be in [1, 99], got {self.confidence_threshold}")
-        if not (math.isfinite(self.keypoint_min_confidence) and 0 <= self.keypoint_min_confidence <= 1):
-            raise ConfigError("keypoint_min_confidence", f"must be in [0, 1], got {self.keypoint_min_confidence}")
-        if self.serial_number < 0:
-            raise ConfigError("serial_number", f"must be >= 0, got {self.serial_number}")
         if self.body_format != "BODY_34":
             raise ConfigError("body_format", f"only BODY_34 is mapped to the body model, got {self.body_format!r}")
-        if not (math.isfinite(self.max_range_m) and 0 <= self.max_range_m <= 40):
-            raise ConfigError("max_range_m", f"must be in [0, 40] m, got {self.max_range_m}")
         if self.svo_path and not Path(self.svo_path).is_file():
             raise ConfigError("svo_path", f"no such SVO file: {self.svo_path!r}")
 
@@ -110,19 +89,11 @@ class ZedConfig:
 class PoseConfig:
     """``pose``: the 2D pose model of the ``rgbd`` source (optional extra ``pose``)."""
 
-    model: str = "mediapipe"
-    min_detection_confidence: float = 0.5
-    min_tracking_confidence: float = 0.5
+    model: str = bounded("mediapipe", choices=("mediapipe",))
+    min_detection_confidence: float = bounded(0.5, ge=0.0, le=1.0)
+    min_tracking_confidence: float = bounded(0.5, ge=0.0, le=1.0)
     #: MediaPipe's own landmark smoothing (off: the Kalman tracker filters, and models the lag).
     smooth_landmarks: bool = False
-
-    def validate(self) -> None:
-        if self.model != "mediapipe":
-            raise ConfigError("model", f"must be mediapipe, got {self.model!r}")
-        for name in ("min_detection_confidence", "min_tracking_confidence"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and 0 <= v <= 1):
-                raise ConfigError(name, f"must be in [0, 1], got {v}")
 
 
 @dataclass
@@ -132,22 +103,22 @@ class PerceptionConfig:
     bus: BusConfig = field(default_factory=BusConfig)
     #: Cycle rate: how often the source is polled and BodyParts published (the paper's ZED 2i
     #: runs at 60 FPS). A replay plays frames no faster than this.
-    rate_hz: float = 60.0
+    rate_hz: float = bounded(60.0, gt=0.0, le=1000.0, unit="Hz")
     #: Where body parts come from: "sim", "replay", "zed" (ZED body tracking) or "rgbd"
     #: (RGB-D camera + CPU pose model).
     source: str = "sim"
     #: sim: a built-in scenario (easy, medium, hard) or a scenario file.
     scenario: str = "hard"
     #: sim: seed of the built-in scenario's start positions.
-    seed: int = 0
+    seed: int = bounded(0, ge=0)
     #: replay: a bus recording (shared.recording) or a .jsonl body-parts file.
     replay_path: str = ""
     #: replay: playback speed factor (2.0 = twice as fast).
-    replay_speed: float = 1.0
+    replay_speed: float = bounded(1.0, gt=0.0)
     #: replay: start over at the end instead of going stale.
     replay_loop: bool = False
     #: How often PerceptionStatus is published.
-    status_hz: float = 1.0
+    status_hz: float = bounded(1.0, gt=0.0, unit="Hz")
     #: Frame the published positions are expressed in (sources deliver the robot base frame).
     frame: str = "base"
     #: zed / rgbd: the eye-on-base extrinsic file (camera -> base), written by `hcbf calibrate`.
@@ -162,10 +133,8 @@ class PerceptionConfig:
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def validate(self) -> None:
-        if not (math.isfinite(self.rate_hz) and 0 < self.rate_hz <= 1000):
-            raise ConfigError("rate_hz", f"must be in (0, 1000] Hz, got {self.rate_hz}")
-        if not (math.isfinite(self.status_hz) and 0 < self.status_hz <= self.rate_hz):
-            raise ConfigError("status_hz", f"must be in (0, rate_hz={self.rate_hz}] Hz, got {self.status_hz}")
+        if self.status_hz > self.rate_hz:
+            raise ConfigError("status_hz", f"must be <= rate_hz = {self.rate_hz:g} Hz, got {self.status_hz}")
         if self.source in PLANNED:
             raise ConfigError("source", f"{self.source!r} is not implemented yet; choose one of {', '.join(SOURCES)}")
         if self.source not in SOURCES:
@@ -175,15 +144,11 @@ class PerceptionConfig:
                 raise ConfigError(
                     "scenario", f"must be a built-in ({', '.join(BUILTIN)}) or a scenario file, got {self.scenario!r}"
                 )
-            if self.seed < 0:
-                raise ConfigError("seed", f"must be >= 0, got {self.seed}")
         if self.source == "replay":
             if not self.replay_path:
                 raise ConfigError("replay_path", "source 'replay' needs a recording or .jsonl file to play")
             if not Path(self.replay_path).is_file():
                 raise ConfigError("replay_path", f"no such file: {self.replay_path!r}")
-        if not (math.isfinite(self.replay_speed) and self.replay_speed > 0):
-            raise ConfigError("replay_speed", f"must be a finite number > 0, got {self.replay_speed}")
         if not 1 <= len(self.frame) <= 64:
             raise ConfigError("frame", f"must be 1-64 characters, got {self.frame!r}")
         if self.source in ("zed", "rgbd") and not self.extrinsic_path:

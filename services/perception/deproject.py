@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.config_fields import bounded
+
 __all__ = [
     "DeprojectConfig",
     "Deprojection",
@@ -102,43 +104,31 @@ class DeprojectConfig:
     """How keypoint depths are read (``depth`` section of the perception config)."""
 
     #: Half size of the square depth patch, pixels at 640 px image width (scaled with the width).
-    patch_radius_px: int = 4
+    patch_radius_px: int = bounded(4, ge=0, le=50, unit="px")
     #: Fewer valid pixels than this fraction of the patch: a hole, the keypoint is invalid.
-    min_valid_fraction: float = 0.2
+    min_valid_fraction: float = bounded(0.2, ge=0.0, le=1.0)
     #: Percentile used for thin parts (``thin_keypoints``); the median (50) for the others.
-    thin_percentile: float = 10.0
+    thin_percentile: float = bounded(10.0, ge=0.0, le=50.0)
     thin_keypoints: list[str] = field(default_factory=lambda: list(DEFAULT_THIN))
     #: Plausible depth range of a person, m.
-    z_min: float = 0.25
-    z_max: float = 6.0
+    z_min: float = bounded(0.25, gt=0.0, unit="m")
+    z_max: float = bounded(6.0, gt=0.0, unit="m")
     #: A chosen depth must be supported by this fraction of the valid pixels within support_tol_m.
-    min_support: float = 0.25
-    support_tol_m: float = 0.05
+    min_support: float = bounded(0.25, ge=0.0, le=1.0)
+    support_tol_m: float = bounded(0.05, ge=0.0, unit="m")
     #: Keypoints below this 2D confidence are not deprojected.
-    min_keypoint_confidence: float = 0.5
+    min_keypoint_confidence: float = bounded(0.5, ge=0.0, le=1.0)
     #: Depth noise model for the tracker: sigma_z = depth_noise_a + depth_noise_b * z^2 (m).
-    depth_noise_a: float = 0.005
-    depth_noise_b: float = 0.004
+    depth_noise_a: float = bounded(0.005, ge=0.0, unit="m")
+    depth_noise_b: float = bounded(0.004, ge=0.0, unit="1/m")
     #: Keypoint pixel noise of the pose model (px), for sigma_x, sigma_y = px * z / f.
-    pixel_noise_px: float = 3.0
+    pixel_noise_px: float = bounded(3.0, ge=0.0, unit="px")
     #: Bones longer than this (m) make their outer keypoint invalid (0 disables the check).
-    max_bone_m: float = 0.6
+    max_bone_m: float = bounded(0.6, ge=0.0, unit="m", note="(0 disables the check)")
 
     def validate(self) -> None:
-        if not 0 <= self.patch_radius_px <= 50:
-            raise ValueError(f"patch_radius_px must be in [0, 50], got {self.patch_radius_px}")
-        for name in ("min_valid_fraction", "min_support", "min_keypoint_confidence"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
-                raise ValueError(f"{name} must be in [0, 1], got {v}")
-        if not (math.isfinite(self.thin_percentile) and 0.0 <= self.thin_percentile <= 50.0):
-            raise ValueError(f"thin_percentile must be in [0, 50], got {self.thin_percentile}")
-        if not (math.isfinite(self.z_min) and math.isfinite(self.z_max) and 0 < self.z_min < self.z_max):
-            raise ValueError(f"need 0 < z_min < z_max (finite), got {self.z_min}, {self.z_max}")
-        for name in ("support_tol_m", "depth_noise_a", "depth_noise_b", "pixel_noise_px", "max_bone_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+        if not self.z_min < self.z_max:
+            raise ValueError(f"need z_min < z_max, got {self.z_min}, {self.z_max}")
 
 
 @dataclass

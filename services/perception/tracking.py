@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.config_fields import bounded, check_bounds
+
 __all__ = ["Detection", "KeypointTrack", "PeopleTracker", "TrackedPerson", "TrackingConfig"]
 
 
@@ -46,31 +48,25 @@ class TrackingConfig:
 
     #: Acceleration std of the motion model, m/s^2 (q = accel_noise^2): how fast the filter
     #: follows a change of velocity against how much measurement noise reaches the velocity.
-    accel_noise: float = 3.0
+    accel_noise: float = bounded(3.0, gt=0.0, unit="m/s^2")
     #: Measurement std used when a detection carries no covariance, m.
-    meas_noise_m: float = 0.02
+    meas_noise_m: float = bounded(0.02, gt=0.0, unit="m")
     #: Velocity std of a new keypoint, m/s (the approach speed of ISO 13855 is 1.6-2 m/s).
-    init_velocity_std: float = 1.0
+    init_velocity_std: float = bounded(1.0, gt=0.0, unit="m/s")
     #: Squared-Mahalanobis gate (chi-square, 3 dof): 16.27 = 99.9 %.
-    gate_chi2: float = 16.27
+    gate_chi2: float = bounded(16.27, gt=0.0)
     #: Rejections in a row after which a keypoint restarts at the measurement.
-    max_rejects: int = 3
+    max_rejects: int = bounded(3, ge=1, le=1000)
     #: A keypoint not measured for longer than this is not reported; a person whose keypoints
     #: are all older is deleted, s.
-    max_age_s: float = 0.5
+    max_age_s: float = bounded(0.5, gt=0.0, unit="s")
     #: Anonymous detections join the nearest predicted track within this median distance, m.
-    associate_m: float = 0.5
+    associate_m: float = bounded(0.5, gt=0.0, unit="m")
     #: Never extrapolate further than this ahead of the last measurement, s.
-    max_predict_s: float = 0.5
+    max_predict_s: float = bounded(0.5, gt=0.0, unit="s")
 
     def validate(self) -> None:
-        for name in ("accel_noise", "meas_noise_m", "init_velocity_std", "gate_chi2", "max_age_s", "associate_m",
-                     "max_predict_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if not 1 <= self.max_rejects <= 1000:
-            raise ValueError(f"max_rejects must be in [1, 1000], got {self.max_rejects}")
+        check_bounds(self)  # also when built without the config loader
 
 
 @dataclass

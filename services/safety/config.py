@@ -12,6 +12,7 @@ from services.safety.params import filter_config
 from services.safety.separation import SeparationConfig
 from services.safety.staleness import StalenessConfig
 from shared.config import BusConfig
+from shared.config_fields import bounded
 from shared.robot.geometry import DEFAULT_GEOMETRY, load_collision_model
 
 
@@ -52,9 +53,9 @@ class FilterSection:
 class SafetyServiceConfig:
     bus: BusConfig = field(default_factory=BusConfig)
     #: Filter cycles per second (each publishes one qdot_safe).
-    rate_hz: float = 250.0
+    rate_hz: float = bounded(250.0, ge=1.0, le=2000.0, unit="Hz")
     #: SafetyStatus messages per second.
-    status_hz: float = 20.0
+    status_hz: float = bounded(20.0, gt=0.0, unit="Hz")
     filter: FilterSection = field(default_factory=FilterSection)
     staleness: StalenessConfig = field(default_factory=StalenessConfig)
     #: The joint box is intersected with the velocities the bridge's jerk-limited shaping stage
@@ -67,13 +68,13 @@ class SafetyServiceConfig:
     #: loaded 2-core machine): one period made the strict level infeasible so often that red
     #: ended at -0.107 m; 50 ms gave -0.036..+0.028 m over 3 runs. Revisit with an acceleration-
     #: aware barrier (issue 12).
-    accel_horizon_s: float | None = 0.05
+    accel_horizon_s: float | None = bounded(0.05, ge=0.0, le=1.0, unit="s", note="(or null: one safety period)")
     #: Body-part sequence numbers that stop advancing mean a second publisher on body_parts:
     #: controlled stop until none was seen for this long (s).
-    second_publisher_hold_s: float = 1.0
+    second_publisher_hold_s: float = bounded(1.0, ge=0.0, le=60.0, unit="s")
     #: The bridge's shaping limits (``robot_bridge`` ``max_acceleration`` / ``max_jerk``).
-    shaping_max_acceleration: float = 9.9
-    shaping_max_jerk: float = 4950.0
+    shaping_max_acceleration: float = bounded(9.9, gt=0.0, le=10.0, unit="rad/s^2")
+    shaping_max_jerk: float = bounded(4950.0, gt=0.0, le=5000.0, unit="rad/s^3")
     separation: SeparationConfig = field(default_factory=SeparationConfig)
     #: Barrier geometry: a preset (fr3_hand, fr3_flange, paper) or a collision-model YAML file
     #: (docs/geometry.md), plus tool primitives in the flange frame (a gripper, a held part).
@@ -83,19 +84,10 @@ class SafetyServiceConfig:
     environment: list = field(default_factory=list)
 
     def validate(self) -> None:
-        if not (0.0 <= self.second_publisher_hold_s <= 60.0):
-            raise ValueError(f"second_publisher_hold_s must be in [0, 60] s, got {self.second_publisher_hold_s}")
-        if not 1.0 <= self.rate_hz <= 2000.0:
-            raise ValueError(f"rate_hz must be in [1, 2000], got {self.rate_hz}")
-        if not 0.0 < self.status_hz <= self.rate_hz:
-            raise ValueError(f"status_hz must be in (0, rate_hz], got {self.status_hz}")
-        if self.accel_horizon_s is not None and not 0.0 <= self.accel_horizon_s <= 1.0:
-            raise ValueError(f"accel_horizon_s must be in [0, 1] (or null: one safety period), got {self.accel_horizon_s}")
-        if not (0.0 < self.shaping_max_acceleration <= 10.0 and 0.0 < self.shaping_max_jerk <= 5000.0):
-            raise ValueError("shaping_max_acceleration must be in (0, 10] and shaping_max_jerk in (0, 5000]")
+        if self.status_hz > self.rate_hz:
+            raise ValueError(f"status_hz must be <= rate_hz = {self.rate_hz:g}, got {self.status_hz}")
         load_collision_model(self.geometry, self.tool)  # names the file, entry and reason
         Environment.from_config(self.environment, "environment")
-        self.separation.validate()
 
     @property
     def accel_window_s(self) -> float:

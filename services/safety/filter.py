@@ -132,6 +132,7 @@ from services.safety.barrier import (
     geometry_rows,
 )
 from services.safety.environment import EnvironmentRows
+from shared.config_fields import bounded, check_bounds
 from shared.robot import braking, limits
 from shared.robot.geometry import GeometryState
 
@@ -164,38 +165,38 @@ def _exact(arr, shape: tuple[int, ...]) -> bool:
 class FilterConfig:
     """Parameters of the hierarchical CBF filter (defaults: the paper's Section 4.1)."""
 
-    mode: Mode = "hcbf"
+    mode: Mode = bounded("hcbf", choices=MODES)
     #: CBF gain per priority level (alpha(h) = gamma h); levels not listed use ``gamma_default``.
-    gamma: dict[int, float] = field(default_factory=dict)
-    gamma_default: float = 1.0
+    gamma: dict[int, float] = bounded(default_factory=dict, gt=0.0)
+    gamma_default: float = bounded(1.0, gt=0.0)
     #: Relaxation weight per level >= 1; levels not listed use ``beta_default``.
-    beta: dict[int, float] = field(default_factory=lambda: {1: 500.0, 2: 250.0, 3: 125.0})
-    beta_default: float = 100.0
+    beta: dict[int, float] = bounded(default_factory=lambda: {1: 500.0, 2: 250.0, 3: 125.0}, gt=0.0)
+    beta_default: float = bounded(100.0, gt=0.0)
     #: Optional cap on each level's relaxation variable (Fig. 11).
-    delta_max: dict[int, float] = field(default_factory=dict)
+    delta_max: dict[int, float] = bounded(default_factory=dict, gt=0.0)
     #: Weight of the performance term ||qdot - qdot_perf||^2.
-    performance_weight: float = 200.0
+    performance_weight: float = bounded(200.0, gt=0.0)
     #: Safety margin eps of Eq. 11 (m). 0.02 for the services and new scenarios; the paper's
     #: experiments set their own value (0) explicitly (``services.safety.params``).
-    epsilon: float = 0.02
+    epsilon: float = bounded(0.02, ge=0.0, unit="m")
     #: CBF gain of the static-obstacle (environment) rows.
-    environment_gamma: float = 1.0
+    environment_gamma: float = bounded(1.0, gt=0.0)
     #: Weight of relaxed level-0 rows in the fallbacks, and the factor between levels there.
-    fallback_top_weight: float = 1.0e6
-    fallback_level_ratio: float = 10.0
+    fallback_top_weight: float = bounded(1.0e6, gt=0.0)
+    fallback_level_ratio: float = bounded(10.0, gt=1.0)
     #: ProxSuite settings. ``max_iter`` caps the outer (ALM) iterations and ``max_iter_in`` the
     #: inner ones. Over 2280 solved random paper-size problems the outer count had median 6,
     #: p99 12 and max 17; an infeasible problem runs until the cap, so the cap bounds the time
     #: of every call (about 1 ms per failing solve here).
-    max_iter: int = 25
-    max_iter_in: int = 20
+    max_iter: int = bounded(25, ge=1)
+    max_iter_in: int = bounded(20, ge=1)
     #: Each primary / secondary solve first runs at most this many outer iterations (most
     #: problems are solved by then: 97% of the bench's). If not solved, a Farkas certificate
     #: from its dual iterate may prove the strict rows infeasible in the box (the stage then
     #: fails without the rest of the cap); otherwise the solve continues from its iterate
     #: (warm start) up to ``max_iter`` (``_solve_qp``). >= max_iter: off.
-    probe_iter: int = 12
-    eps_abs: float = 1.0e-7
+    probe_iter: int = bounded(12, ge=1)
+    eps_abs: float = bounded(1.0e-7, gt=0.0)
     #: ProxSuite's initial inequality penalty (``default_mu_in``) in the primary solves
     #: (default: ProxSuite's own, 0.1). The problem is handed over well scaled (H = 2 I, unit
     #: rows), where 1e-3 needs fewer ALM iterations (bench QPs: median 5 instead of 9 outer,
@@ -205,64 +206,39 @@ class FilterConfig:
     #: (tests/unit/test_eval_commands.py), a history dependence not understood yet. The other
     #: stages always use 0.1 (the lexicographic stages' 1e6 weight ratio does not reach the
     #: staged answer with 1e-3).
-    primary_mu_in: float = _PROXSUITE_MU_IN
+    primary_mu_in: float = bounded(_PROXSUITE_MU_IN, gt=0.0)
     #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
     warm_start: bool = False
     #: Accepted violation of a strict row or of the box by a "solved" answer.
-    check_tolerance: float = 1.0e-5
+    check_tolerance: float = bounded(1.0e-5, gt=0.0)
     #: Relaxation below this counts as none (status ok rather than relaxed).
-    relaxed_tolerance: float = 1.0e-6
+    relaxed_tolerance: float = bounded(1.0e-6, gt=0.0)
     #: Rounds of working-set growth before a stage gives up (each round is one QP).
-    working_set_rounds: int = 8
+    working_set_rounds: int = bounded(8, ge=1)
     #: Acceleration-aware barrier per level (module doc): h reduced by the row's braking distance.
     #: On for level 0 by default; the paper's experiments switch it off (velocity-level barrier).
     acceleration_aware: dict[int, bool] = field(default_factory=lambda: {0: True})
     #: Fraction kappa of a row's full deceleration capability the braking distance assumes
     #: (several rows and joints share the same acceleration budget; Jdot is neglected).
-    braking_fraction: float = 0.5
+    braking_fraction: float = bounded(0.5, gt=0.0, le=1.0)
     #: Lexicographic mode: weight ratio of the stage's level to its regulariser (1 / mu), and the
     #: absolute tolerance (m/s, the rows' unit) a fixed level may exceed its optimum by later.
-    lexicographic_ratio: float = 1.0e6
-    lexicographic_tolerance: float = 1.0e-4
+    lexicographic_ratio: float = bounded(1.0e6, ge=10.0)
+    lexicographic_tolerance: float = bounded(1.0e-4, gt=0.0, unit="m/s")
 
     def validate(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"safety.mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        check_bounds(self, "safety.")
         for level, value in self.acceleration_aware.items():
             if not isinstance(level, (int, np.integer)) or isinstance(level, bool) or not 0 <= level:
                 raise ValueError(f"safety.acceleration_aware: level {level!r} must be an integer >= 0")
             if not isinstance(value, (bool, np.bool_)):
                 raise ValueError(f"safety.acceleration_aware[{level}] must be true or false, got {value!r}")
-        if not (np.isfinite(self.braking_fraction) and 0 < self.braking_fraction <= 1):
-            raise ValueError(f"safety.braking_fraction must be in (0, 1], got {self.braking_fraction}")
-        if not (np.isfinite(self.lexicographic_ratio) and self.lexicographic_ratio >= 10):
-            raise ValueError(f"safety.lexicographic_ratio must be finite and >= 10, got {self.lexicographic_ratio}")
-        if not (np.isfinite(self.lexicographic_tolerance) and self.lexicographic_tolerance > 0):
-            raise ValueError(f"safety.lexicographic_tolerance must be finite and > 0, got {self.lexicographic_tolerance}")
         for name in ("gamma", "beta", "delta_max"):
-            for level, value in getattr(self, name).items():
+            for level in getattr(self, name):
                 if not isinstance(level, (int, np.integer)) or level < 0:
                     raise ValueError(f"safety.{name}: level {level!r} must be an integer >= 0")
-                if not np.isfinite(value) or value <= 0:
-                    raise ValueError(f"safety.{name}[{level}] must be finite and > 0, got {value}")
         if 0 in self.beta or 0 in self.delta_max:
             raise ValueError("safety.beta / safety.delta_max: level 0 is strict and takes no relaxation")
-        for name in ("gamma_default", "beta_default", "performance_weight", "fallback_top_weight", "environment_gamma"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"safety.{name} must be finite and > 0, got {value}")
-        if not np.isfinite(self.epsilon) or self.epsilon < 0:
-            raise ValueError(f"safety.epsilon must be >= 0, got {self.epsilon}")
-        if not (np.isfinite(self.fallback_level_ratio) and self.fallback_level_ratio > 1):
-            raise ValueError(f"safety.fallback_level_ratio must be finite and > 1, got {self.fallback_level_ratio}")
-        for name in ("max_iter", "max_iter_in", "probe_iter", "working_set_rounds"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"safety.{name} must be a whole number >= 1, got {value!r}")
-        for name in ("eps_abs", "check_tolerance", "relaxed_tolerance", "primary_mu_in"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"safety.{name} must be finite and > 0, got {value}")
 
     def gamma_of(self, level: int) -> float:
         return float(self.gamma.get(int(level), self.gamma_default))

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.config_fields import bounded, check_bounds
+
 #: ISO 13855 approach speeds (m/s).
 BODY_APPROACH_SPEED = 1.6
 HAND_APPROACH_SPEED = 2.0
@@ -30,20 +32,14 @@ HAND_PARTS = ("hand", "wrist", "finger", "thumb", "forearm", "elbow", "arm")
 
 @dataclass
 class SeparationConfig:
-    body_speed: float = BODY_APPROACH_SPEED
-    hand_speed: float = HAND_APPROACH_SPEED
+    body_speed: float = bounded(BODY_APPROACH_SPEED, gt=0.0, unit="m/s")
+    hand_speed: float = bounded(HAND_APPROACH_SPEED, gt=0.0, unit="m/s")
     hand_parts: list[str] = field(default_factory=lambda: list(HAND_PARTS))
     #: Per-part speed overrides {name: m/s}, checked before the name patterns.
-    part_speeds: dict = field(default_factory=dict)
+    part_speeds: dict[str, float] = bounded(default_factory=dict, gt=0.0, unit="m/s")
 
     def validate(self) -> None:
-        for name in ("body_speed", "hand_speed"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {value}")
-        for part, value in self.part_speeds.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
-                raise ValueError(f"part_speeds[{part!r}] must be a finite number > 0, got {value!r}")
+        check_bounds(self)  # also when built without the config loader
 
     def speeds(self, names: list[str]) -> np.ndarray:
         """Approach speed ``v_h`` of each named part (m/s)."""

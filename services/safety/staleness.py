@@ -19,26 +19,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.config_fields import bounded
+
 @dataclass
 class StalenessConfig:
-    robot_state_s: float = 0.05
-    qdot_perf_s: float = 0.1
+    robot_state_s: float = bounded(0.05, gt=0.0, unit="s")
+    qdot_perf_s: float = bounded(0.1, gt=0.0, unit="s")
     #: Body parts older than this are reported stale (the margin grows continuously anyway).
-    body_parts_soft_s: float = 0.1
-    body_parts_hard_s: float = 0.5
+    body_parts_soft_s: float = bounded(0.1, gt=0.0, unit="s")
+    body_parts_hard_s: float = bounded(0.5, gt=0.0, unit="s")
     #: Time from the filter's inputs to the command acting on the arm: filter (< 1 ms) +
     #: transport to the bridge (p99 ~5 ms measured, README) + one 1 kHz bridge period, rounded up.
-    command_latency_s: float = 0.008
+    command_latency_s: float = bounded(0.008, ge=0.0, le=1.0, unit="s")
     #: Stop until perception has delivered at least once (no person data = unknown risk).
     require_body_parts: bool = True
 
     def validate(self) -> None:
-        for name in ("robot_state_s", "qdot_perf_s", "body_parts_soft_s", "body_parts_hard_s"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
-        if not (np.isfinite(self.command_latency_s) and 0 <= self.command_latency_s <= 1.0):
-            raise ValueError(f"command_latency_s must be in [0, 1] s, got {self.command_latency_s}")
         if self.body_parts_hard_s < self.body_parts_soft_s:
             raise ValueError("body_parts_hard_s must be >= body_parts_soft_s")
 

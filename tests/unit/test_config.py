@@ -21,6 +21,8 @@ from shared.config import (
     load_config,
 )
 
+from shared.config_fields import bounded, check_bounds
+
 pytestmark = pytest.mark.timeout(30)
 
 
@@ -204,9 +206,9 @@ def test_unknown_key_in_file_names_dotted_path(tmp_path):
     err = info.value
     assert isinstance(err, ValueError)
     assert err.field == "bus.conect"
-    assert str(err) == (
-        f"unknown config key 'bus.conect' in file {path} (did you mean 'connect'?)"
-    )
+    # the file and the line of the key come first, as a compiler's errors do
+    assert err.where == f"{path}:2"
+    assert str(err) == f"{path}:2: unknown config key 'bus.conect' (did you mean 'connect'?)"
 
 
 def test_unknown_key_in_env_and_cli():
@@ -275,7 +277,10 @@ def test_validate_range_error():
     with pytest.raises(ConfigError) as info:
         load(env={"HCBF_BUS__LEASE_MS": "10"})
     assert info.value.field == "bus.lease_ms"
-    assert "within [100, 600000]" in str(info.value)
+    assert str(info.value) == (
+        "environment variable HCBF_BUS__LEASE_MS: invalid config value for 'bus.lease_ms': "
+        "must be in [100, 600000] ms, got 10"
+    )
 
 
 @pytest.mark.parametrize(
@@ -362,3 +367,69 @@ def test_values_survive_text_round_trip(cell, lease, gamma):
     assert (cfg.bus.cell, cfg.bus.lease_ms, cfg.limits.gamma) == (cell, lease, gamma)
     env = {"HCBF_BUS__CELL": cell, "HCBF_BUS__LEASE_MS": str(lease), "HCBF_LIMITS__GAMMA": repr(gamma)}
     assert load(env=env) == cfg
+
+
+# ---- ranges declared beside the field (shared.config_fields) ------------------------------
+
+
+@dataclass
+class Timing:
+    period_s: float = bounded(0.5, gt=0.0, le=10.0, unit="s")
+    retries: int = bounded(3, ge=1)
+    weights: dict[int, float] = bounded(default_factory=lambda: {1: 2.0}, gt=0.0)
+    mode: str = bounded("fast", choices=("fast", "slow"))
+    horizon_s: float | None = bounded(None, ge=0.0)
+
+
+@dataclass
+class TimedConfig:
+    timing: Timing = field(default_factory=Timing)
+    bus: BusConfig = field(default_factory=BusConfig)
+
+
+def test_bounds_name_file_line_key_and_value(tmp_path):
+    path = write(tmp_path, "bus:\n  cell: c1\ntiming:\n  retries: 2\n  period_s: -1\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(TimedConfig, path=path, env={})
+    assert info.value.field == "timing.period_s" and info.value.where == f"{path}:5"
+    assert str(info.value) == f"{path}:5: invalid config value for 'timing.period_s': must be in (0, 10] s, got -1.0"
+
+
+@pytest.mark.parametrize(
+    "override, field_, text",
+    [
+        ("timing.retries=0", "timing.retries", "must be >= 1, got 0"),
+        ("timing.weights={1: 2, 3: -1}", "timing.weights[3]", "must be > 0, got -1.0"),
+        ("timing.mode=medium", "timing.mode", "must be one of 'fast', 'slow', got 'medium'"),
+        ("timing.horizon_s=-0.1", "timing.horizon_s", "must be >= 0, got -0.1"),
+        ("timing.period_s=.nan", "timing.period_s", "must be a finite number in (0, 10] s, got nan"),
+    ],
+)
+def test_bounds_in_overrides(override, field_, text):
+    with pytest.raises(ConfigError) as info:
+        load_config(TimedConfig, overrides=[override], env={})
+    assert info.value.field == field_ and info.value.where == f"--set {override}"
+    assert str(info.value).endswith(text), str(info.value)
+
+
+def test_bounds_pass_and_none_is_unset():
+    cfg = load_config(TimedConfig, overrides=["timing.horizon_s=null", "timing.period_s=10"], env={})
+    assert cfg.timing.horizon_s is None and cfg.timing.period_s == 10.0
+
+
+def test_check_bounds_for_dataclasses_built_by_hand():
+    check_bounds(Timing())
+    with pytest.raises(ValueError, match=r"^t\.retries must be a whole number >= 1, got 1\.5$"):
+        check_bounds(Timing(retries=1.5), "t.")
+    with pytest.raises(ValueError, match="period_s must be a number"):
+        check_bounds(Timing(period_s="soon"))
+    with pytest.raises(ConfigError, match="lease_ms"):
+        BusConfig(lease_ms=5).validate()  # shared.bus validates a BusConfig built by hand
+
+
+def test_cross_field_error_names_where_the_value_came_from(tmp_path):
+    path = write(tmp_path, "limits:\n  gamma: -1\n")
+    with pytest.raises(ConfigError) as info:
+        load(path=path)
+    # a ValueError from validate() is about the section: its line
+    assert info.value.where == f"{path}:1" and "gamma must be > 0" in str(info.value)
