@@ -28,16 +28,21 @@ Everything is validated before a run; errors name the offending field.
 from __future__ import annotations
 
 import copy
+import dataclasses
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from services.controller.trajectories import trajectory_from_config
 from services.safety.environment import Environment
-from shared.config_errors import ConfigSyntaxError, UnknownKeyError, check_keys, parse_document
+from shared.config import ConfigError, load_config
+from shared.config_errors import ConfigSyntaxError, UnknownKeyError, parse_marked
+from shared.config_fields import bounded
 from shared.motion import motion_from_config
+from shared.robot.geometry import load_collision_model
 
 #: Default start configuration of the FR3 (end effector near [0.47, 0, 0.52]).
 DEFAULT_Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
@@ -58,19 +63,12 @@ TABLE2_SAFETY = {"gamma": 1.0, "beta": {1: 500.0, 2: 250.0}, "performance_weight
 #: Barrier geometry of new scenarios / of the paper's built-in ones (shared.robot.geometry).
 SCENARIO_GEOMETRY = "fr3_hand"
 TABLE2_GEOMETRY = "paper"
-PERCEPTION_KEYS = {"rate_hz": 0.0, "latency_s": 0.0, "noise_m": 0.0, "margin": "reaction"}
-MARGIN_POLICIES = ("reaction", "legacy", "none")
 BUILTIN = tuple(TABLE2)
-#: The keys a scenario (and each of its sections with fixed keys) accepts.
-SCENARIO_KEYS = ("name", "seed", "duration", "dt", "trajectory", "obstacles", "safety", "robot", "controller",
-                 "environment", "perception")
-OBSTACLE_KEYS = ("name", "priority", "radius", "motion")
-ROBOT_KEYS = ("q0", "geometry", "tool")
-CONTROLLER_KEYS = ("gain", "damping", "null_space_gain")  # services.controller.ik.PerformanceControllerConfig
 
 
 class ScenarioError(ValueError):
-    """A scenario is malformed; ``field`` names the offending entry, ``source`` the file (if any)."""
+    """A scenario is malformed; ``field`` names the offending entry, ``source`` where it came from
+    (``scenario.yaml:12``; the file alone if the line is unknown, ``None`` for a mapping)."""
 
     def __init__(self, field_name: str, message: str, source: str | None = None) -> None:
         super().__init__(field_name, message)
@@ -83,13 +81,6 @@ class ScenarioError(ValueError):
         if self.field and f"'{self.field}'" not in text:
             text = f"scenario field '{self.field}': {text}"
         return f"{self.source}: {text}" if self.source else text
-
-
-def _sub_error(field_name: str, exc: ValueError) -> ScenarioError:
-    """A section loader's error as a ScenarioError (an unknown key keeps its full path)."""
-    if isinstance(exc, UnknownKeyError):
-        return ScenarioError(exc.path, exc.message)
-    return ScenarioError(field_name, str(exc))
 
 
 @dataclass
@@ -117,7 +108,7 @@ class Scenario:
     #: The simulated perception chain (``hcbf.sim``): frame rate (0 = every step), latency,
     #: position noise (m, std), and the margin policy (reaction = wave 2's separation,
     #: legacy = the old step at 0.1 s, none). Defaults: ideal.
-    perception: dict[str, Any] = field(default_factory=lambda: dict(PERCEPTION_KEYS))
+    perception: dict[str, Any] = field(default_factory=lambda: dataclasses.asdict(PerceptionSection()))
 
     def make_motions(self) -> list:
         return [motion_from_config(o.motion, f"obstacles[{i}].motion") for i, o in enumerate(self.obstacles)]
@@ -150,123 +141,140 @@ class Scenario:
         }
 
 
-def _number(raw: dict, key: str, default: float | None, positive: bool = True) -> float:
-    if key not in raw:
-        if default is None:
-            raise ScenarioError(key, "is required")
-        return float(default)
-    value = raw[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(key, f"must be a number, got {value!r}")
-    value = float(value)
-    if not np.isfinite(value) or (positive and value <= 0):
-        raise ScenarioError(key, f"must be a finite number > 0, got {value}")
-    return value
+# ---- the schema: what a scenario file may say (checked by shared.config's loader) ------------
+# Sections whose keys depend on a ``type`` (an obstacle's ``motion``, ``trajectory``,
+# ``environment`` entries) and ``safety`` are mappings checked by their own strict builders in
+# ``ScenarioFile.validate`` (shared.motion, services.controller.trajectories,
+# services.safety.environment, services.safety.params).
 
 
-def _perception(raw: Any) -> dict[str, Any]:
-    if not isinstance(raw, dict):
-        raise ScenarioError("perception", "must be a mapping {rate_hz, latency_s, noise_m, margin}")
-    check_keys(raw, PERCEPTION_KEYS, "perception", error=ScenarioError)
-    out = dict(PERCEPTION_KEYS)
-    for key in ("rate_hz", "latency_s", "noise_m"):
-        if key in raw:
-            value = raw[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
-                raise ScenarioError(f"perception.{key}", f"must be a finite number >= 0, got {value!r}")
-            out[key] = float(value)
-    margin = raw.get("margin", "reaction")
-    if margin not in MARGIN_POLICIES:
-        raise ScenarioError("perception.margin", f"must be one of {', '.join(MARGIN_POLICIES)}, got {margin!r}")
-    out["margin"] = margin
-    return out
+@dataclass
+class ObstacleSection:
+    radius: float = bounded(ge=0.0, unit="m")
+    motion: dict[str, Any]  # {type: static | linear | waypoints | spring_damper, ...}: shared.motion
+    name: str | None = None  # default: obstacle<i>
+    priority: int = bounded(0, ge=0, le=15)
 
 
-def parse_scenario(raw: Any, name: str = "scenario") -> Scenario:
-    """Validate a scenario mapping and build a ``Scenario``."""
-    if not isinstance(raw, dict):
-        raise ScenarioError("<root>", "a scenario must be a mapping")
-    raw = copy.deepcopy(raw)
-    check_keys(raw, SCENARIO_KEYS, error=ScenarioError)
-    duration = _number(raw, "duration", 20.0)
-    dt = _number(raw, "dt", 0.01)
-    if dt > duration:
-        raise ScenarioError("dt", f"must be <= duration ({duration})")
-    trajectory = raw.get("trajectory", DEFAULT_TRAJECTORY)
-    try:
-        trajectory_from_config(trajectory)
-    except ValueError as exc:
-        raise _sub_error("trajectory", exc) from None
-    obstacles_raw = raw.get("obstacles", [])
-    if not isinstance(obstacles_raw, list):
-        raise ScenarioError("obstacles", "must be a list")
-    obstacles = []
-    for i, o in enumerate(obstacles_raw):
-        where = f"obstacles[{i}]"
-        if not isinstance(o, dict):
-            raise ScenarioError(where, "must be a mapping")
-        check_keys(o, OBSTACLE_KEYS, where, error=ScenarioError)
-        prio = o.get("priority", 0)
-        if isinstance(prio, bool) or not isinstance(prio, int) or not 0 <= prio <= 15:
-            raise ScenarioError(f"{where}.priority", f"must be an integer in [0, 15], got {prio!r}")
-        radius = o.get("radius")
-        if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not np.isfinite(radius) or radius < 0:
-            raise ScenarioError(f"{where}.radius", f"must be a number >= 0, got {radius!r}")
-        motion = o.get("motion")
+@dataclass
+class RobotSection:
+    q0: list[float] = field(default_factory=lambda: list(DEFAULT_Q0))
+    #: Barrier geometry (docs/geometry.md): a preset or a collision-model file, and tool primitives.
+    geometry: str = SCENARIO_GEOMETRY
+    tool: list | None = None
+
+    def validate(self) -> None:
+        if len(self.q0) != 7 or not np.all(np.isfinite(self.q0)):
+            raise ConfigError("q0", f"must be 7 finite joint angles, got {self.q0}")
+
+
+@dataclass
+class ControllerSection:
+    """``services.controller.ik.PerformanceControllerConfig``'s keys; unset = its default."""
+
+    gain: float | None = None
+    damping: float | None = None
+    null_space_gain: float | list[float] | None = None
+
+
+@dataclass
+class PerceptionSection:
+    """The simulated perception chain of ``hcbf.sim`` (defaults: ideal)."""
+
+    rate_hz: float = bounded(0.0, ge=0.0, unit="Hz", note="(0 = every step)")
+    latency_s: float = bounded(0.0, ge=0.0, unit="s")
+    noise_m: float = bounded(0.0, ge=0.0, unit="m")
+    #: reaction = wave 2's separation, legacy = the old step at 0.1 s, none.
+    margin: Literal["reaction", "legacy", "none"] = "reaction"
+
+
+@dataclass
+class ScenarioFile:
+    """A scenario as written (YAML/JSON or a mapping); :func:`parse_scenario` builds a Scenario."""
+
+    name: str | None = None
+    seed: int | None = None
+    duration: float = bounded(20.0, gt=0.0, unit="s")
+    dt: float = bounded(0.01, gt=0.0, unit="s")
+    trajectory: dict[str, Any] = field(default_factory=lambda: dict(DEFAULT_TRAJECTORY))
+    obstacles: list[ObstacleSection] = field(default_factory=list)
+    safety: dict[str, Any] | None = None
+    robot: RobotSection = field(default_factory=RobotSection)
+    controller: ControllerSection = field(default_factory=ControllerSection)
+    environment: list | None = None
+    perception: PerceptionSection = field(default_factory=PerceptionSection)
+
+    def validate(self) -> None:
+        if self.dt > self.duration:
+            raise ConfigError("dt", f"must be <= duration ({self.duration})")
+        _checked("trajectory", trajectory_from_config, self.trajectory)
+        for i, o in enumerate(self.obstacles):
+            where = f"obstacles[{i}].motion"
+            _checked(where, motion_from_config, o.motion, where)
+        names = [o.name or f"obstacle{i}" for i, o in enumerate(self.obstacles)]
+        if len(set(names)) != len(names):
+            raise ConfigError("obstacles", f"names must be unique, got {names}")
+        _checked("robot.geometry", load_collision_model, self.robot.geometry, self.robot.tool or [])
+        _checked("environment", Environment.from_config, self.environment or [], "environment")
+        # Imported here: importing this module must not load the filter and its QP solver.
+        from services.safety.params import filter_config
+
         try:
-            motion_from_config(motion, f"{where}.motion")
+            filter_config(self.safety, where="safety")
         except ValueError as exc:
-            raise _sub_error(f"{where}.motion", exc) from None
-        obstacles.append(ObstacleSpec(str(o.get("name", f"obstacle{i}")), int(prio), float(radius), motion))
-    names = [o.name for o in obstacles]
-    if len(set(names)) != len(names):
-        raise ScenarioError("obstacles", f"names must be unique, got {names}")
-    safety = raw.get("safety", {}) or {}
-    if not isinstance(safety, dict):
-        raise ScenarioError("safety", "must be a mapping")
-    robot = raw.get("robot", {}) or {}
-    if isinstance(robot, dict):
-        check_keys(robot, ROBOT_KEYS, "robot", error=ScenarioError)
-    q0 = np.asarray(robot.get("q0", DEFAULT_Q0), dtype=float) if isinstance(robot, dict) else None
-    if q0 is None or q0.shape != (7,) or not np.all(np.isfinite(q0)):
-        raise ScenarioError("robot.q0", "must be 7 finite joint angles")
-    controller = raw.get("controller", {}) or {}
-    if not isinstance(controller, dict):
-        raise ScenarioError("controller", "must be a mapping")
-    check_keys(controller, CONTROLLER_KEYS, "controller", error=ScenarioError)
-    geometry = robot.get("geometry", SCENARIO_GEOMETRY) if isinstance(robot, dict) else SCENARIO_GEOMETRY
-    tool = robot.get("tool", []) or [] if isinstance(robot, dict) else []
-    try:
-        from shared.robot.geometry import load_collision_model
+            raise ConfigError("safety", str(exc).removeprefix("safety: ")) from None
 
-        load_collision_model(str(geometry), tool)
-    except ValueError as exc:
-        raise ScenarioError("robot.geometry", str(exc)) from None
-    environment = raw.get("environment", []) or []
+
+def _checked(where: str, build: Any, *args: Any) -> None:
+    """Run a section's own builder; its error as a ConfigError (an unknown key keeps its full path)."""
     try:
-        Environment.from_config(environment, "environment")
+        build(*args)
+    except UnknownKeyError as exc:
+        raise ConfigError(exc.path, exc.message) from None
     except ValueError as exc:
-        raise _sub_error("environment", exc) from None
-    perception = _perception(raw.get("perception", {}) or {})
-    scenario = Scenario(
-        name=str(raw.get("name", name)),
-        duration=duration,
-        dt=dt,
-        trajectory=trajectory,
-        obstacles=obstacles,
-        safety=safety,
-        q0=q0,
-        controller=controller,
-        seed=raw.get("seed"),
-        geometry=str(geometry),
-        tool=list(tool),
-        environment=list(environment),
-        perception=perception,
+        raise ConfigError(where, str(exc)) from None
+
+
+def _to_scenario(f: ScenarioFile, name: str) -> Scenario:
+    return Scenario(
+        name=f.name if f.name is not None else name,
+        duration=f.duration,
+        dt=f.dt,
+        trajectory=f.trajectory,
+        obstacles=[ObstacleSpec(o.name or f"obstacle{i}", o.priority, o.radius, o.motion)
+                   for i, o in enumerate(f.obstacles)],
+        safety=f.safety or {},
+        q0=np.asarray(f.robot.q0, dtype=float),
+        controller={k: v for k, v in dataclasses.asdict(f.controller).items() if v is not None},
+        seed=f.seed,
+        geometry=f.robot.geometry,
+        tool=list(f.robot.tool or []),
+        environment=list(f.environment or []),
+        perception=dataclasses.asdict(f.perception),
     )
-    scenario.filter_config()  # validates the safety section
-    return scenario
 
 
+def parse_scenario(
+    raw: Any,
+    name: str = "scenario",
+    *,
+    source: str = "",
+    lines: Mapping[str, int] | None = None,
+    overrides: Sequence[str] = (),
+) -> Scenario:
+    """Validate a scenario mapping and build a ``Scenario``.
+
+    ``source`` / ``lines`` say where ``raw`` came from (a file and the line of each key, for the
+    errors); ``overrides`` are ``--set key=value`` items applied on top (``hcbf sim --set``).
+    """
+    if not isinstance(raw, Mapping):
+        raise ScenarioError("<root>", "a scenario must be a mapping", source or None)
+    try:
+        parsed = load_config(ScenarioFile, overrides=overrides, env_prefix="", data=copy.deepcopy(dict(raw)),
+                             data_name=source, data_lines=lines, noun="key")
+    except ConfigError as exc:
+        raise ScenarioError(exc.field, exc.message, exc.where or None) from None
+    return _to_scenario(parsed, name)
 #: Smallest surface gap (m) between a Table 2 sphere's start and every robot sphere.
 START_CLEARANCE = 0.02
 
@@ -278,7 +286,9 @@ def clear_of_robot(kin, start: np.ndarray, radius: float) -> bool:
     return bool(gap.min() > START_CLEARANCE)
 
 
-def builtin_scenario(name: str, seed: int, duration: float = 20.0, dt: float = 0.01) -> Scenario:
+def builtin_scenario(
+    name: str, seed: int, duration: float = 20.0, dt: float = 0.01, overrides: Sequence[str] = ()
+) -> Scenario:
     """Table 2 scenario ``name`` with start positions drawn from ``seed``.
 
     Each sphere starts at a distance from the end effector drawn uniformly from the scenario's
@@ -322,25 +332,24 @@ def builtin_scenario(name: str, seed: int, duration: float = 20.0, dt: float = 0
         "safety": copy.deepcopy(TABLE2_SAFETY),
         "robot": {"q0": list(DEFAULT_Q0), "geometry": TABLE2_GEOMETRY},
     }
-    return parse_scenario(raw, name)
+    return parse_scenario(raw, name, overrides=overrides)
 
 
-def load_scenario(spec: str | Path, seed: int = 0) -> Scenario:
-    """A built-in name (``easy``/``medium``/``hard``) or a YAML/JSON file path."""
+def load_scenario(spec: str | Path, seed: int = 0, overrides: Sequence[str] = ()) -> Scenario:
+    """A built-in name (``easy``/``medium``/``hard``) or a YAML/JSON file path; ``overrides``
+    are ``--set key=value`` items applied on top (e.g. ``duration=5``, ``perception.rate_hz=30``)."""
     if str(spec) in TABLE2:
-        return builtin_scenario(str(spec), seed)
+        return builtin_scenario(str(spec), seed, overrides=overrides)
     path = Path(spec)
     if not path.is_file():
         raise ScenarioError("scenario", f"{spec!r} is neither a built-in ({', '.join(BUILTIN)}) nor a file")
     try:
-        raw = parse_document(path.read_text(encoding="utf-8"), str(spec))
+        raw, lines = parse_marked(path.read_text(encoding="utf-8"), str(spec))
     except ConfigSyntaxError as exc:
         raise ScenarioError("", f"cannot parse {exc}") from None
-    try:
-        scenario = parse_scenario(raw, path.stem)
-    except ScenarioError as exc:
-        exc.source = str(spec)
-        raise
+    if raw is None:
+        raw = {}
+    scenario = parse_scenario(raw, path.stem, source=str(spec), lines=lines, overrides=overrides)
     if scenario.seed is None:
         scenario.seed = seed
     return scenario

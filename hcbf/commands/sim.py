@@ -24,6 +24,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "hcbf (the paper's weighted hierarchical CBF) or cbf (the plain CBF)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the scenario (the person's motion)")
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="set",
+                   help="override a scenario key, e.g. --set duration=5 --set perception.rate_hz=30 "
+                        "(repeatable; value parsed as YAML and checked like the file's)")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the effective scenario (after --set) as YAML and exit")
     p.add_argument("--json", dest="json_out", default=None, help="also write the metrics as JSON to this file")
     p.add_argument("--rerun", dest="rerun_out", default=None, metavar="OUT.rrd",
                    help="also write a rerun recording of the run (the monitor's pictures, hcbf.observe)")
@@ -38,10 +43,15 @@ def run(args: argparse.Namespace) -> int:
         print("hcbf sim: --duration must be > 0", file=sys.stderr)
         return 2
     try:
-        scenario = load_scenario(args.scenario, seed=args.seed)
+        scenario = load_scenario(args.scenario, seed=args.seed, overrides=args.set)
     except ScenarioError as exc:
         print(f"hcbf sim: {exc}", file=sys.stderr)
         return 2
+    if args.print_config:
+        from shared.config import dump_config
+
+        print(dump_config(scenario.to_dict()), end="")
+        return 0
     if args.rerun_out:
         from hcbf.observe.sim import SimRerunRecorder
         from shared.robot.geometry import load_collision_model

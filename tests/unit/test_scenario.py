@@ -152,14 +152,14 @@ def test_unknown_key_in_file_names_the_file_and_sim_fails(tmp_path, monkeypatch,
     (tmp_path / "scenario.yaml").write_text(EXAMPLE.replace("duration: 2.0", "duraton: 2.0"))
     with pytest.raises(ScenarioError) as err:
         load_scenario("scenario.yaml")
-    assert str(err.value) == "scenario.yaml: unknown key 'duraton' (did you mean 'duration'?)"
+    assert str(err.value) == "scenario.yaml:2: unknown key 'duraton' (did you mean 'duration'?)"
     assert main(["sim", "--scenario", "scenario.yaml"]) != 0
-    assert "scenario.yaml: unknown key 'duraton' (did you mean 'duration'?)" in capsys.readouterr().err
+    assert "scenario.yaml:2: unknown key 'duraton' (did you mean 'duration'?)" in capsys.readouterr().err
     nested = EXAMPLE.replace("k: 4.0, b: 0.1", "k: 4.0, bb: 0.1")
     (tmp_path / "nested.yaml").write_text(nested)
     with pytest.raises(ScenarioError) as err:
         load_scenario("nested.yaml")
-    assert str(err.value) == ("nested.yaml: unknown key 'obstacles[0].motion.bb' for motion type 'spring_damper' "
+    assert str(err.value) == ("nested.yaml:7: unknown key 'obstacles[0].motion.bb' for motion type 'spring_damper' "
                               "(did you mean 'b'?)")
 
 
@@ -174,3 +174,49 @@ def test_shipped_scenario_files_load(name):
 @pytest.mark.parametrize("name", sorted(TABLE2))
 def test_builtins_load_strictly(name):
     assert len(load_scenario(name, seed=3).obstacles) == 3
+
+
+# Bad values name the file and the line (issue 14, item 2): the loader keeps PyYAML's node marks.
+@pytest.mark.parametrize(
+    "old, new, expected",
+    [
+        ("dt: 0.01", "dt: -1", "s.yaml:3: invalid value for 'dt': must be > 0 s, got -1.0"),
+        ("radius: 0.05", "radius: -0.05", "s.yaml:8: invalid value for 'obstacles[1].radius': must be >= 0 m, got -0.05"),
+        ("priority: 1,", "priority: 16,", "s.yaml:8: invalid value for 'obstacles[1].priority': must be in [0, 15], got 16"),
+        ("priority: 1,", "priority: one,", "s.yaml:8: key 'obstacles[1].priority' expects int, got str 'one'"),
+    ],
+)
+def test_bad_value_names_file_and_line(tmp_path, monkeypatch, old, new, expected):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "s.yaml").write_text(EXAMPLE.replace(old, new))
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("s.yaml")
+    assert str(err.value) == expected
+
+
+def test_overrides_apply_on_top_and_are_checked(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text(EXAMPLE)
+    sc = load_scenario(path, overrides=["duration=5", "perception.rate_hz=30"])
+    assert sc.duration == 5.0 and sc.perception["rate_hz"] == 30.0 and sc.dt == 0.01
+    assert load_scenario("hard", seed=1, overrides=["duration=3"]).duration == 3.0
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path, overrides=["duration=-2"])
+    assert str(err.value) == "--set duration=-2: invalid value for 'duration': must be > 0 s, got -2.0"
+    with pytest.raises(ScenarioError, match=r"unknown key 'duraton' \(did you mean 'duration'\?\)"):
+        load_scenario(path, overrides=["duraton=5"])
+
+
+def test_sim_set_and_print_config(tmp_path, capsys):
+    from hcbf.cli import main
+
+    path = tmp_path / "s.yaml"
+    path.write_text(EXAMPLE)
+    assert main(["sim", "--scenario", str(path), "--set", "duration=1.5", "--print-config"]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["duration"] == 1.5 and [o["name"] for o in printed["obstacles"]] == ["head", "hand"]
+    again = tmp_path / "again.yaml"
+    again.write_text(yaml.safe_dump(printed))
+    assert load_scenario(again).to_dict() == load_scenario(path, overrides=["duration=1.5"]).to_dict()
+    assert main(["sim", "--scenario", str(path), "--set", "perception.margin=sometimes"]) == 2
+    assert "--set perception.margin=sometimes: key 'perception.margin' expects" in capsys.readouterr().err
