@@ -247,11 +247,18 @@ DEFAULTS: dict[str, Any] = {
 
 
 def deep_merge(base: dict, override: dict) -> dict:
-    """``base`` updated recursively by ``override`` (new dict; lists and scalars replace)."""
+    """``base`` updated recursively by ``override`` (new dict; lists and scalars replace).
+
+    A section whose ``type`` changes is replaced, not merged: ``trajectory: {type: square}`` over
+    the default circle must not keep the circle's ``center``/``radius`` (the square's builder
+    would reject them, or worse, use them). Without ``type`` it merges (``{period: 6}`` keeps the
+    default circle's other keys).
+    """
     out = copy.deepcopy(base)
     for key, value in (override or {}).items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = deep_merge(out[key], value)
+        old = out.get(key)
+        if isinstance(value, dict) and isinstance(old, dict) and value.get("type", old.get("type")) == old.get("type"):
+            out[key] = deep_merge(old, value)
         else:
             out[key] = copy.deepcopy(value)
     return out

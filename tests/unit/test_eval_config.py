@@ -72,3 +72,18 @@ def test_yaml_syntax_error_names_file_and_line(tmp_path):
     with pytest.raises(ValueError) as err:
         load_config(path)
     assert str(err.value).startswith(f"{path}:4:1: ") and "<unicode string>" not in str(err.value)
+
+
+def test_a_section_whose_type_changes_is_replaced_not_merged(tmp_path):
+    # the default Table 3 task is a circle (center, radius, period); a square has none of them
+    cfg = load_config(_write(tmp_path, {"table3": {"trajectory": {"type": "square", "size": 0.2}}}))
+    assert cfg["table3"]["trajectory"] == {"type": "square", "size": 0.2}
+    cfg = load_config(overrides={"timeseries": {"trajectory": {"type": "circle_xy"}}})
+    assert cfg["timeseries"]["trajectory"] == {"type": "circle_xy"}  # was pick_place
+    # the same type (or none) still merges key by key
+    same = load_config(overrides={"table3": {"trajectory": {"type": "circle_xy", "radius": 0.2}}})
+    assert same["table3"]["trajectory"] == {**DEFAULTS["table3"]["trajectory"], "radius": 0.2}
+    # the task builds: the old merge handed the square the circle's radius, which it rejects
+    from services.controller.trajectories import trajectory_from_config
+
+    trajectory_from_config(load_config(overrides={"table3": {"trajectory": {"type": "square"}}})["table3"]["trajectory"])
