@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from shared.config_errors import check_keys
+from shared.config_fields import bounded, check_bounds
 
 
 def _vec3(cfg: dict, key: str, where: str) -> np.ndarray:
@@ -36,16 +37,14 @@ def _vec3(cfg: dict, key: str, where: str) -> np.ndarray:
     return v
 
 
-def _positive(cfg: dict, key: str, where: str, default: float | None = None, allow_zero: bool = False) -> float:
-    if key not in cfg and default is None:
+def _number(cfg: dict, key: str, where: str) -> float:
+    """A required number (its range is declared on the model's field)."""
+    if key not in cfg:
         raise ValueError(f"{where}.{key} is required")
     try:
-        value = float(cfg.get(key, default))
+        return float(cfg[key])
     except (TypeError, ValueError):
-        raise ValueError(f"{where}.{key} must be a number, got {cfg.get(key)!r}") from None
-    if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        raise ValueError(f"{where}.{key} must be {'>= 0' if allow_zero else '> 0'}, got {value}")
-    return value
+        raise ValueError(f"{where}.{key} must be a number, got {cfg[key]!r}") from None
 
 
 @dataclass
@@ -88,9 +87,9 @@ class SpringDamper:
     """Eq. 17: the obstacle is pulled towards the end effector, speed capped at ``vmax``."""
 
     start: np.ndarray
-    k: float
-    b: float
-    vmax: float
+    k: float = bounded(gt=0.0, unit="1/s")
+    b: float = bounded(ge=0.0)
+    vmax: float = bounded(gt=0.0, unit="m/s")
     position: np.ndarray = field(init=False)
     velocity: np.ndarray = field(init=False)
 
@@ -143,10 +142,7 @@ def motion_from_config(cfg: dict[str, Any], where: str = "motion"):
             raise ValueError(f"{where}.points times must be strictly increasing")
         return Waypoints(arr[:, 0].copy(), arr[:, 1:].copy())
     if kind == "spring_damper":
-        return SpringDamper(
-            _vec3(cfg, "start", where),
-            _positive(cfg, "k", where),
-            _positive(cfg, "b", where, allow_zero=True),
-            _positive(cfg, "vmax", where),
-        )
+        model = SpringDamper(_vec3(cfg, "start", where), *(_number(cfg, key, where) for key in ("k", "b", "vmax")))
+        check_bounds(model, f"{where}.")
+        return model
     raise ValueError(f"{where}.type must be one of {', '.join(MOTIONS)}; got {kind!r}")

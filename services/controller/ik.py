@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.config_fields import bounded, check_bounds
 from shared.robot.model import Kinematics, RobotModel
 
 #: The damping of Eq. 6 ("+ 0.01 I").
@@ -69,16 +70,13 @@ class PerformanceControllerConfig:
     offset of ~5 mm at lambda = 2 from the test configuration, proportional to K_p / lambda.
     """
 
-    gain: float = 2.0
-    damping: float = PAPER_DAMPING
-    null_space_gain: float | tuple[float, ...] = 1.0
+    gain: float = bounded(2.0, gt=0.0, unit="1/s", note="(lambda)")
+    damping: float = bounded(PAPER_DAMPING, gt=0.0, unit="m^2", note="(mu)")
+    null_space_gain: float | tuple[float, ...] = 1.0  # checked below: a number or one per joint, >= 0
 
     def validate(self, n: int | None = None) -> None:
         """Raise ``ValueError`` naming the first bad field (``n``: joint count, if known)."""
-        if not _is_real(self.gain) or not np.isfinite(self.gain) or self.gain <= 0:
-            raise ValueError(f"controller.gain (lambda) must be a finite number > 0, got {self.gain!r}")
-        if not _is_real(self.damping) or not np.isfinite(self.damping) or self.damping <= 0:
-            raise ValueError(f"controller.damping must be a finite number > 0, got {self.damping!r}")
+        check_bounds(self, "controller.")
         try:
             k = np.asarray(self.null_space_gain, dtype=float)
         except (TypeError, ValueError):

@@ -12,7 +12,7 @@ pace of a collaborative task, so the safety layer has something to do when a per
 All trajectories are periodic (``hold`` trivially) and accept any finite ``t``; ``sample`` maps
 it into ``[0, period)``. Each class has ``from_config(dict)``; ``trajectory_from_config`` picks
 the class from ``cfg["type"]``. Bad fields raise ``ValueError`` naming the field
-(``"trajectory.radius must be > 0, got -1"``).
+(``"trajectory.radius must be > 0 m, got -1"``, the ranges declared beside each field).
 
 Formulas (``w = 2 pi / T``, ``c`` the centre, ``r`` the radius):
 
@@ -36,6 +36,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from shared.config_errors import check_keys
+from shared.config_fields import bounded, check_bounds
 
 #: Default workspace centre (m, base frame): in front of the FR3, at a comfortable height.
 DEFAULT_CENTER: tuple[float, float, float] = (0.45, 0.0, 0.45)
@@ -73,23 +74,15 @@ def _point(value: Any, name: str) -> tuple[float, float, float]:
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
-def _number(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"trajectory.{name} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ValueError(f"trajectory.{name} must be finite, got {value!r}")
-    return float(value)
-
-
-def _positive(value: Any, name: str) -> float:
-    value = _number(value, name)
-    if value <= 0:
-        raise ValueError(f"trajectory.{name} must be > 0, got {value!r}")
-    return value
-
-
 def _set(obj: object, name: str, value: Any) -> None:
     object.__setattr__(obj, name, value)  # normalising fields of a frozen dataclass
+
+
+def _check_numbers(obj: object, *names: str) -> None:
+    """The declared ranges (``trajectory.radius must be > 0 m, got -1``), then ``names`` as floats."""
+    check_bounds(obj, "trajectory.")
+    for name in names:
+        _set(obj, name, float(getattr(obj, name)))
 
 
 def _from_config(cls: type, cfg: Mapping[str, Any]):
@@ -158,13 +151,12 @@ class _Circle:
     type_name: ClassVar[str] = ""
     _axes: ClassVar[tuple[int, int]] = (0, 1)
     center: tuple[float, float, float] = DEFAULT_CENTER
-    radius: float = DEFAULT_RADIUS
-    period: float = DEFAULT_PERIOD
+    radius: float = bounded(DEFAULT_RADIUS, gt=0.0, unit="m")
+    period: float = bounded(DEFAULT_PERIOD, gt=0.0, unit="s")
 
     def __post_init__(self) -> None:
         _set(self, "center", _point(self.center, "center"))
-        _set(self, "radius", _positive(self.radius, "radius"))
-        _set(self, "period", _positive(self.period, "period"))
+        _check_numbers(self, "radius", "period")
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]):
@@ -211,18 +203,15 @@ class Square:
 
     type_name: ClassVar[str] = "square"
     center: tuple[float, float, float] = DEFAULT_CENTER
-    size: float = DEFAULT_SIZE
-    period: float = DEFAULT_PERIOD
-    plane: str = "xy"
+    size: float = bounded(DEFAULT_SIZE, gt=0.0, unit="m")
+    period: float = bounded(DEFAULT_PERIOD, gt=0.0, unit="s")
+    plane: str = bounded("xy", choices=tuple(sorted(PLANES)))
 
     _CORNERS: ClassVar[tuple[tuple[float, float], ...]] = ((1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0))
 
     def __post_init__(self) -> None:
         _set(self, "center", _point(self.center, "center"))
-        _set(self, "size", _positive(self.size, "size"))
-        _set(self, "period", _positive(self.period, "period"))
-        if not isinstance(self.plane, str) or self.plane not in PLANES:
-            raise ValueError(f"trajectory.plane must be one of {sorted(PLANES)}, got {self.plane!r}")
+        _check_numbers(self, "size", "period")
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> "Square":
@@ -265,9 +254,10 @@ class PickPlace:
     type_name: ClassVar[str] = "pick_place"
     pick: tuple[float, float, float] = DEFAULT_PICK
     place: tuple[float, float, float] = DEFAULT_PLACE
-    lift: float = DEFAULT_LIFT
-    period: float = DEFAULT_PERIOD
-    dwell: float = DEFAULT_DWELL
+    lift: float = bounded(DEFAULT_LIFT, gt=0.0, unit="m")
+    period: float = bounded(DEFAULT_PERIOD, gt=0.0, unit="s")
+    #: Fraction of the period standing still.
+    dwell: float = bounded(DEFAULT_DWELL, ge=0.0, lt=1.0)
     # Derived once in __post_init__: segment start times, durations, end points.
     _starts: np.ndarray = field(init=False, repr=False, compare=False)
     _durations: np.ndarray = field(init=False, repr=False, compare=False)
@@ -276,12 +266,7 @@ class PickPlace:
     def __post_init__(self) -> None:
         _set(self, "pick", _point(self.pick, "pick"))
         _set(self, "place", _point(self.place, "place"))
-        _set(self, "lift", _positive(self.lift, "lift"))
-        _set(self, "period", _positive(self.period, "period"))
-        dwell = _number(self.dwell, "dwell")
-        if not 0.0 <= dwell < 1.0:
-            raise ValueError(f"trajectory.dwell must be in [0, 1), got {dwell!r}")
-        _set(self, "dwell", dwell)
+        _check_numbers(self, "lift", "period", "dwell")
         if math.hypot(self.place[0] - self.pick[0], self.place[1] - self.pick[1]) < 1e-6:
             raise ValueError("trajectory.place must differ from trajectory.pick in x or y")
         w = self.waypoints()
