@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import difflib
 import json
-import os
 from collections.abc import Callable, Iterable, Mapping
-from pathlib import Path
 from typing import Any
 
 import yaml
@@ -36,7 +34,6 @@ __all__ = [
     "parse_document",
     "parse_error_text",
     "parse_marked",
-    "read_document",
     "unknown_key_message",
 ]
 
@@ -163,8 +160,3 @@ def parse_marked(text: str, filename: str) -> tuple[Any, dict[str, int]]:
         raise parse_error_text(exc, str(filename)) from None
     finally:
         loader.dispose()
-
-
-def read_document(path: str | os.PathLike) -> Any:
-    """The file ``path`` parsed by :func:`parse_document` (``OSError`` if it cannot be read)."""
-    return parse_document(Path(path).read_text(encoding="utf-8"), os.fspath(path))

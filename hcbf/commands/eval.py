@@ -41,6 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         q.add_argument("--out", default=out_default, help=f"output directory (default: {out_default})")
         q.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: config, 2)")
         q.add_argument("--config", default=None, help="YAML/JSON file overriding hcbf/eval/config.py defaults")
+        q.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="set",
+                       help="override one config key after --config, e.g. --set table3.dt=0.005 "
+                            "(repeatable; value parsed as YAML; sections merge as in the file)")
+        q.add_argument("--print-config", action="store_true",
+                       help="print the effective config (defaults, --config, options, --set) as YAML and exit")
         q.set_defaults(func=run)
 
     q = esub.add_parser("table3", help="Table 3: plain vs hierarchical CBF, Easy/Medium/Hard")
@@ -115,12 +120,21 @@ def _config(args: argparse.Namespace) -> dict:
         over.setdefault("coverage", {})["samples"] = args.samples
     if args.jobs is not None:
         over["jobs"] = args.jobs
-    return load_config(args.config, over)
+    return load_config(args.config, over, getattr(args, "set", ()))
 
 
 def run(args: argparse.Namespace) -> int:
     from shared.cli_support import require_extra
 
+    if args.print_config:
+        from shared.config import dump_config
+
+        try:
+            print(dump_config(_config(args)), end="")
+        except (OSError, ValueError) as exc:
+            print(f"hcbf eval: {exc}", file=sys.stderr)
+            return 2
+        return 0
     require_extra("eval", "matplotlib", "scipy")  # before minutes of runs, not at the first figure
     try:
         cfg = _config(args)

@@ -35,7 +35,13 @@ def test_unknown_nested_key_names_file_path_and_suggestion(tmp_path, data, messa
     path = _write(tmp_path, data)
     with pytest.raises(ValueError) as err:
         load_config(path)
-    assert str(err.value) == f"{path}: {message}"
+    # safe_dump writes one key per line here: the bad key's depth is its line
+    line = message.split("'")[1].count(".") + 1
+    assert str(err.value) == f"{path}:{line}: {message}"
+    json_path = _write(tmp_path, data, "cfg.json")
+    with pytest.raises(ValueError) as err:
+        load_config(json_path)
+    assert str(err.value) == f"{json_path}: {message}"  # JSON: no lines
 
 
 def test_overrides_are_checked_too():
@@ -87,3 +93,44 @@ def test_a_section_whose_type_changes_is_replaced_not_merged(tmp_path):
     from services.controller.trajectories import trajectory_from_config
 
     trajectory_from_config(load_config(overrides={"table3": {"trajectory": {"type": "square"}}})["table3"]["trajectory"])
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("table3:\n  seeds: 0\n", ":2: invalid value for 'table3.seeds': must be >= 1, got 0"),
+        ("table3:\n  dt: -0.01\n", ":2: invalid value for 'table3.dt': must be > 0 s, got -0.01"),
+        ("table3:\n  methods: [cbf, qp]\n", ":2: invalid value for 'table3.methods[1]': "
+         "must be one of 'cbf', 'hcbf', 'lexicographic', got 'qp'"),
+        ("jobs: two\n", ":1: key 'jobs' expects int, got str 'two'"),
+        ("fig11:\n  obstacles:\n    blue: {priority: -1, radius: 0.1, start: [0, 0, 0]}\n",
+         ":3: invalid value for 'fig11.obstacles.blue.priority': must be >= 0, got -1"),
+    ],
+)
+def test_bad_value_names_file_line_key_and_value(tmp_path, text, message):
+    path = tmp_path / "cfg.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError) as err:
+        load_config(path)
+    assert str(err.value) == f"{path}{message}"
+
+
+def test_set_items_merge_last_and_name_themselves(tmp_path):
+    path = _write(tmp_path, {"table3": {"seeds": 2, "safety": {"gamma": 2.0}}})
+    cfg = load_config(path, {"table3": {"seeds": 3}}, ["table3.seeds=4", "table3.safety.epsilon=0.02"])
+    assert cfg["table3"]["seeds"] == 4
+    assert cfg["table3"]["safety"] == {**DEFAULTS["table3"]["safety"], "gamma": 2.0, "epsilon": 0.02}
+    with pytest.raises(ValueError) as err:
+        load_config(sets=["table3.sedes=4"])
+    assert str(err.value) == "--set table3.sedes=4: unknown key 'table3.sedes' (did you mean 'seeds'?)"
+
+
+def test_eval_print_config(capsys):
+    from hcbf.cli import main
+
+    assert main(["eval", "table3", "--seeds", "3", "--set", "table3.dt=0.02", "--print-config"]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["table3"]["seeds"] == 3 and printed["table3"]["dt"] == 0.02
+    assert printed["fig11"] == DEFAULTS["fig11"]
+    assert main(["eval", "table3", "--set", "table3.dt=-1", "--print-config"]) == 2
+    assert "--set table3.dt=-1: invalid value for 'table3.dt': must be > 0 s" in capsys.readouterr().err
