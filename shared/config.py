@@ -14,8 +14,14 @@ Layers, later wins (see ``docs/config.md``):
 
 Everything is checked at start-up: unknown keys are errors that name the full dotted path and
 suggest the closest existing key, values are checked (and, where lossless, coerced) against the
-field's type, and every dataclass's optional ``validate(self)`` is called (children first); a
-``ValueError`` raised there is re-raised as :class:`ConfigError` naming the field.
+field's type, then against the range declared beside the field (``shared.config_fields.bounded``),
+and every dataclass's optional ``validate(self)`` is called (children first); a ``ValueError``
+raised there is re-raised as :class:`ConfigError` naming the field. Every error starts with where
+the value came from: the file and line of the key (from the YAML node marks), the ``--set`` item
+or the environment variable.
+
+Scenarios (``services.scenario``) and the experiment config (``hcbf.eval.config``) use the same
+loader with a mapping they read themselves (``data=``) and ``noun="key"``.
 
 Supported field types: ``int``, ``float``, ``bool``, ``str``, ``list[T]``, ``tuple[T, ...]``,
 ``dict`` / ``dict[str, T]``, ``Optional[T]`` / ``T | None``, ``Literal[...]``, ``Any`` and
