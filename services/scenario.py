@@ -15,10 +15,13 @@ A scenario is YAML or JSON (see the README for the format)::
     environment: [{type: plane, name: table, normal: [0, 0, 1], point: [0, 0, 0]}]  # optional
     perception: {rate_hz: 30, latency_s: 0.1, noise_m: 0.005}   # optional, default ideal
 
-Unknown keys are errors at every level the scenario defines (top level, ``obstacles[i]`` and
-their ``motion``, ``trajectory``, ``robot``, ``controller``, ``environment`` entries,
-``perception``; ``safety`` by ``services.safety.params``), naming the key path and the closest
-known key: ``demo.yaml: unknown key 'duraton' (did you mean 'duration'?)``.
+The schema is ``ScenarioFile`` (dataclasses, ranges beside the fields), loaded by the services'
+loader (``shared.config``): unknown keys are errors at every level (top level, ``obstacles[i]``
+and their ``motion``, ``trajectory``, ``robot``, ``controller``, ``environment`` entries,
+``perception``; ``safety`` by ``services.safety.params``), naming the file and line, the key path
+and the closest known key (``demo.yaml:2: unknown key 'duraton' (did you mean 'duration'?)``), and
+so are values of the wrong type or out of range
+(``demo.yaml:8: invalid value for 'obstacles[1].radius': must be >= 0 m, got -0.05``).
 
 ``easy``, ``medium`` and ``hard`` are built in: the paper's Table 2, three spheres red/blue/green at priorities 0/1/2 chasing the end effector with
 the spring-damper of Eq. 17, started at a random distance (from the seed) clear of the robot.
