@@ -6,6 +6,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -93,8 +94,26 @@ def parallel_map(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int, labe
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
+        # Ctrl-C only sets a flag, checked between short waits for results, so KeyboardInterrupt
+        # is raised here and never inside the pool's own waiting (its condition variable, which
+        # its result thread also takes: interrupted there, terminate() can block). Seen before
+        # this: `hcbf eval` not stopping within 30 s of SIGINT in 3 of 5 full test-suite runs,
+        # never when the test ran alone; not reproduced since.
+        interrupted = threading.Event()
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
         try:
-            for index, value in pool.imap_unordered(_call, [(fn, i, t) for i, t in enumerate(tasks)], chunksize=1):
+            pending = pool.imap_unordered(_call, [(fn, i, t) for i, t in enumerate(tasks)], chunksize=1)
+            for _ in range(len(tasks)):
+                while True:
+                    if interrupted.is_set():
+                        raise KeyboardInterrupt
+                    try:
+                        index, value = pending.next(timeout=0.1)
+                        break
+                    except multiprocessing.TimeoutError:
+                        continue
                 results[index] = value
                 bar.update()
             pool.close()
@@ -103,6 +122,9 @@ def parallel_map(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int, labe
             pool.terminate()
             pool.join()
             raise
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
         return results
     finally:
         bar.close()

@@ -180,9 +180,9 @@ def test_ctrl_c_stops_workers_cleanly(tmp_path):
     out = tmp_path / "o"
     cfg = tmp_path / "two.yaml"  # the paper's two methods: 120 runs, as before the third mode existed
     cfg.write_text(yaml.safe_dump({"table3": {"methods": ["cbf", "hcbf"]}}))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hcbf.cli", "eval", "table3", "--seeds", "20", "--jobs", "2", "--config", str(cfg),
-         "--out", str(out)],
+    proc = subprocess.Popen(  # -X faulthandler: a hang is diagnosed with its stacks (below)
+        [sys.executable, "-X", "faulthandler", "-m", "hcbf.cli", "eval", "table3", "--seeds", "20", "--jobs", "2",
+         "--config", str(cfg), "--out", str(out)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )
     try:
@@ -197,7 +197,18 @@ def test_ctrl_c_stops_workers_cleanly(tmp_path):
                 break
         assert proc.poll() is None, seen
         os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole group
-        rc = proc.wait(timeout=30)
+        try:
+            rc = proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            # Still running: the failure says where (every thread's stack, from faulthandler).
+            group = subprocess.run(["ps", "-o", "pid,stat,wchan:32,args", "-g", str(proc.pid)],
+                                   capture_output=True, text=True).stdout
+            proc.send_signal(signal.SIGABRT)
+            try:
+                _, err = proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                err = "(no stack dump)"
+            pytest.fail(f"hcbf eval did not stop within 30 s of SIGINT\n{group}\n{err[-8000:]}")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
