@@ -1052,7 +1052,8 @@ class HierarchicalCBFFilter:
         s.eps_duality_gap_rel = 0.0
         # ProxSuite's primal-infeasibility test fired spuriously on small padded working
         # sets whose answer satisfied every row (9 of 4000 coverage samples); a truly
-        # infeasible problem ends at the iteration cap anyway (facts.md), so the test is
+        # infeasible problem ends at the iteration cap anyway (ProxSuite reports it as
+        # MAX_ITER_REACHED: module doc), so the test is
         # switched off and only PROXQP_SOLVED counts.
         s.eps_primal_inf = 1e-300
         s.initial_guess = self._initial_guess

@@ -18,7 +18,7 @@ guarantees it, so a backend may rely on it):
   (jerk 5000 rad/s^3). libfranka aborts a motion whose command jumps
   (``joint_motion_generator_velocity_discontinuity``,
   ``..._acceleration_discontinuity``), and a late or missing command raises
-  ``communication_constraints_violation`` (facts.md);
+  ``communication_constraints_violation`` (libfranka's control loop reports both);
 * a motion starts at zero velocity (the first command after ``start`` is within
   ``A_MAX * period_s`` of zero) and ends at zero velocity: the bridge ramps down to exactly
   zero before it calls ``stop``. ``stop`` must still be safe when called at any velocity
