@@ -207,6 +207,11 @@ class BodyParts(Message):
         """Number of parts."""
         return len(self.names)
 
+    @property
+    def people(self) -> int:
+        """Distinct track ids (untracked parts, id -1, count as one person together)."""
+        return int(len(np.unique(np.asarray(self.track_ids)))) if self.k else 0
+
 
 @dataclass(eq=False, slots=True)
 class JointVelocityCommand(Message):
