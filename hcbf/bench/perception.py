@@ -16,6 +16,7 @@ on one thread (what the source's worker thread does).
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -86,7 +87,7 @@ def run(frames: int = 300, width: int = 640, height: int = 480, warmup: int = 10
         t2 = times.add("tracking", t1)
         out = pipe.frame(stamp + 5_000_000)
         t3 = times.add("body_model", t2)
-        encode(out.to_message(i))
+        encode(replace(out, header=replace(out.header, seq=i)))
         times.add("encode", t3)
         total = (time.perf_counter() - t0) * 1e3
         if i >= warmup:

@@ -32,7 +32,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .sources.base import BodyPartsFrame, SourceError
+from shared.wire import DEFAULT_FRAME, BodyParts, Header
+
+from .sources.base import SourceError
 from .tracking import TrackedPerson
 
 __all__ = ["DEFAULT_BODY_MODEL", "KEYPOINTS", "BodyModel", "BodyPart", "load_body_model"]
@@ -165,8 +167,10 @@ class BodyModel:
         conf = float(np.min(person.confidences[idx]))
         return centres, vels, r, age, conf
 
-    def spheres(self, stamp_ns: int, people: Sequence[TrackedPerson], *, with_keypoints: bool = True) -> BodyPartsFrame:
-        """The frame of spheres of all ``people`` (keypoints attached for visualisation)."""
+    def spheres(self, stamp_ns: int, people: Sequence[TrackedPerson], *, frame: str = DEFAULT_FRAME,
+                with_keypoints: bool = True) -> BodyParts:
+        """The spheres of all ``people`` (keypoints attached for visualisation) in ``frame``, the
+        frame the tracked points are in; ``header.seq`` is left at 0 (the service sets it)."""
         names: list[str] = []
         tracks, pos, vel, radii, prios, ages, confs = [], [], [], [], [], [], []
         kp_names: list[str] = []
@@ -199,8 +203,8 @@ class BodyModel:
                         kp_names.append(n if len(people) == 1 else f"{person.track_id}:{n}"[:64])
                         kp_pos.append(person.positions[i])
         k = len(names)
-        return BodyPartsFrame(
-            stamp_ns=int(stamp_ns),
+        return BodyParts(
+            header=Header(stamp_ns=int(stamp_ns), seq=0, frame=frame),
             names=names,
             track_ids=np.array(tracks, dtype=np.int64),
             positions=np.array(pos, dtype=np.float64).reshape(k, 3),
@@ -209,8 +213,8 @@ class BodyModel:
             priorities=np.array(prios, dtype=np.int64),
             ages_s=np.clip(np.array(ages, dtype=np.float64), 0.0, None),
             confidences=np.clip(np.array(confs, dtype=np.float64), 0.0, 1.0),
-            keypoints=np.array(kp_pos, dtype=np.float64).reshape(-1, 3) if kp_names else None,
-            keypoint_names=kp_names or None,
+            keypoints=np.array(kp_pos, dtype=np.float64).reshape(-1, 3),
+            keypoint_names=kp_names,
         )
 
 

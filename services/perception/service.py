@@ -3,21 +3,22 @@
 Wiring (one cycle per ``rate_hz``, 60 Hz like the paper's ZED 2i)::
 
     inputs   robot/state          RobotState   newest valid one (the sim person chases its EE)
-    policy   frame = source.read(now, robot_state)        sim | replay | zed | rgbd
+    policy   parts = source.read(now, robot_state)        sim | replay | zed | rgbd
              None        -> publish nothing (a dead camera makes the output stale)
-             a frame     -> BodyParts, validated by shared.wire.encode
+             BodyParts   -> header.seq filled in, validated by shared.wire.encode
                             invalid (non-finite, mis-shaped...) -> dropped, counted, logged
              read raises -> counted, logged (rate-limited), the loop keeps going
     outputs  perception/body_parts  BodyParts         one per new frame, stamped by the
-                                                      source at capture
+                                                      source at capture, in the
+                                                      frame the source states
              perception/status      PerceptionStatus  at start, then every 1/status_hz:
                                                       source, fps achieved since the last
                                                       status, stale (no frame published
                                                       for > 3 frame periods), people,
                                                       bad frames
 
-The source is built (scenario loaded, recording checked) before the bus is opened, so a bad
-option fails at once with exit code 2 instead of after connecting.
+The source is built (told the configured ``frame``, scenario loaded, recording checked) before
+the bus is opened, so a bad option fails at once with exit code 2 instead of after connecting.
 """
 
 from __future__ import annotations
@@ -26,14 +27,15 @@ import logging
 import sys
 import threading
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 from shared.bus import Bus
 from shared.service import Service
-from shared.wire import Keys, PerceptionStatus, RobotState, encode, make_header
+from shared.wire import BodyParts, Header, Keys, PerceptionStatus, RobotState, encode, make_header
 
 from .config import PerceptionConfig
-from .sources import BodyPartSource, BodyPartsFrame, SourceError, make_source
+from .sources import BodyPartSource, SourceError, make_source
 
 __all__ = ["PerceptionService", "STALE_PERIODS"]
 
@@ -84,26 +86,29 @@ class PerceptionService(Service):
     # -- one cycle ---------------------------------------------------------------------
     def tick(self, now_ns: int) -> None:
         inbound = self._state_inbox.poll()
-        frame = self._read(now_ns, inbound.message if inbound is not None else None)
-        if frame is not None:
-            self._publish_frame(frame, now_ns)
+        parts = self._read(now_ns, inbound.message if inbound is not None else None)
+        if parts is not None:
+            self._publish_parts(parts, now_ns)
         if self._status_due_ns is None or now_ns >= self._status_due_ns:
             self._publish_status(now_ns)
 
-    def _read(self, now_ns: int, state: RobotState | None) -> BodyPartsFrame | None:
+    def _read(self, now_ns: int, state: RobotState | None) -> BodyParts | None:
         try:
             return self.source.read(now_ns, state)
         except Exception as exc:  # a broken source must not take the service down
             self.bad.record("source", exc, "source read failed")
             return None
 
-    def _publish_frame(self, frame: Any, now_ns: int) -> None:
+    def _publish_parts(self, parts: Any, now_ns: int) -> None:
         try:
-            if not isinstance(frame, BodyPartsFrame):
-                raise TypeError(f"source returned {type(frame).__name__}, not a BodyPartsFrame")
-            # The seq is taken only once the frame passed validation, so dropped frames leave
-            # no gaps: a gap on the wire always means a lost message.
-            msg = frame.to_message(self._parts_seq, self.config.frame)
+            if not isinstance(parts, BodyParts):
+                raise TypeError(f"source returned {type(parts).__name__}, not BodyParts")
+            # A copy with this publisher's seq and the current schema (a replayed recording may
+            # hold older ones); the source's message is left as it is, a replay keeps its own.
+            # The seq is taken only once the message passed validation, so dropped frames
+            # leave no gaps: a gap on the wire always means a lost message.
+            h = parts.header
+            msg = replace(parts, header=Header(stamp_ns=h.stamp_ns, seq=self._parts_seq, frame=h.frame))
             payload = encode(msg)  # validation: never a non-finite or mis-shaped message
         except Exception as exc:  # WireError mostly; anything else a source got wrong, too
             self.bad.record("frame", exc, "frame dropped, fails validation")
@@ -113,7 +118,7 @@ class PerceptionService(Service):
         self.frames_published += 1
         self._status_frames += 1
         self.last_frame_ns = now_ns
-        self.last_people = frame.people
+        self.last_people = msg.people
 
     # -- status ------------------------------------------------------------------------
     def stale(self, now_ns: int) -> bool:

@@ -12,14 +12,24 @@ import pytest
 
 from services.perception.config import PerceptionConfig
 from services.perception.service import PerceptionService
-from services.perception.sources import BodyPartSource, BodyPartsFrame, SourceError, make_source
+from services.perception.sources import BodyPartSource, SourceError, make_source, spheres
 from services.perception.sources.replay import ReplaySource
 from services.perception.sources.sim import SimPersonSource
 from shared.bus import Received
 from shared.config import ConfigError, load_config
 from shared.recording import RecordingWriter
 from services.scenario import load_scenario, parse_scenario
-from shared.wire import BodyParts, Keys, PerceptionStatus, RobotState, decode, encode, make_header
+from shared.wire import (
+    SCHEMA_VERSION,
+    BodyParts,
+    Header,
+    Keys,
+    PerceptionStatus,
+    RobotState,
+    decode,
+    encode,
+    make_header,
+)
 
 MS = 1_000_000
 EE = np.array([0.45, 0.0, 0.45])
@@ -56,11 +66,11 @@ def test_sim_frame_has_the_scenario_spheres_and_is_finite():
     assert frame.positions.shape == (3, 3) and frame.velocities.shape == (3, 3)
     assert frame.track_ids.tolist() == [0, 0, 0] and frame.people == 1
     assert frame.ages_s.tolist() == [0, 0, 0] and frame.confidences.tolist() == [1, 1, 1]
-    assert frame.stamp_ns == clock.value
+    assert frame.header.stamp_ns == clock.value
     assert np.isfinite(frame.positions).all() and np.isfinite(frame.velocities).all()
     starts = [o.motion["start"] for o in load_scenario("hard", 0).obstacles]
     np.testing.assert_allclose(frame.positions, starts)
-    decode(encode(frame.to_message(0)), BodyParts)  # a valid wire message
+    decode(encode(frame), BodyParts)  # a valid wire message
 
 
 @pytest.mark.parametrize("period_ms, substeps", [(10, 1), (50 / 3, 2), (25, 3)])
@@ -216,8 +226,8 @@ def test_replay_keeps_the_original_timing_and_restamps(tmp_path):
         np.testing.assert_array_equal(f.ages_s, ref.ages_s)
         np.testing.assert_array_equal(f.confidences, ref.confidences)
         assert f.names == ref.names and f.track_ids.tolist() == [7, 7]
-    assert [f.stamp_ns for *_, f in got] == sorted({f.stamp_ns for *_, f in got})  # re-stamped
-    assert got[0][2].stamp_ns != 5 and got[1][2].stamp_ns - got[0][2].stamp_ns == 50 * MS
+    assert [f.header.stamp_ns for *_, f in got] == sorted({f.header.stamp_ns for *_, f in got})  # re-stamped
+    assert got[0][2].header.stamp_ns != 5 and got[1][2].header.stamp_ns - got[0][2].header.stamp_ns == 50 * MS
     assert src.finished and "finished" in src.detail
     assert src.read(t0 + 10_000 * MS, None) is None
 
@@ -301,7 +311,7 @@ def test_replay_jsonl(tmp_path):
     assert f1.keypoint_names == ["nose"] and f1.keypoints.shape == (1, 3)
     np.testing.assert_allclose(f2.velocities[0], [1, 2, 3])
     for f in (f0, f1, f2):
-        decode(encode(f.to_message(0)), BodyParts)
+        decode(encode(f), BodyParts)
     bad = tmp_path / "bad.jsonl"
     bad.write_text(json.dumps({"t": 0, "parts": [{"name": "x", "position": [0, 0, "a"], "radius": 0.1}]}))
     with pytest.raises(SourceError, match=r"bad.jsonl line 1.parts\[0\].position"):
@@ -363,6 +373,25 @@ def test_make_source(tmp_path):
     cfg.source, cfg.replay_path = "replay", ""
     with pytest.raises(SourceError, match="replay_path"):
         make_source(cfg)
+
+
+def test_every_source_states_its_frame(tmp_path):
+    """make_source tells the source the configured frame; a recording keeps the one it was
+    recorded with, a JSON Lines file takes the configured one."""
+    assert make_source(load("frame=world")).read(0, robot_state()).header.frame == "world"
+    recorded = parts_message(0)
+    recorded.header = make_header(0, "camera", stamp_ns=5)
+    path = tmp_path / "camera.mcap"
+    with RecordingWriter(path, CELL) as rec:
+        rec.write(KEYS.body_parts, encode(recorded), recv_ns=1)
+    replay = make_source(load("frame=world", "source=replay", f"replay_path={path}"))
+    replay.start()
+    assert replay.read(0, None).header.frame == "camera"
+    jsonl = tmp_path / "p.jsonl"
+    jsonl.write_text(json.dumps({"t": 0.0, "parts": [{"name": "head", "position": [0.6, 0.1, 0.9], "radius": 0.1}]}))
+    replay = make_source(load("frame=world", "source=replay", f"replay_path={jsonl}"))
+    replay.start()
+    assert replay.read(0, None).header.frame == "world"
 
 
 # ------------------------------------------------------------- service tick, without Zenoh
@@ -445,8 +474,8 @@ class ScriptedSource(BodyPartSource):
         return "scripted test source"
 
 
-def good_frame(stamp: int = 10) -> BodyPartsFrame:
-    return BodyPartsFrame.spheres(stamp, ["head"], [[0.5, 0.0, 0.9]], [[0.0, 0.0, 0.0]], [0.1], [0])
+def good_frame(stamp: int = 10) -> BodyParts:
+    return spheres(stamp, ["head"], [[0.5, 0.0, 0.9]], [[0.0, 0.0, 0.0]], [0.1], [0], frame="base")
 
 
 def make_service(source=None, **overrides):
@@ -529,6 +558,16 @@ def test_service_goes_stale_when_the_source_stops():
     assert stale == [False] * 13 + [True] * 7
     last = published(bus, svc.keys.perception_status, PerceptionStatus)[-1]
     assert last.people == 0 and "stale" in last.detail
+
+
+def test_service_sets_seq_and_current_schema_and_leaves_the_source_message_alone():
+    old = good_frame(11)
+    old.header = Header(stamp_ns=11, seq=42, frame="camera", schema=1)
+    svc, bus = make_service(source=ScriptedSource([old]))
+    svc.tick(0)
+    (msg,) = published(bus, svc.keys.body_parts, BodyParts)
+    assert (msg.header.seq, msg.header.frame, msg.header.schema) == (0, "camera", SCHEMA_VERSION)
+    assert old.header.seq == 42  # a replay source keeps its recorded messages as they were
 
 
 def test_service_status_before_any_frame_is_stale():

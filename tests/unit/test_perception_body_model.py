@@ -39,7 +39,7 @@ def test_default_model_priorities_follow_body_region_sensitivity():
     frame = model.spheres(123, [person()])
     assert frame.names[0] == "head" and frame.priorities[0] == 0
     assert {"torso_0", "torso_1", "torso_2", "left_hand_0", "right_forearm_1"} <= set(frame.names)
-    decode(encode(frame.to_message(0)), BodyParts)  # a valid wire message
+    decode(encode(frame), BodyParts)  # a valid wire message
 
 
 def test_spheres_cover_every_segment_capsule():
@@ -61,7 +61,7 @@ def test_velocity_age_confidence_and_track_id_carry_over():
     frame = load_body_model().spheres(5, [person(velocity=(0.0, 0.4, 0.0), track_id=4)])
     np.testing.assert_allclose(frame.velocities, np.tile([0.0, 0.4, 0.0], (frame.k, 1)))
     assert (frame.track_ids == 4).all() and np.allclose(frame.ages_s, 0.02) and np.allclose(frame.confidences, 0.9)
-    assert frame.stamp_ns == 5 and frame.keypoint_names == list(KEYPOINTS)
+    assert frame.header.stamp_ns == 5 and frame.keypoint_names == list(KEYPOINTS)
 
 
 def test_missing_head_falls_back_to_a_bigger_sphere_never_disappears():

@@ -127,7 +127,7 @@ def test_scripted_person_lands_in_the_base_frame():
     head = f.positions[f.names.index("head")]
     assert head[2] > f.positions[f.names.index("torso_2")][2]  # head above the pelvis
     assert set(f.names) >= {"head", "neck", "torso_0", "left_hand_0", "right_forearm_1"}
-    assert f.stamp_ns == T0 and np.isfinite(f.positions).all()
+    assert f.header.stamp_ns == T0 and np.isfinite(f.positions).all()
 
 
 def test_wrist_on_the_wall_is_dropped_by_the_bone_check():

@@ -263,9 +263,9 @@ def test_keypoints_become_base_frame_spheres_with_track_ids_and_confidences():
     expected = T_BASE_CAM[:3, :3] @ kp[BODY_34["head"]] + T_BASE_CAM[:3, 3]
     np.testing.assert_allclose(head, expected, atol=1e-6)
     assert head[2] > 1.7  # the head is up in the base frame
-    assert np.allclose(f.confidences, 0.8, atol=0.01) and f.stamp_ns == T0 + 16_666_667  # 5 ms of decay
+    assert np.allclose(f.confidences, 0.8, atol=0.01) and f.header.stamp_ns == T0 + 16_666_667  # 5 ms of decay
     assert f.priorities[f.names.index("head")] == 0
-    decode(encode(f.to_message(0)), BodyParts)
+    decode(encode(f), BodyParts)
 
 
 def test_non_finite_keypoints_are_skipped_never_published():
@@ -318,7 +318,7 @@ def test_a_camera_clock_far_from_ours_is_replaced():
     src = ZedSource(ZedConfig(), T_BASE_CAM, sl=sl, clock=lambda: T0 + 3600 * 10**9, threaded=False)
     src.start()
     f = src.read(0, None)
-    assert f.stamp_ns == T0 + 3600 * 10**9 and src.restamped == 1 and f.k > 0
+    assert f.header.stamp_ns == T0 + 3600 * 10**9 and src.restamped == 1 and f.k > 0
 
 
 def test_open_failure_and_bad_enum_names_are_source_errors():

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.wire import DEFAULT_FRAME, BodyParts
+
 from ..body_model import KEYPOINTS, load_body_model
 from ..deproject import (
     DeprojectConfig,
@@ -20,7 +22,6 @@ from ..deproject import (
     transform_points,
 )
 from ..pose import BLAZEPOSE_NAMES, blazepose_to_canonical
-from ..sources.base import BodyPartsFrame
 from ..tracking import Detection, PeopleTracker, TrackingConfig
 from .frame import RgbdFrame, check_frame
 
@@ -91,8 +92,11 @@ class RgbdPipeline:
         times.add("tracking", t0)
         return times
 
-    def frame(self, publish_ns: int) -> BodyPartsFrame:
-        """Body-part spheres predicted to ``publish_ns``; stamped with the last capture time."""
+    def frame(self, publish_ns: int, *, frame: str = DEFAULT_FRAME) -> BodyParts:
+        """Body-part spheres predicted to ``publish_ns``, stamped with the last capture time.
+
+        ``frame`` names the frame ``T_base_camera`` maps into (what the header says).
+        """
         people = self.tracker.predict(publish_ns)
         stamp = self.tracker.last_update_ns or publish_ns
-        return self.body_model.spheres(stamp, people)
+        return self.body_model.spheres(stamp, people, frame=frame)

@@ -15,9 +15,9 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from .base import BodyPartSource, BodyPartsFrame, Clock, FrameError, SourceError
+from .base import BodyPartSource, Clock, FrameError, SourceError, spheres
 
-__all__ = ["PLANNED", "SOURCES", "BodyPartSource", "BodyPartsFrame", "Clock", "FrameError", "SourceError", "make_source"]
+__all__ = ["PLANNED", "SOURCES", "BodyPartSource", "Clock", "FrameError", "SourceError", "make_source", "spheres"]
 
 #: Sources that exist.
 SOURCES: tuple[str, ...] = ("sim", "replay", "zed", "rgbd")
@@ -26,18 +26,21 @@ PLANNED: tuple[str, ...] = ()
 
 
 def make_source(config: Any, *, clock: Clock = time.time_ns) -> BodyPartSource:
-    """The source ``config.source`` names, built from a ``PerceptionConfig`` (not started)."""
+    """The source ``config.source`` names, built from a ``PerceptionConfig`` (not started).
+
+    Every source is told ``config.frame``, the frame it states in what it returns.
+    """
     kind = getattr(config, "source", None)
     if kind == "sim":
         from .sim import SimPersonSource
 
-        return SimPersonSource(config.scenario, config.seed, clock=clock)
+        return SimPersonSource(config.scenario, config.seed, clock=clock, frame=config.frame)
     if kind == "replay":
         from .replay import ReplaySource
 
         if not config.replay_path:
             raise SourceError("source 'replay' needs replay_path (a recording or .jsonl file)")
-        return ReplaySource(config.replay_path, config.replay_speed, config.replay_loop, clock=clock)
+        return ReplaySource(config.replay_path, config.replay_speed, config.replay_loop, clock=clock, frame=config.frame)
     if kind == "zed":
         from .zed import ZedSource
 

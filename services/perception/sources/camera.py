@@ -15,9 +15,9 @@ import time
 from abc import abstractmethod
 from typing import Any
 
-from shared.wire import RobotState
+from shared.wire import DEFAULT_FRAME, BodyParts, RobotState
 
-from .base import BodyPartSource, BodyPartsFrame, Clock, FrameError, SourceError
+from .base import BodyPartSource, Clock, FrameError, SourceError
 
 __all__ = ["CameraSource"]
 
@@ -27,11 +27,12 @@ class CameraSource(BodyPartSource):
 
     Subclasses implement ``_open()``, ``_grab(timeout_s)`` (an item or ``None``),
     ``_process(item)`` (update the tracker; raise ``FrameError`` for a bad item),
-    ``_output(publish_ns)`` (the frame) and ``_close()``.
+    ``_output(publish_ns)`` (the body parts, in ``self.frame``) and ``_close()``.
     """
 
-    def __init__(self, clock: Clock = time.time_ns, *, threaded: bool = True, grab_timeout_s: float = 0.5) -> None:
-        super().__init__(clock)
+    def __init__(self, clock: Clock = time.time_ns, *, frame: str = DEFAULT_FRAME, threaded: bool = True,
+                 grab_timeout_s: float = 0.5) -> None:
+        super().__init__(clock, frame=frame)
         self.threaded = threaded
         self.grab_timeout_s = grab_timeout_s
         self._lock = threading.Lock()
@@ -59,7 +60,7 @@ class CameraSource(BodyPartSource):
     def _process(self, item: Any) -> None: ...
 
     @abstractmethod
-    def _output(self, publish_ns: int) -> BodyPartsFrame: ...
+    def _output(self, publish_ns: int) -> BodyParts: ...
 
     def _close(self) -> None:  # noqa: B027
         pass
@@ -127,7 +128,7 @@ class CameraSource(BodyPartSource):
         while not self._stop.is_set():
             self._step(self.grab_timeout_s)
 
-    def read(self, now_ns: int, robot_state: RobotState | None) -> BodyPartsFrame | None:
+    def read(self, now_ns: int, robot_state: RobotState | None) -> BodyParts | None:
         if not self._started:
             raise SourceError(f"source {self.name!r} read before start()")
         if not self.threaded:

@@ -28,6 +28,9 @@ in ``skipped``) rather than played late, so the timing stays right. At the end t
 returns ``None`` (the service goes stale) unless ``loop``: then it starts over, one median
 frame interval after the last frame.
 
+Frame: a recording's messages keep the ``header.frame`` they were recorded with; a JSON Lines
+file's are in the frame the source is given (the service's configured frame).
+
 Stamps: each frame is re-stamped with the wall-clock time it is played (``header.stamp_ns``
 = now), while positions, velocities, radii, priorities, ages and confidences are kept.
 Downstream, the safety filter judges staleness and latency from ``stamp_ns``; the original
@@ -48,9 +51,9 @@ from typing import Any
 import numpy as np
 
 from shared.recording import RecordingError, open_recording
-from shared.wire import BodyParts, Keys, RobotState, WireError, decode
+from shared.wire import DEFAULT_FRAME, BodyParts, Header, Keys, RobotState, WireError, decode
 
-from .base import BodyPartSource, BodyPartsFrame, Clock, SourceError
+from .base import BodyPartSource, Clock, SourceError
 
 __all__ = ["ReplaySource", "load_jsonl", "load_recording_frames"]
 
@@ -61,8 +64,8 @@ JSONL_SUFFIXES = (".jsonl", ".ndjson")
 SINGLE_FRAME_PERIOD_NS = 16_666_667
 
 
-def load_recording_frames(path: str | Path) -> tuple[list[tuple[int, BodyPartsFrame]], int]:
-    """``([(recv_ns, frame), ...], bad_records)`` of the body_parts records of a recording."""
+def load_recording_frames(path: str | Path) -> tuple[list[tuple[int, BodyParts]], int]:
+    """``([(recv_ns, message), ...], bad_records)`` of the body_parts records of a recording."""
     try:
         rec = open_recording(path)
     except RecordingError as exc:
@@ -70,7 +73,7 @@ def load_recording_frames(path: str | Path) -> tuple[list[tuple[int, BodyPartsFr
     except OSError as exc:
         raise SourceError(f"replay_path: cannot read {str(path)!r}: {exc.strerror or exc}") from exc
     key = Keys(rec.header.cell).body_parts if _valid_cell(rec.header.cell) else None
-    frames: list[tuple[int, BodyPartsFrame]] = []
+    frames: list[tuple[int, BodyParts]] = []
     bad = 0
     first_error: WireError | None = None
     try:
@@ -84,7 +87,7 @@ def load_recording_frames(path: str | Path) -> tuple[list[tuple[int, BodyPartsFr
                     bad += 1
                     first_error = first_error or exc
                     continue
-                frames.append((r.recv_ns, BodyPartsFrame.from_message(msg)))
+                frames.append((r.recv_ns, msg))
     except RecordingError as exc:
         raise SourceError(f"replay_path: {exc}") from exc
     if bad:
@@ -126,14 +129,15 @@ def _integer(obj: dict, key: str, where: str, default: int, lo: int, hi: int) ->
     return value
 
 
-def load_jsonl(path: str | Path) -> list[tuple[int, BodyPartsFrame]]:
-    """``[(t_ns, frame), ...]`` from a JSON Lines body-parts file (format in the module doc)."""
+def load_jsonl(path: str | Path, frame: str = DEFAULT_FRAME) -> list[tuple[int, BodyParts]]:
+    """``[(t_ns, message), ...]`` from a JSON Lines body-parts file (format in the module doc),
+    the positions in ``frame``."""
     p = Path(path)
     try:
         lines = p.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as exc:
         raise SourceError(f"replay_path: cannot read {str(p)!r}: {exc}") from exc
-    frames: list[tuple[int, BodyPartsFrame]] = []
+    frames: list[tuple[int, BodyParts]] = []
     previous: dict[tuple[int, str], tuple[float, np.ndarray]] = {}
     last_t = -math.inf
     for lineno, line in enumerate(lines, 1):
@@ -178,8 +182,8 @@ def load_jsonl(path: str | Path) -> list[tuple[int, BodyPartsFrame]]:
             prios.append(_integer(part, "priority", pw, 0, 0, 15))
             confs.append(_number(part, "confidence", pw, 1.0, 0.0, 1.0))
         previous.update(current)
-        kp_names: list[str] | None = None
-        keypoints: np.ndarray | None = None
+        kp_names: list[str] = []
+        keypoints = np.zeros((0, 3))
         raw_kp = obj.get("keypoints")
         if raw_kp:
             if not isinstance(raw_kp, dict):
@@ -187,8 +191,8 @@ def load_jsonl(path: str | Path) -> list[tuple[int, BodyPartsFrame]]:
             kp_names = [str(n) for n in raw_kp]
             keypoints = np.array([_vec3(v, f"{where}.keypoints.{n}") for n, v in raw_kp.items()])
         k = len(names)
-        frame = BodyPartsFrame(
-            stamp_ns=0,
+        msg = BodyParts(
+            header=Header(stamp_ns=0, seq=0, frame=frame),
             names=names,
             track_ids=np.array(tracks, dtype=np.int64),
             positions=np.array(pos, dtype=np.float64).reshape(k, 3),
@@ -200,7 +204,7 @@ def load_jsonl(path: str | Path) -> list[tuple[int, BodyPartsFrame]]:
             keypoints=keypoints,
             keypoint_names=kp_names,
         )
-        frames.append((int(round(t * 1e9)), frame))
+        frames.append((int(round(t * 1e9)), msg))
         last_t = t
     if not frames:
         raise SourceError(f"replay_path: {p} holds no frames")
@@ -219,14 +223,15 @@ class ReplaySource(BodyPartSource):
         loop: bool = False,
         *,
         clock: Clock = time.time_ns,
+        frame: str = DEFAULT_FRAME,
     ) -> None:
-        super().__init__(clock)
+        super().__init__(clock, frame=frame)
         if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
             raise SourceError(f"replay_speed must be a finite number > 0, got {speed!r}")
         self.path = Path(path)
         self.speed = float(speed)
         self.loop = bool(loop)
-        self.frames: list[BodyPartsFrame] = []
+        self.frames: list[BodyParts] = []
         self.offsets_ns = np.zeros(0, dtype=np.int64)  # recording time of each frame since the first
         self.period_ns = 0  # one loop: last offset + one median interval
         self.bad_records = 0
@@ -239,7 +244,7 @@ class ReplaySource(BodyPartSource):
 
     def _load(self) -> None:
         if self.path.suffix.lower() in JSONL_SUFFIXES:
-            timed = load_jsonl(self.path)
+            timed = load_jsonl(self.path, self.frame)
         else:
             timed, self.bad_records = load_recording_frames(self.path)
         times = np.array([t for t, _ in timed], dtype=np.int64)
@@ -265,7 +270,7 @@ class ReplaySource(BodyPartSource):
     def finished(self) -> bool:
         return bool(self.frames) and not self.loop and self._next >= len(self.frames)
 
-    def read(self, now_ns: int, robot_state: RobotState | None) -> BodyPartsFrame | None:
+    def read(self, now_ns: int, robot_state: RobotState | None) -> BodyParts | None:
         n = len(self.frames)
         if self._base_ns is None:
             self._base_ns = now_ns
@@ -287,7 +292,8 @@ class ReplaySource(BodyPartSource):
         self.skipped += j - self._next
         self._next = j + 1
         self.played += 1
-        return replace(self.frames[j], stamp_ns=self.clock())
+        msg = self.frames[j]
+        return replace(msg, header=replace(msg.header, stamp_ns=self.clock()))
 
     @property
     def fps(self) -> float:

@@ -10,10 +10,12 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from shared.wire import DEFAULT_FRAME, BodyParts
+
 from ..rgbd.devices import RgbdDevice, make_device
 from ..rgbd.frame import RgbdFrame
 from ..rgbd.pipeline import RgbdPipeline
-from .base import BodyPartsFrame, Clock, SourceError
+from .base import Clock, SourceError
 from .camera import CameraSource
 
 __all__ = ["RgbdSource"]
@@ -25,8 +27,8 @@ class RgbdSource(CameraSource):
     name = "rgbd"
 
     def __init__(self, device: RgbdDevice, pipeline: RgbdPipeline, *, clock: Clock = time.time_ns,
-                 threaded: bool = True, grab_timeout_s: float = 0.5) -> None:
-        super().__init__(clock, threaded=threaded, grab_timeout_s=grab_timeout_s)
+                 frame: str = DEFAULT_FRAME, threaded: bool = True, grab_timeout_s: float = 0.5) -> None:
+        super().__init__(clock, frame=frame, threaded=threaded, grab_timeout_s=grab_timeout_s)
         self.device = device
         self.pipeline = pipeline
         self.last_times: dict[str, float] = {}
@@ -53,7 +55,7 @@ class RgbdSource(CameraSource):
             except PoseModelUnavailable as exc:
                 raise SourceError(f"source 'rgbd': {exc}") from exc
         pipeline = RgbdPipeline(pose_model, T, depth_cfg=config.depth, tracking_cfg=config.tracking, body_model=body)
-        return cls(device, pipeline, clock=clock, threaded=threaded, grab_timeout_s=cam.timeout_s)
+        return cls(device, pipeline, clock=clock, frame=config.frame, threaded=threaded, grab_timeout_s=cam.timeout_s)
 
     def _open(self) -> None:
         self.device.start()
@@ -66,8 +68,8 @@ class RgbdSource(CameraSource):
         self.last_times = times.ms
         self.last_capture_ns = frame.stamp_ns
 
-    def _output(self, publish_ns: int) -> BodyPartsFrame:
-        return self.pipeline.frame(publish_ns)
+    def _output(self, publish_ns: int) -> BodyParts:
+        return self.pipeline.frame(publish_ns, frame=self.frame)
 
     def _close(self) -> None:
         self.device.close()

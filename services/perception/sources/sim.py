@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from services.scenario import Scenario, ScenarioError, load_scenario
-from shared.wire import RobotState
+from shared.wire import DEFAULT_FRAME, BodyParts, RobotState
 
-from .base import BodyPartSource, BodyPartsFrame, Clock, SourceError
+from .base import BodyPartSource, Clock, SourceError, spheres
 
 __all__ = ["SimPersonSource"]
 
@@ -43,9 +43,10 @@ class SimPersonSource(BodyPartSource):
         seed: int = 0,
         *,
         clock: Clock = time.time_ns,
+        frame: str = DEFAULT_FRAME,
         max_gap_s: float = 1.0,
     ) -> None:
-        super().__init__(clock)
+        super().__init__(clock, frame=frame)
         if isinstance(scenario, Scenario):
             self.scenario = scenario
         else:
@@ -89,7 +90,7 @@ class SimPersonSource(BodyPartSource):
         self.positions = np.array([s[0] for s in states], dtype=np.float64)
         self.velocities = np.array([s[1] for s in states], dtype=np.float64)
 
-    def read(self, now_ns: int, robot_state: RobotState | None) -> BodyPartsFrame:
+    def read(self, now_ns: int, robot_state: RobotState | None) -> BodyParts:
         last, self._last_ns = self._last_ns, now_ns
         self.reads += 1
         if robot_state is None:
@@ -99,8 +100,9 @@ class SimPersonSource(BodyPartSource):
             self._holding = False
             if last is not None:
                 self.advance((now_ns - last) / 1e9, robot_state.ee_position)
-        return BodyPartsFrame.spheres(
-            self.clock(), self.names, self.positions.copy(), self.velocities.copy(), self.radii, self.priorities
+        return spheres(
+            self.clock(), self.names, self.positions.copy(), self.velocities.copy(), self.radii, self.priorities,
+            frame=self.frame,
         )
 
     @property

@@ -29,7 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from .base import BodyPartsFrame, Clock, FrameError, SourceError
+from shared.wire import DEFAULT_FRAME, BodyParts
+
+from .base import Clock, FrameError, SourceError
 from .camera import CameraSource
 
 __all__ = ["BODY_34", "BODY_34_TO_CANONICAL", "ZedSource", "ZedSnapshot", "import_sl"]
@@ -93,12 +95,12 @@ class ZedSource(CameraSource):
     name = "zed"
 
     def __init__(self, cfg: Any, T_base_camera: np.ndarray, *, body_model=None, tracking_cfg=None, depth_cfg=None,
-                 sl: Any = None, clock: Clock = time.time_ns, threaded: bool = True) -> None:
+                 sl: Any = None, clock: Clock = time.time_ns, frame: str = DEFAULT_FRAME, threaded: bool = True) -> None:
         from ..body_model import load_body_model
         from ..deproject import DeprojectConfig
         from ..tracking import PeopleTracker, TrackingConfig
 
-        super().__init__(clock, threaded=threaded)
+        super().__init__(clock, frame=frame, threaded=threaded)
         self.sl = sl if sl is not None else import_sl()
         self.cfg = cfg
         self.T = np.asarray(T_base_camera, dtype=np.float64)
@@ -133,7 +135,7 @@ class ZedSource(CameraSource):
         T = load_extrinsic(config.extrinsic_path)
         body = load_body_model(config.body_model or None)
         return cls(config.zed, T, body_model=body, tracking_cfg=config.tracking, depth_cfg=config.depth, sl=sl,
-                   clock=clock, threaded=threaded)
+                   clock=clock, frame=config.frame, threaded=threaded)
 
     # -- device -------------------------------------------------------------------------
     def _open(self) -> None:
@@ -257,9 +259,9 @@ class ZedSource(CameraSource):
         self.tracker.update(snap.stamp_ns, dets)
         self.last_capture_ns = snap.stamp_ns
 
-    def _output(self, publish_ns: int) -> BodyPartsFrame:
+    def _output(self, publish_ns: int) -> BodyParts:
         people = self.tracker.predict(publish_ns)
-        return self.body_model.spheres(self.tracker.last_update_ns or publish_ns, people)
+        return self.body_model.spheres(self.tracker.last_update_ns or publish_ns, people, frame=self.frame)
 
     def _close(self) -> None:
         cam, self.camera = self.camera, None
