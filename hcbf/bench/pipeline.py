@@ -41,8 +41,7 @@ def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: f
                 time.sleep(0.05)
             startup = time.monotonic() - t_start
             time.sleep(warmup)
-            monitor.latency_ms.clear()
-            monitor.hops_ms.clear()
+            monitor.reset_latency()
             pids = {name: p.proc.pid for name, p in stack.processes.items() if p.proc is not None}
             pids["router"] = stack.router.proc.pid
             pids["bench"] = os.getpid()
@@ -54,8 +53,7 @@ def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: f
             elapsed = time.monotonic() - t0
             cpu = {name: round(100.0 * (_cpu_s(pid) - cpu0[name]) / elapsed, 1) for name, pid in pids.items()}
             rates = monitor.rates(start_counts, elapsed)
-            latency = monitor.latency_summary()
-            hops = monitor.hops_summary()
+            latency, hops = monitor.latency_report()
             monitor.close()
         codes = stack.stop()
     return {

@@ -1,0 +1,48 @@
+"""StackMonitor's latency series stay paired while the transport thread keeps adding samples:
+the pipeline benchmark resets and summarises them together (it had cleared and read the two
+series one after the other, so their sample counts could differ by the samples in between)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from hcbf.stack import StackMonitor
+from shared.wire import JointVelocityCommand, encode, make_header
+
+
+class _Bus:
+    def subscribe(self, key, callback):
+        return SimpleNamespace(undeclare=lambda: None, key=key, callback=callback)
+
+
+def _command(seq: int, parts_stamp: int) -> SimpleNamespace:
+    msg = JointVelocityCommand(header=make_header(seq), qdot=np.zeros(7), source="safety", status="ok",
+                               body_parts_stamp_ns=parts_stamp)
+    return SimpleNamespace(payload=encode(msg))
+
+
+def test_reset_and_report_see_the_same_samples_in_both_series():
+    monitor = StackMonitor(_Bus(), "t", distances=False)
+    stop = threading.Event()
+
+    def feed():
+        seq = 0
+        while not stop.is_set():
+            seq += 1
+            monitor._on_safe(_command(seq, time.time_ns() - 1_000_000))  # a new body-part stamp each
+
+    thread = threading.Thread(target=feed, daemon=True)
+    thread.start()
+    try:
+        for _ in range(200):
+            monitor.reset_latency()
+            latency, hops = monitor.latency_report()
+            assert all(h["samples"] == latency["samples"] for h in hops.values())
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+    assert monitor.counts["qdot_safe"] > 0
