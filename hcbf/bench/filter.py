@@ -21,7 +21,8 @@ filter stage) and ``stage_us`` (per stage: ``median``, ``p99`` and the median
 ``python_overhead``); ``python_overhead_us``, the median over all calls of the step's wall time
 minus the time inside ProxSuite's init/update/solve calls (``FilterResult.qp_us``);
 ``proxsuite_iterations`` (mean / median / p99 of ProxSuite's outer iterations per call, and the
-median per stage: a measure of the solver's work that the machine's load does not change);
+median per stage: a measure of the solver's work that the machine's load does not change; it
+varies by ~2 % between runs of the same code, as ProxSuite's last digits do);
 ``alloc_bytes_per_call`` and ``alloc_peak_bytes`` from separate, untimed tracemalloc passes over
 the same states after the timed one (:func:`_allocations`: net growth per call, 0 without
 growth, and the largest transient peak of one call).
