@@ -298,6 +298,9 @@ class _Problem:
     active: np.ndarray | None = None
     #: Weight of the tracking term in this stage (None = ``performance_weight``).
     performance_weight: float | None = None
+    #: One of the lexicographic stages ``lex<k>`` (not its final ``tracking``): the solver gives
+    #: it the long iteration cap.
+    staged: bool = False
 
 
 class _Workspace:
@@ -597,7 +600,7 @@ class HierarchicalCBFFilter:
             return cfg.lexicographic_tolerance + 1e-3 * delta
 
         def problem_for(stage: str, levels_in: list[int], caps: dict[int, float], weights: dict[int, float],
-                        perf: float) -> _Problem:
+                        perf: float, staged: bool) -> _Problem:
             # A level fixed at 0 (kept) stays strict; the others get their relaxation variable.
             kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
             relaxed = [lv for lv in levels_in if lv not in kept]
@@ -607,7 +610,8 @@ class HierarchicalCBFFilter:
             groups[env] = -1
             active = env | (level_of_row == 0) | np.isin(level_of_row, levels_in)
             return _Problem(stage, groups, np.array([weights[lv] for lv in relaxed]),
-                            np.array([caps[lv] for lv in relaxed]), active=active, performance_weight=perf)
+                            np.array([caps[lv] for lv in relaxed]), active=active, performance_weight=perf,
+                            staged=staged)
 
         for k in relaxed_levels:
             if best is not None and violation(best, k) <= cfg.relaxed_tolerance:
@@ -620,11 +624,11 @@ class HierarchicalCBFFilter:
             weights[k] = top
             cap_k = float(self._cap_table[k])
             caps[k] = cap_k
-            qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg), refine=k)
+            qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True), refine=k)
             if not solved and np.isfinite(cap_k):
                 attempts.append(f"lex{k}:cap-infeasible")
                 caps[k] = np.inf
-                qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg), refine=k)
+                qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True), refine=k)
                 degraded = degraded or solved
             if not solved:
                 attempts.append(f"lex{k}:not-solved")
@@ -640,7 +644,7 @@ class HierarchicalCBFFilter:
             levels_in = list(fixed)
             caps = {lv: d + tol(d) for lv, d in fixed.items()}
             weights = {lv: float(self._beta_table[lv]) for lv in fixed}
-            qdot, solved = run(problem_for("tracking", levels_in, caps, weights, cfg.performance_weight))
+            qdot, solved = run(problem_for("tracking", levels_in, caps, weights, cfg.performance_weight, staged=False))
             if solved:
                 attempts.append("tracking:solved")
                 best = qdot
@@ -915,7 +919,7 @@ class HierarchicalCBFFilter:
         # The lexicographic stages weigh one level 1e6 x its regulariser: the same conditioning
         # makes ProxSuite's ALM take more outer iterations (seen: 69), so they get the same cap.
         stage = problem.stage
-        long = stage == "last_resort" or stage.startswith("lex")
+        long = problem.staged or stage == "last_resort"
         max_iter = cfg.max_iter * (4 if long else 1)
         # The probe (FilterConfig.probe_iter) only where infeasibility is the common way to
         # fail: the primary and secondary stages. The last resort (feasible by construction)
