@@ -10,7 +10,7 @@ A config dataclass states a field's bounds where it declares the field::
 :func:`bounded` is ``dataclasses.field`` with the bounds in its metadata; ``shared.config``'s
 loader checks them for every loaded dataclass (before its ``validate()``) and names the file,
 line, key path and the bad value. :func:`field_problem` is the same check for a dataclass built
-without the loader, and :func:`check_bounds` raises it as a ``ValueError`` (``FilterConfig``,
+without the loader, and :func:`check_bounds` raises it as a :class:`FieldError` (``FilterConfig``,
 built from a safety section by ``services.safety.params``). Cross-field rules (``lo <= hi``, ``status_hz <=
 rate_hz``) stay explicit ``validate()`` code.
 
@@ -29,10 +29,23 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Bounds", "bounded", "check_bounds", "field_problem"]
+__all__ = ["Bounds", "FieldError", "bounded", "check_bounds", "field_problem"]
 
 #: The metadata key a bounded field carries its :class:`Bounds` under.
 BOUNDS = "hcbf.bounds"
+
+
+class FieldError(ValueError):
+    """A bad value of one dataclass field, found without the loader: ``field`` the field's name
+    (``null_space_gain``), ``message`` the problem naming it or its item (``null_space_gain[1]
+    must be >= 0, got -1``), ``prefix`` the path of its section (``controller.``). Callers read
+    these, never the text: ``str`` is ``prefix + message``."""
+
+    def __init__(self, field: str, message: str, prefix: str = "") -> None:
+        super().__init__(f"{prefix}{message}")
+        self.field = field
+        self.message = message
+        self.prefix = prefix
 
 
 def _num(x: float) -> str:
@@ -121,12 +134,8 @@ def _items(name: str, value: Any) -> list[tuple[str, Any]]:
     return [(name, value)]
 
 
-def field_problem(obj: Any) -> tuple[str, str] | None:
-    """``(field, problem)`` for the first bounded field of the dataclass ``obj`` out of its bounds.
-
-    ``field`` is the field's name (``beta[1]`` for an item); nested dataclasses are not visited
-    (the loader visits every level itself).
-    """
+def _first_problem(obj: Any) -> tuple[str, str, str] | None:
+    """``(field, item, problem)`` of the first bounded field of ``obj`` out of its bounds."""
     for f in dataclasses.fields(obj):
         bounds = f.metadata.get(BOUNDS)
         if bounds is None:
@@ -135,12 +144,24 @@ def field_problem(obj: Any) -> tuple[str, str] | None:
         for name, value in _items(f.name, getattr(obj, f.name)):
             problem = bounds.problem(value, integer)
             if problem is not None:
-                return name, problem
+                return f.name, name, problem
     return None
 
 
+def field_problem(obj: Any) -> tuple[str, str] | None:
+    """``(field, problem)`` for the first bounded field of the dataclass ``obj`` out of its bounds.
+
+    ``field`` is the field's name (``beta[1]`` for an item); nested dataclasses are not visited
+    (the loader visits every level itself).
+    """
+    found = _first_problem(obj)
+    return None if found is None else (found[1], found[2])
+
+
 def check_bounds(obj: Any, prefix: str = "") -> None:
-    """Raise ``ValueError("<prefix><field> must be ...")`` for the first field out of its bounds."""
-    problem = field_problem(obj)
-    if problem is not None:
-        raise ValueError(f"{prefix}{problem[0]} {problem[1]}")
+    """Raise :class:`FieldError` (``"<prefix><field> must be ..."``) for the first field out of
+    its bounds."""
+    found = _first_problem(obj)
+    if found is not None:
+        field, item, problem = found
+        raise FieldError(field, f"{item} {problem}", prefix)

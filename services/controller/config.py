@@ -9,7 +9,7 @@ from typing import Any
 from services.controller.ik import PerformanceControllerConfig
 from services.controller.trajectories import Trajectory, trajectory_from_config
 from shared.config import BusConfig, ConfigError
-from shared.config_fields import bounded
+from shared.config_fields import FieldError, bounded
 from shared.robot import limits
 
 #: The task of Table 1's "Circular X-Y" with the defaults of ``trajectories``.
@@ -57,10 +57,8 @@ class ControllerConfig:
         )
         try:
             out.validate(limits.N_JOINTS)
-        except ValueError as exc:
-            text = str(exc)
-            name = next((f for f in ("gain", "damping", "null_space_gain") if f"controller.{f}" in text), "")
-            raise ConfigError(name, text.replace(f"controller.{name}", name) if name else text) from None
+        except FieldError as exc:  # the field it names, relative to this section
+            raise ConfigError(exc.field, exc.message) from None
         return out
 
     def validate(self) -> None:

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.config_fields import bounded, check_bounds
+from shared.config_fields import FieldError, bounded, check_bounds
 from shared.robot.model import Kinematics, RobotModel
 
 #: The damping of Eq. 6 ("+ 0.01 I").
@@ -75,21 +75,26 @@ class PerformanceControllerConfig:
     null_space_gain: float | tuple[float, ...] = 1.0  # checked below: a number or one per joint, >= 0
 
     def validate(self, n: int | None = None) -> None:
-        """Raise ``ValueError`` naming the first bad field (``n``: joint count, if known)."""
+        """Raise :class:`FieldError` naming the first bad field (``n``: joint count, if known)."""
         check_bounds(self, "controller.")
         try:
             k = np.asarray(self.null_space_gain, dtype=float)
         except (TypeError, ValueError):
-            raise ValueError(
-                f"controller.null_space_gain must be a number or one number per joint, "
-                f"got {self.null_space_gain!r}"
+            raise FieldError(
+                "null_space_gain",
+                f"null_space_gain must be a number or one number per joint, got {self.null_space_gain!r}",
+                "controller.",
             ) from None
         if k.ndim > 1 or (k.ndim == 1 and n is not None and k.shape != (n,)):
-            raise ValueError(
-                f"controller.null_space_gain must be a scalar or have shape ({n},), got shape {k.shape}"
+            raise FieldError(
+                "null_space_gain", f"null_space_gain must be a scalar or have shape ({n},), got shape {k.shape}",
+                "controller.",
             )
         if not np.all(np.isfinite(k)) or np.any(k < 0):
-            raise ValueError(f"controller.null_space_gain must be finite and >= 0, got {self.null_space_gain!r}")
+            raise FieldError(
+                "null_space_gain", f"null_space_gain must be finite and >= 0, got {self.null_space_gain!r}",
+                "controller.",
+            )
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "PerformanceControllerConfig":
