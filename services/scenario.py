@@ -42,7 +42,7 @@ import numpy as np
 from services.controller.trajectories import trajectory_from_config
 from services.safety.environment import Environment
 from shared.config import ConfigError, load_config
-from shared.config_errors import ConfigSyntaxError, UnknownKeyError, parse_marked
+from shared.config_errors import ConfigSyntaxError, SectionError, UnknownKeyError, parse_marked
 from shared.config_fields import bounded
 from shared.motion import motion_from_config
 from shared.robot.geometry import load_collision_model
@@ -125,8 +125,10 @@ class Scenario:
 
         try:
             return filter_config(self.safety, mode=mode, where="safety")
+        except SectionError as exc:  # this error names the section itself
+            raise ScenarioError("safety", exc.message) from None
         except ValueError as exc:
-            raise ScenarioError("safety", str(exc).removeprefix("safety: ")) from None
+            raise ScenarioError("safety", str(exc)) from None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -224,8 +226,10 @@ class ScenarioFile:
 
         try:
             filter_config(self.safety, where="safety")
+        except SectionError as exc:  # ConfigError names the section itself
+            raise ConfigError("safety", exc.message) from None
         except ValueError as exc:
-            raise ConfigError("safety", str(exc).removeprefix("safety: ")) from None
+            raise ConfigError("safety", str(exc)) from None
 
 
 def _checked(where: str, build: Any, *args: Any) -> None:

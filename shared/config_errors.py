@@ -27,6 +27,7 @@ import yaml
 
 __all__ = [
     "ConfigSyntaxError",
+    "SectionError",
     "UnknownKeyError",
     "check_keys",
     "did_you_mean",
@@ -70,6 +71,17 @@ class UnknownKeyError(ValueError):
 
     def __str__(self) -> str:
         return self.message
+
+
+class SectionError(ValueError):
+    """A section as a whole is wrong (an unknown key in it, a value its builder rejects):
+    ``section`` its name (``safety``), ``message`` the problem; ``str`` is ``section: message``.
+    A caller that names the section itself takes ``message`` (never strips the text)."""
+
+    def __init__(self, section: str, message: str):
+        super().__init__(f"{section}: {message}")
+        self.section = section
+        self.message = message
 
 
 def check_keys(

@@ -30,6 +30,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from services.safety.filter import DEFAULT_MODE, FilterConfig
+from shared.config_errors import SectionError
 
 #: Section 4.1 of the paper (Table 3 / Table 1 / Fig. 10): gamma 1.0 for every level, beta blue
 #: 500 / green 250, performance weight 200, no margin.
@@ -87,12 +88,14 @@ def _flags(name: str, raw: Any) -> dict[int, bool]:
 def filter_config(section: Mapping[str, Any] | None, mode: str | None = None, where: str = "safety") -> FilterConfig:
     """Validated ``FilterConfig`` from a safety section; ``mode`` overrides the section's.
 
-    Unknown keys are rejected (a typo must not silently fall back to a default)."""
+    Unknown keys are rejected (a typo must not silently fall back to a default). Errors are
+    ``ValueError``s naming ``where``; those about the section as a whole (unknown keys, a value
+    ``FilterConfig`` rejects) are :class:`SectionError`s."""
     s = dict(section or {})
     allowed = (_FIELDS - {"gamma", "gamma_default"}) | {"gamma", "gamma_levels"}
     unknown = sorted(set(map(str, s)) - allowed)
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+        raise SectionError(where, f"unknown key(s) {unknown}; allowed: {sorted(allowed)}")
     kwargs: dict[str, Any] = {}
     gamma = s.pop("gamma", None)
     if isinstance(gamma, Mapping):
@@ -116,5 +119,5 @@ def filter_config(section: Mapping[str, Any] | None, mode: str | None = None, wh
         cfg = FilterConfig(**kwargs)
         cfg.validate()
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{where}: {exc}") from None
+        raise SectionError(where, str(exc)) from None
     return cfg
