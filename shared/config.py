@@ -52,6 +52,7 @@ from shared.config_fields import bounded, field_problem
 __all__ = [
     "BusConfig",
     "ConfigError",
+    "UnknownConfigKeyError",
     "add_config_arguments",
     "config_from_args",
     "config_to_dict",
@@ -257,9 +258,21 @@ def _parent(path: str) -> str:
     return path.rpartition("[")[0] if "[" in last else path.rpartition(".")[0]
 
 
+class UnknownConfigKeyError(ConfigError):
+    """An unknown key ``name`` in the section at ``parent`` (``""``: the top level), beside the
+    ``known`` ones; ``field`` is its full path. A loader that words it differently (``hcbf.eval``:
+    "unknown section") rebuilds the message from these, never from the text."""
+
+    def __init__(self, parent: str, name: str, known: Sequence[str], noun: str = "key", where: str = ""):
+        full = _join(parent, name)
+        super().__init__(full, unknown_key_message(full, name, known, what=noun), where)
+        self.parent = parent
+        self.name = name
+        self.known = tuple(known)
+
+
 def _unknown_key(path: str, name: str, known: Sequence[str], source: _Where) -> ConfigError:
-    full = _join(path, name)
-    return ConfigError(full, unknown_key_message(full, name, known, what=source.noun), source.at(full))
+    return UnknownConfigKeyError(path, name, known, source.noun, source.at(_join(path, name)))
 
 
 def _parse_text(text: str) -> Any:

@@ -27,9 +27,9 @@ from typing import Any
 import yaml
 
 from services.scenario import DEFAULT_TRAJECTORY, TABLE2_SPHERES
-from shared.config import ConfigError
+from shared.config import ConfigError, UnknownConfigKeyError
 from shared.config import load_config as load_schema
-from shared.config_errors import parse_marked
+from shared.config_errors import parse_marked, unknown_key_message
 from shared.config_fields import bounded
 
 # ---- the schema: every key, its type, range and default ---------------------------------------
@@ -426,9 +426,9 @@ def check_config(cfg: Mapping[str, Any], source: str = "", lines: Mapping[str, i
     """
     try:
         load_schema(EvalConfig, env_prefix="", data=cfg, data_name=source, data_lines=lines, noun="key")
-    except ConfigError as exc:
-        if exc.message.startswith("unknown key") and "." not in exc.field:  # the top level holds sections
-            exc.message = exc.message.replace("unknown key", "unknown section", 1)
+    except UnknownConfigKeyError as exc:
+        if not exc.parent:  # the top level holds sections
+            exc.message = unknown_key_message(exc.field, exc.name, exc.known, what="section")
         raise
 
 
