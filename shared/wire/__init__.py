@@ -63,6 +63,7 @@ from .messages import (
     make_header,
 )
 from .reasons import StopKind
+from .statuses import RobotMode, Status
 
 __all__ = [
     # keys
@@ -73,8 +74,10 @@ __all__ = [
     "SCHEMA_VERSION",
     "DEFAULT_FRAME",
     "STATUSES",
+    "Status",
     "COMMAND_SOURCES",
     "ROBOT_MODES",
+    "RobotMode",
     "SAFETY_MODES",
     "NEVER_COMMANDED_AGE_S",
     "MAX_PARTS",

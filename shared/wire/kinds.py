@@ -26,6 +26,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from enum import StrEnum
 from itertools import chain
 from typing import Any
 
@@ -78,7 +79,8 @@ def show(v: Any) -> str:
 
 
 def plain(x: Any) -> Any:
-    """numpy -> plain Python, recursively, without judging types (the kinds do that)."""
+    """numpy -> plain Python, recursively, without judging types (the kinds do that); a StrEnum
+    member (``shared.wire.statuses``) -> its value, so it goes on the wire as the same bytes."""
     t = type(x)
     if t in _SCALARS:
         return x
@@ -86,6 +88,8 @@ def plain(x: Any) -> Any:
         return x.tolist()
     if isinstance(x, np.generic):
         return x.item()
+    if isinstance(x, StrEnum):
+        return x.value
     if isinstance(x, (list, tuple)):
         return [plain(e) for e in x]
     if isinstance(x, dict):

@@ -46,6 +46,7 @@ from .kinds import (
     StrList,
     wire,
 )
+from .statuses import RobotMode, Status
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -79,18 +80,16 @@ SCHEMA_VERSION: int = 2
 DEFAULT_FRAME: str = "base"
 
 #: Outcome of one safety-filter cycle (``JointVelocityCommand.status`` from safety and
-#: ``SafetyStatus.status``): ``ok`` no constraint relaxed; ``relaxed`` some lower-priority
-#: constraint relaxed (delta > 0); ``degraded`` running on a fallback (e.g. stale input held
-#: conservatively); ``infeasible`` the QP failed and a fallback command was sent; ``stop`` the
-#: command is a stop ramp; ``hold`` zero velocity while waiting (e.g. for inputs at start-up).
-STATUSES: tuple[str, ...] = ("ok", "relaxed", "degraded", "infeasible", "stop", "hold")
+#: ``SafetyStatus.status``): the values of :class:`~shared.wire.statuses.Status` (``ok``,
+#: ``relaxed``, ``degraded``, ``infeasible``, ``stop``, ``hold``; meanings there).
+STATUSES: tuple[str, ...] = tuple(s.value for s in Status)
 
 #: Who produced a joint-velocity command; the controller leaves ``status`` empty.
 COMMAND_SOURCES: tuple[str, ...] = ("controller", "safety")
 
-#: ``RobotState.mode``: following commands / ramping down / at rest / robot or backend fault
-#: (latched: the bridge never resumes motion by itself; ``hcbf robot recover`` clears it).
-ROBOT_MODES: tuple[str, ...] = ("moving", "stopping", "stopped", "fault")
+#: ``RobotState.mode``: the values of :class:`~shared.wire.statuses.RobotMode` (``moving``,
+#: ``stopping``, ``stopped``, ``fault``: latched, ``hcbf robot recover`` clears it).
+ROBOT_MODES: tuple[str, ...] = tuple(m.value for m in RobotMode)
 
 #: Known ``SafetyStatus.mode`` values (informative; the codec accepts any short identifier so a
 #: new filter variant does not need a schema change): hierarchical CBF, plain CBF, no filtering.
