@@ -48,7 +48,7 @@ def _bus_config(args: argparse.Namespace) -> BusConfig:
 
 def _recover(args: argparse.Namespace) -> int:
     from shared.bus import Bus, BusError
-    from shared.wire import Keys, RecoverRequest, RobotState, decode, encode, make_header
+    from shared.wire import Keys, RecoverRequest, RobotMode, RobotState, decode, encode, make_header
 
     try:
         bus_cfg = _bus_config(args)
@@ -73,13 +73,13 @@ def _recover(args: argparse.Namespace) -> int:
                 if sample is not None:
                     st = decode(sample.payload, RobotState)
                     mode, fault = st.mode, st.fault
-                    if mode != "fault":
+                    if mode != RobotMode.FAULT:
                         break
                 time.sleep(0.05)
     except BusError as exc:
         print(f"hcbf robot recover: {exc}", file=sys.stderr)
         return 1
-    if mode == "fault":
+    if mode == RobotMode.FAULT:
         print(f"hcbf robot recover: the bridge is still in fault: {fault}", file=sys.stderr)
         return 1
     print(f"robot_bridge mode: {mode}")

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from hcbf.eval.output import Bundle, csv_text, figure_png, fmt, md_table
+from shared.wire import Status
 
 
 def _run(task: dict[str, Any]) -> dict[str, Any]:
@@ -60,7 +61,7 @@ def run(cfg: dict[str, Any]) -> dict[str, Any]:
     dev = np.abs(person["q"] - free["q"])
     t = person["t"]
     rest = _rest_mask(person)
-    active = np.array([s != "ok" for s in person["status"]]) | (np.linalg.norm(
+    active = np.array([s != Status.OK for s in person["status"]]) | (np.linalg.norm(
         person["qdot_safe"] - person["qdot_perf"], axis=1) > 1e-6)
     ts = cfg["timeseries"]
     t1 = cfg["table1"]

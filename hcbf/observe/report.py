@@ -32,7 +32,18 @@ from typing import Any
 import numpy as np
 
 from shared.recording import RecordingTruncatedWarning, open_recording
-from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, WireError, decode
+from shared.wire import (
+    STATUSES,
+    BodyParts,
+    JointVelocityCommand,
+    Keys,
+    RobotMode,
+    RobotState,
+    SafetyStatus,
+    Status,
+    WireError,
+    decode,
+)
 
 from services.monitor.dispatch import stream_name
 from shared.jsonio import json_safe
@@ -226,7 +237,7 @@ def report(
             level_max[int(level)] = max(level_max.get(int(level), 0.0), float(value))
             if value > DELTA_EPS:
                 level_time[int(level)] += dt
-        if m.status == "stop":
+        if m.status == Status.STOP:
             cause = f"safety: {m.stop_reason or 'stop (no reason given)'}"
             if current is None or current.cause != cause:
                 if current is not None:
@@ -243,12 +254,12 @@ def report(
     # robot-bridge stops that safety did not order (watchdog: no fresh qdot_safe)
     safety_stop_spans = [(e.start_ns, e.end_ns or last_ns) for e in episodes]
     for i, (t, mode, age) in enumerate(robot_modes):
-        if mode == "moving" or (i == 0 and mode == "stopped"):
+        if mode == RobotMode.MOVING or (i == 0 and mode == RobotMode.STOPPED):
             continue
         end = robot_modes[i + 1][0] if i + 1 < len(robot_modes) else last_ns
         if any(a - 1e8 <= t <= b for a, b in safety_stop_spans):
             continue
-        if mode == "stopped" and i > 0 and robot_modes[i - 1][1] == "stopping":
+        if mode == RobotMode.STOPPED and i > 0 and robot_modes[i - 1][1] == RobotMode.STOPPING:
             continue  # the end of the same ramp
         cause = f"robot_bridge: mode {mode}" + (f" (command age {age:.2f} s)" if age < 1e8 else " (never commanded)")
         episodes.append(_Episode(cause, t, end))
@@ -368,7 +379,7 @@ def plot_report(rep: Report, out: str | os.PathLike[str]) -> None:
     ax = axes[2]
     t, v = rep.series.get("status", (np.zeros(0), np.zeros(0)))
     ax.step(t, v, where="post")
-    ax.set_yticks(range(6), ["ok", "relaxed", "degraded", "infeasible", "stop", "hold"])
+    ax.set_yticks(range(len(STATUSES)), list(STATUSES))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("safety status")
     ax = axes[3]

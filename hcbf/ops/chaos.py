@@ -224,7 +224,7 @@ class ChaosMonitor:
             self.violate("command", f"rogue body_parts (seq {msg.header.seq}, {msg.k} parts) reached a subscriber")
 
     def _on_state(self, rec) -> None:
-        from shared.wire import RobotState, WireError, decode
+        from shared.wire import RobotMode, RobotState, WireError, decode
 
         now = time.monotonic()
         try:
@@ -242,7 +242,7 @@ class ChaosMonitor:
             return
         if np.any(np.abs(dq) > self.v_max * (1 + 1e-9)):
             self.violate("state", f"dq above the velocity limit: {np.round(dq, 4).tolist()}")
-        if st.mode == "fault":
+        if st.mode == RobotMode.FAULT:
             self.violate("state", f"bridge in mode fault: {st.fault[:200]}")
         with self._lock:
             prev = self.last

@@ -62,7 +62,7 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
     from hcbf.stack import Stack, StackMonitor
     from shared.bus import Bus, BusError
     from shared.config import BusConfig
-    from shared.wire import JointVelocityCommand, Keys, RobotState, SafetyStatus, WireError, decode
+    from shared.wire import JointVelocityCommand, Keys, RobotMode, RobotState, SafetyStatus, WireError, decode
 
     tmp = tempfile.TemporaryDirectory(prefix="hcbf-rogue-")
     try:
@@ -190,7 +190,7 @@ def run_rogue(secure: bool = True, attack: bool = True, scenario: str = str(SCEN
         np.savez(trace, cmd_t=np.array([c[0] for c in cmds_a]), cmd_qdot=np.array([c[1] for c in cmds_a]),
                  state_t=np.array([st[0] for st in states_a]), state_q=np.array([st[1] for st in states_a]),
                  state_dq=np.array([st[4] for st in states_a]))
-    faults = sorted({f for _, _, mode, f, _ in states_a if mode == "fault" and f})
+    faults = sorted({f for _, _, mode, f, _ in states_a if mode == RobotMode.FAULT and f})
     deviation = np.abs(moved - integral)
     # The integral treats every change of command as instant; the shaping stage needs the
     # minimum braking (or speeding-up) distance for each: allow one stop and one start at the

@@ -54,6 +54,7 @@ from shared.wire import (
     JointVelocityCommand,
     Keys,
     RecoverRequest,
+    RobotMode,
     RobotState,
     WireError,
     decode,
@@ -105,7 +106,7 @@ class RobotBridgeService(Service):
         self.q0 = np.asarray(config.q0, dtype=float)
         self.q = self.q0.copy()
         self.dq = np.zeros(n)
-        self.mode = "stopped"
+        self.mode = RobotMode.STOPPED
         self.fault = ""
         self.robot_fault = False  # the backend aborted: no writes until recovered
         self.stale = False
@@ -256,7 +257,7 @@ class RobotBridgeService(Service):
         return admitted is not None and self._accept(admitted)
 
     def _accept(self, admitted: Admitted) -> bool:
-        if self.mode == "fault":
+        if self.mode == RobotMode.FAULT:
             self.watchdog.reject(Reason(WatchdogRejectKind.FAULT))
             return False
         m = admitted.message
@@ -292,7 +293,7 @@ class RobotBridgeService(Service):
         else:
             try:
                 q, dq = self.backend.read()
-                target = None if self.mode == "fault" else self.watchdog.target(now_ns, self.wall_ns(now_ns))
+                target = None if self.mode == RobotMode.FAULT else self.watchdog.target(now_ns, self.wall_ns(now_ns))
                 for _ in range(max(1, int(self.backend.elapsed_periods))):
                     sample = self.shaper.step(target)
                 self.backend.write(sample.velocity)
@@ -301,11 +302,11 @@ class RobotBridgeService(Service):
                 self.stale = True
             else:
                 self.q, self.dq, self.stale = q, dq, False
-                if self.mode != "fault":
+                if self.mode != RobotMode.FAULT:
                     if target is not None:
-                        self.mode = "moving" if (np.any(target) or not self.shaper.at_rest) else "stopped"
+                        self.mode = RobotMode.MOVING if (np.any(target) or not self.shaper.at_rest) else RobotMode.STOPPED
                     else:
-                        self.mode = "stopped" if self.shaper.at_rest else "stopping"
+                        self.mode = RobotMode.STOPPED if self.shaper.at_rest else RobotMode.STOPPING
         self.periods += 1
         if self._next_state_ns is None or now_ns >= self._next_state_ns:
             nxt = (now_ns if self._next_state_ns is None else self._next_state_ns) + self._state_period_ns
@@ -339,11 +340,11 @@ class RobotBridgeService(Service):
 
     # -- faults ------------------------------------------------------------------------
     def _latch(self, why: str, robot: bool) -> None:
-        if self.mode != "fault":
+        if self.mode != RobotMode.FAULT:
             self.faults += 1
             log.error("robot_bridge: FAULT (latched until `hcbf robot recover`): %s", why)
             self.fault = why
-        self.mode = "fault"
+        self.mode = RobotMode.FAULT
         self.watchdog.forget()
         if robot:
             self.robot_fault = True
@@ -363,7 +364,7 @@ class RobotBridgeService(Service):
             request, self._recover_requested = self._recover_requested, None
         if request is None:
             return
-        if self.mode != "fault":
+        if self.mode != RobotMode.FAULT:
             log.info("robot_bridge: recover request (%r) ignored: mode %s, not fault", request.reason, self.mode)
             return
         if self.robot_fault:
@@ -383,7 +384,7 @@ class RobotBridgeService(Service):
         self.robot_fault = False
         self.fault = ""
         self.stale = False
-        self.mode = "stopped"
+        self.mode = RobotMode.STOPPED
         self.watchdog.forget()
 
     def request_recover(self, reason: str = "test") -> None:

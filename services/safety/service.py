@@ -36,7 +36,18 @@ from shared.robot.geometry import load_collision_model
 from shared.robot.model import RobotModel
 from shared.sequence import SequenceGuard
 from shared.service import Inbox, Service
-from shared.wire import BodyParts, JointVelocityCommand, Keys, RobotState, SafetyStatus, StopKind, encode, make_header
+from shared.wire import (
+    BodyParts,
+    JointVelocityCommand,
+    Keys,
+    RobotMode,
+    RobotState,
+    SafetyStatus,
+    Status,
+    StopKind,
+    encode,
+    make_header,
+)
 
 log = logging.getLogger("hcbf")
 
@@ -139,8 +150,8 @@ class SafetyService(Service):
         # A state the bridge flags stale (not a measurement) or in mode fault (the robot is not
         # following commands) is treated as missing: stop. Mode "stopped" is a valid state (the
         # arm at rest, ready to follow): treating it as missing would never start the arm.
-        if state is not None and (state.message.stale or state.message.mode == "fault"):
-            kind = StopKind.ROBOT_FAULT if state.message.mode == "fault" else StopKind.ROBOT_STATE_STALE
+        if state is not None and (state.message.stale or state.message.mode == RobotMode.FAULT):
+            kind = StopKind.ROBOT_FAULT if state.message.mode == RobotMode.FAULT else StopKind.ROBOT_STATE_STALE
             why = Reason.noted(kind, (state.message.fault or "state stale")[:120])
             return self._stop_command(why, state, parts, perf, {"robot_state": True}, want_status)
         state_age = self._age(state, now_ns, wall_ns)
@@ -231,7 +242,7 @@ class SafetyService(Service):
             header=make_header(self.next_seq("qdot_safe")),
             qdot=np.zeros(self.model.n),
             source="safety",
-            status="stop",
+            status=Status.STOP,
             body_parts_stamp_ns=parts.message.header.stamp_ns if parts is not None else 0,
             state_stamp_ns=state.message.header.stamp_ns if state is not None else 0,
             perf_seq=-1,
@@ -241,7 +252,7 @@ class SafetyService(Service):
         status = SafetyStatus(
             header=make_header(self.next_seq("status")),
             mode=self.mode,
-            status="stop",
+            status=Status.STOP,
             stale=stale or {},
             bad_messages=self.bad.snapshot(),
             stop_reason=str(reason)[:200],

@@ -16,6 +16,7 @@ import rerun as rr
 from rerun.urdf import UrdfTree
 
 from shared.robot.model import RobotModel
+from shared.wire import RobotMode, Status
 
 from ..skeleton import skeleton_strips
 from .colors import _ARM_COLOR, _PERF_COLOR, _SAFE_COLOR, h_colors, priority_color
@@ -27,7 +28,7 @@ __all__ = ["STATUS_CODES", "CellLogger"]
 TIMELINE = "time"
 
 #: Safety status -> the value plotted on ``timeseries/safety/status``.
-STATUS_CODES: dict[str, int] = {"ok": 0, "relaxed": 1, "degraded": 2, "infeasible": 3, "stop": 4, "hold": 5}
+STATUS_CODES: dict[str, int] = {s.value: code for code, s in enumerate(Status)}  # ok 0 .. hold 5
 
 
 def _part(name: str) -> str:
@@ -280,7 +281,7 @@ class CellLogger:
             return
         self._kin = kin = self.model.compute(q)
         if mode is not None:
-            self.text("log/robot", t_ns, f"robot mode {mode}", "INFO" if mode == "moving" else "WARN")
+            self.text("log/robot", t_ns, f"robot mode {mode}", "INFO" if mode == RobotMode.MOVING else "WARN")
         if not self._due("robot", t_ns):
             return
         self._tf_times.append(int(t_ns))
@@ -455,7 +456,7 @@ class CellLogger:
             self.scalar(f"timeseries/stale/{_part(name)}", t_ns, 1.0 if value else 0.0, name=f"{name} stale")
         for name, value in (bad_messages or {}).items():
             self.scalar(f"timeseries/bad_messages/safety/{_part(name)}", t_ns, value, name=f"safety: bad {name}")
-        level = {"ok": "INFO", "relaxed": "INFO", "hold": "INFO", "degraded": "WARN"}.get(status, "ERROR")
+        level = {Status.OK: "INFO", Status.RELAXED: "INFO", Status.HOLD: "INFO", Status.DEGRADED: "WARN"}.get(status, "ERROR")
         text = f"safety {mode + ' ' if mode else ''}{status}" + (f": {stop_reason}" if stop_reason else "")
         self.text("log/safety", t_ns, text, level)
 
