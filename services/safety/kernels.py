@@ -337,9 +337,10 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
             weight[na] = -z[i]
             na += 1
     x = np.zeros(nv)
-    L = np.zeros((cap, cap))
-    ell = np.zeros(cap)
-    lam = np.zeros(cap)
+    # At most nv rows are independent (kept in the system): the factor is nv x nv.
+    L = np.zeros((nv, nv))
+    ell = np.zeros(nv)
+    lam = np.zeros(nv)
     for _ in range(rounds):
         # Strongest rows first (stable insertion sort, as the reference's sort).
         for a in range(1, na):
@@ -363,8 +364,14 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
                 scale = s
         # Row-by-row Cholesky of C_AF C_AF^T; a row depending on the ones before is left out.
         kept = 0
+        nfree = 0
+        for j in range(nv):
+            if state[j] == 0:
+                nfree += 1
         for a in range(na):
             i = rows[a]
+            if kept >= nfree:  # as many rows as free entries: any further row depends on them
+                continue
             for p in range(kept):
                 col = 0.0
                 for j in range(nv):

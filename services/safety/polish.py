@@ -65,8 +65,11 @@ def _kkt_point(C, lower, l_box, u_box, g, rows, state):
     scale = max(1.0, max(((CF[i] @ CF[i]) for i in rows), default=1.0))
     kept: list[int] = []
     L = np.zeros((len(rows), len(rows)))
+    nfree = int(np.count_nonzero(free))
     for i in rows:
         a = len(kept)
+        if a >= nfree:  # as many rows as free entries: any further row depends on them
+            continue
         col = np.array([CF[i] @ CF[j] for j in kept])
         ell = np.zeros(a)
         for p in range(a):  # forward substitution, in order
