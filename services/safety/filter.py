@@ -199,11 +199,12 @@ class FilterConfig:
     #: of every call (about 1 ms per failing solve here).
     max_iter: int = bounded(25, ge=1)
     max_iter_in: int = bounded(20, ge=1)
-    #: Each primary / secondary solve first runs at most this many outer iterations (most
-    #: problems are solved by then: 97% of the bench's). If not solved, a Farkas certificate
-    #: from its dual iterate may prove the strict rows infeasible in the box (the stage then
-    #: fails without the rest of the cap); otherwise the solve continues from its iterate
-    #: (warm start) up to ``max_iter`` (``_solve_qp``). >= max_iter: off.
+    #: Each primary / secondary solve pauses after this many outer iterations (most problems
+    #: are solved by then: 97% of the bench's), as after each ``polish_iter`` point. If not
+    #: solved, a Farkas certificate from its dual iterate may prove the strict rows infeasible
+    #: in the box (the stage then fails without the rest of the cap); otherwise the solve
+    #: continues from its iterate (warm start) up to ``max_iter`` (``_solve_qp``). >= max_iter:
+    #: off (no probe, no Farkas test).
     probe_iter: int = bounded(12, ge=1)
     eps_abs: float = bounded(1.0e-7, gt=0.0)
     #: ProxSuite's initial inequality penalty (``default_mu_in``) in the primary solves. The
@@ -221,7 +222,8 @@ class FilterConfig:
     #: reproducible answers, and an iterate that has the active set right counts as solved.
     polish: bool = True
     #: With ``polish``, each solve first runs at most this many outer iterations, then tries the
-    #: polish; only if that fails does it carry on (its iterate as the warm start).
+    #: polish (and again after each doubling of it); only if that fails does it carry on (its
+    #: iterate as the warm start).
     polish_iter: int = bounded(3, ge=1)
     #: Accepted violation of a strict row or of the box by a "solved" answer.
     check_tolerance: float = bounded(1.0e-5, gt=0.0)
@@ -921,16 +923,15 @@ class HierarchicalCBFFilter:
         stage = problem.stage
         long = problem.staged or stage == "last_resort"
         max_iter = cfg.max_iter * (4 if long else 1)
-        # The probe (FilterConfig.probe_iter) only where infeasibility is the common way to
-        # fail: the primary and secondary stages. The last resort (feasible by construction)
-        # and the lexicographic stages (after a solved stage; ill-conditioned) run their cap in
-        # one go, so their answers do not depend on the probe.
-        first = min(cfg.probe_iter, max_iter) if stage in ("primary", "secondary") else max_iter
+        # The probe (FilterConfig.probe_iter, and the Farkas test) only where infeasibility is
+        # the common way to fail: the primary and secondary stages. The last resort (feasible
+        # by construction) and the lexicographic stages (after a solved stage) get neither.
+        probed = stage in ("primary", "secondary") and cfg.probe_iter < max_iter
         # The solve runs in segments (cumulative outer-iteration caps), each continuing from the
         # previous iterate: after each, an exactly checked answer from the active set the
         # multipliers show ends the solve (polish); in the probed stages a Farkas certificate
         # from the multipliers may end it as infeasible.
-        caps = {first, max_iter}
+        caps = {cfg.probe_iter, max_iter} if probed else {max_iter}
         if cfg.polish:  # polish after polish_iter, then after every doubling of it
             cap = cfg.polish_iter
             while cap < max_iter:
@@ -966,7 +967,7 @@ class HierarchicalCBFFilter:
             x = self._polished(ws, k, z)
             if x is not None or info.status == _SOLVED:
                 break
-            if first < max_iter and self._certified_infeasible(z, problem, rows, idx, lo, hi):
+            if probed and self._certified_infeasible(z, problem, rows, idx, lo, hi):
                 return np.array(results.x, dtype=float) * np.nan, False, iterations, ns
             # Not solved, not proven infeasible: carry on from the iterate (x, y, z).
             settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT

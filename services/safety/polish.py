@@ -82,18 +82,14 @@ def _kkt_point(C, lower, l_box, u_box, g, rows, state):
         kept.append(i)
     a = len(kept)
     L = L[:a, :a]
-    lam = np.zeros(a)
-    if a:
-        CA = C[kept]
-        rhs = 2.0 * (lower[kept] - CA[:, fixed] @ x[fixed]) + CA[:, free] @ g[free]
-        y = np.zeros(a)
-        for p in range(a):
-            y[p] = (rhs[p] - L[p, :p] @ y[:p]) / L[p, p]
-        for p in range(a - 1, -1, -1):
-            lam[p] = (y[p] - L[p + 1:, p] @ lam[p + 1:]) / L[p, p]
-        x[free] = (CA[:, free].T @ lam - g[free]) / 2.0
-    else:
-        x[free] = -g[free] / 2.0
+    CA = C[kept]
+    rhs = 2.0 * (lower[kept] - CA[:, fixed] @ x[fixed]) + CA[:, free] @ g[free]
+    y, lam = np.zeros(a), np.zeros(a)
+    for p in range(a):
+        y[p] = (rhs[p] - L[p, :p] @ y[:p]) / L[p, p]
+    for p in range(a - 1, -1, -1):
+        lam[p] = (y[p] - L[p + 1:, p] @ lam[p + 1:]) / L[p, p]
+    x[free] = (CA[:, free].T @ lam - g[free]) / 2.0
     return x, lam, kept
 
 
