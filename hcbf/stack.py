@@ -418,19 +418,6 @@ class StackMonitor:
             values = list(self.latency_ms)
         return sample_summary(values)
 
-    def hops_summary(self) -> dict[str, dict[str, float]]:
-        """``latency_ms`` split at safety's command stamp (same clock: one machine)."""
-        with self._lock:
-            hops = list(self.hops_ms)
-        return self._hops(hops)
-
-    @staticmethod
-    def _hops(hops: list) -> dict[str, dict[str, float]]:
-        return {
-            "parts_to_command": sample_summary(h[0] for h in hops),
-            "command_to_arrival": sample_summary(h[1] for h in hops),
-        }
-
     def reset_latency(self) -> None:
         """Forget the latency samples so far (both series at once: they stay paired)."""
         with self._lock:
@@ -438,11 +425,15 @@ class StackMonitor:
             self.hops_ms.clear()
 
     def latency_report(self) -> tuple[dict[str, float], dict[str, dict[str, float]]]:
-        """``(latency_summary, hops_summary)`` of one snapshot: the same samples in both (the
-        transport thread keeps adding while a caller summarises)."""
+        """``(latency summary, hops)`` of one snapshot: the same samples in both (the transport
+        thread keeps adding while a caller summarises). The hops split ``latency_ms`` at
+        safety's command stamp (same clock: one machine)."""
         with self._lock:
             values, hops = list(self.latency_ms), list(self.hops_ms)
-        return sample_summary(values), self._hops(hops)
+        return sample_summary(values), {
+            "parts_to_command": sample_summary(h[0] for h in hops),
+            "command_to_arrival": sample_summary(h[1] for h in hops),
+        }
 
     def status_line(self, rates: dict[str, float]) -> str:
         status = self.last_status
