@@ -225,6 +225,10 @@ class FilterConfig:
     #: polish (and again after each doubling of it); only if that fails does it carry on (its
     #: iterate as the warm start).
     polish_iter: int = bounded(3, ge=1)
+    #: With ``polish``, first try the active set the box-only optimum suggests (the rows it
+    #: violates, the bounds it is clipped at; ``polish.guess_multipliers``): if its point passes
+    #: the KKT test it is the optimum, and ProxSuite is not called for this QP.
+    polish_guess: bool = True
     #: Accepted violation of a strict row or of the box by a "solved" answer.
     check_tolerance: float = bounded(1.0e-5, gt=0.0)
     #: Relaxation below this counts as none (status ok rather than relaxed).
@@ -276,6 +280,10 @@ class FilterResult:
     solve_us: float  # wall time of the whole filter call
     qp_us: float  # wall time inside ProxSuite (its init/update and solve calls)
     attempts: list[str] = field(default_factory=list)  # stages tried, with their outcome
+    #: QPs posed in this cycle (every working-set round of every stage tried), and how many of
+    #: them a guessed active set answered without ProxSuite (``FilterConfig.polish_guess``).
+    qps: int = 0
+    guessed: int = 0
     imminent: int = -1  # obstacle index raised in the secondary stage, if any
     #: Smallest barrier value per static obstacle (name -> h), empty without an environment.
     environment_h: dict[str, float] = field(default_factory=dict)
@@ -303,6 +311,10 @@ class _Problem:
     #: One of the lexicographic stages ``lex<k>`` (not its final ``tracking``): the solver gives
     #: it the long iteration cap.
     staged: bool = False
+    #: Try the Farkas certificate in this stage's solves (as in the primary and secondary): the
+    #: first relaxed lexicographic stage, whose strict rows (environment, level 0) are the
+    #: weighted primary's, so a proof there spares that stage.
+    farkas: bool = False
 
 
 class _Workspace:
@@ -311,7 +323,8 @@ class _Workspace:
     ``k`` is the number of rows the last fill used: rows ``k..bucket`` hold the padding
     (``0 qdot >= -inf``). ``H`` (``2 I``) and ``upper`` (``+inf``) never change."""
 
-    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "c", "k", "max_iter", "mu_in")
+    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "c", "z", "act_rows", "act_state", "k", "max_iter",
+                 "mu_in")
 
     def __init__(self, nv: int, bucket: int) -> None:
         self.H = 2.0 * np.eye(nv)
@@ -322,6 +335,9 @@ class _Workspace:
         self.l_box = np.zeros(nv)  # [qdot_lo; 0]
         self.u_box = np.zeros(nv)  # [qdot_hi; cap / c]
         self.c = np.zeros(nv)  # c_g per relaxation group (the first nv - n entries)
+        self.z = np.zeros(bucket + nv)  # guessed multipliers (``polish.guess_multipliers``)
+        self.act_rows = np.zeros(nv + 1, dtype=np.int64)  # the polished answer's active set
+        self.act_state = np.zeros(nv, dtype=np.int64)
         self.k = 0
         self.max_iter = -1
         self.mu_in = -1.0
@@ -352,6 +368,12 @@ class HierarchicalCBFFilter:
         self._beta_table = np.array([cfg.beta_of(lv) for lv in levels])
         self._cap_table = np.array([cfg.delta_max.get(lv, np.inf) for lv in levels])
         self._braking_table = np.array([bool(cfg.acceleration_aware.get(lv, False)) for lv in levels])
+        # The active set of the cycle's last polished QP, as indices of the cycle's rows (count
+        # first) and the joints' box state: the first guess of its next QP (``_guessed``).
+        self._prev_rows = np.zeros(self.n + MAX_LEVEL + 4, dtype=np.int64)
+        self._prev_state = np.zeros(self.n, dtype=np.int64)
+        self._proven_infeasible = False  # the last working-set solve's strict rows: proven infeasible
+        self._qp_count = [0, 0]  # this cycle's QPs posed, and answered by a guess
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -472,6 +494,8 @@ class HierarchicalCBFFilter:
             dq = _finite_array("dq", dq, (n,))
 
         levels = obstacles.priorities
+        self._prev_rows[0] = -1  # no QP solved yet in this cycle
+        self._qp_count[0] = self._qp_count[1] = 0
         rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max, v_max)
         env_h: dict[str, float] = {}
         if environment is not None and environment.lower.size:
@@ -508,6 +532,7 @@ class HierarchicalCBFFilter:
         qp_ns = 0
         imminent = -1
         stages = self._stages(rows, levels, level_of_row, obstacles)
+        skip_primary = False
         if self.config.mode == "lexicographic":
             lex = self._lexicographic(rows, level_of_row, working, qdot_perf, lo, hi, attempts)
             iterations, qp_ns = lex[3], lex[4]
@@ -516,8 +541,13 @@ class HierarchicalCBFFilter:
                 res = self._result(qdot, status, stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
                 return self._finish(res, environment, unactuated)
             # The staged solve failed at its first level: the hcbf chain (its weighted primary
-            # first: the staged answer is lost, which status degraded says).
+            # first: the staged answer is lost, which status degraded says), without the primary
+            # when it is known to fail as well.
+            skip_primary = lex[5]
         for problem in stages:
+            if skip_primary and problem.stage == "primary":
+                attempts.append("primary:skipped")
+                continue
             qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
@@ -554,8 +584,11 @@ class HierarchicalCBFFilter:
                        qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str]):
         """The staged solves of ``lexicographic`` mode (module doc).
 
-        Returns ``(qdot, stage, status, iterations, qp_ns)``; ``qdot`` is None when the first
-        relaxed stage fails (level 0 infeasible), and the caller runs the fallback chain."""
+        Returns ``(qdot, stage, status, iterations, qp_ns, same_strict)``; ``qdot`` is None when
+        the first relaxed stage fails (level 0 infeasible), and the caller runs the fallback chain.
+        ``same_strict`` then says that the weighted primary would fail too: there is no relaxed
+        level (it is the strict stage already tried), or the first relaxed stage's strict rows
+        (environment and level 0: the weighted primary's) were proven infeasible."""
         cfg = self.config
         iterations, qp_ns = 0, 0
         env = level_of_row == ENVIRONMENT_LEVEL
@@ -587,11 +620,11 @@ class HierarchicalCBFFilter:
         qdot, solved = run(_Problem("primary", strict_all, np.zeros(0), np.zeros(0)))
         if solved:
             attempts.append("primary:solved")
-            return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns
+            return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
         attempts.append("primary:not-solved")
         relaxed_levels = sorted(int(lv) for lv in np.unique(level_of_row) if lv > 0)
         if not relaxed_levels:
-            return None, "", "", iterations, qp_ns
+            return None, "", "", iterations, qp_ns, True
         fixed: dict[int, float] = {}  # level -> delta* (its optimum given the levels above)
         best: np.ndarray | None = None
         partial = degraded = False
@@ -602,7 +635,7 @@ class HierarchicalCBFFilter:
             return cfg.lexicographic_tolerance + 1e-3 * delta
 
         def problem_for(stage: str, levels_in: list[int], caps: dict[int, float], weights: dict[int, float],
-                        perf: float, staged: bool) -> _Problem:
+                        perf: float, staged: bool, farkas: bool = False) -> _Problem:
             # A level fixed at 0 (kept) stays strict; the others get their relaxation variable.
             kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
             relaxed = [lv for lv in levels_in if lv not in kept]
@@ -613,7 +646,7 @@ class HierarchicalCBFFilter:
             active = env | (level_of_row == 0) | np.isin(level_of_row, levels_in)
             return _Problem(stage, groups, np.array([weights[lv] for lv in relaxed]),
                             np.array([caps[lv] for lv in relaxed]), active=active, performance_weight=perf,
-                            staged=staged)
+                            staged=staged, farkas=farkas)
 
         for k in relaxed_levels:
             if best is not None and violation(best, k) <= cfg.relaxed_tolerance:
@@ -626,16 +659,19 @@ class HierarchicalCBFFilter:
             weights[k] = top
             cap_k = float(self._cap_table[k])
             caps[k] = cap_k
-            qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True), refine=k)
+            first = best is None  # the first relaxed stage: its strict rows are the weighted primary's
+            qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True, farkas=first),
+                               refine=k)
             if not solved and np.isfinite(cap_k):
                 attempts.append(f"lex{k}:cap-infeasible")
                 caps[k] = np.inf
-                qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True), refine=k)
+                qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True, farkas=first),
+                                   refine=k)
                 degraded = degraded or solved
             if not solved:
                 attempts.append(f"lex{k}:not-solved")
                 if best is None:
-                    return None, "", "", iterations, qp_ns
+                    return None, "", "", iterations, qp_ns, self._proven_infeasible
                 partial = True
                 break
             attempts.append(f"lex{k}:solved")
@@ -655,8 +691,8 @@ class HierarchicalCBFFilter:
                 partial = True
         assert best is not None
         if partial or degraded:
-            return best, "lexicographic_partial" if partial else "lexicographic", "degraded", iterations, qp_ns
-        return best, "lexicographic", self._status("lexicographic", rows, best), iterations, qp_ns
+            return best, "lexicographic_partial" if partial else "lexicographic", "degraded", iterations, qp_ns, False
+        return best, "lexicographic", self._status("lexicographic", rows, best), iterations, qp_ns, False
 
     # -- stages ----------------------------------------------------------------------------
     def _stages(self, rows: BarrierRows, levels: np.ndarray, level_of_row: np.ndarray, obstacles: SphereObstacles):
@@ -786,17 +822,20 @@ class HierarchicalCBFFilter:
         relaxed = group_of_row >= 0
         active = problem.active
         use_kernels = self.use_kernels
+        self._proven_infeasible = False  # set when this stage's strict rows are proven infeasible
         # A strict row that no velocity in the box satisfies (by more than the check tolerance)
         # fails every answer of this stage: no QP is tried (row-wise Farkas).
         if use_kernels:
             active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
             if kernels.out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi, cfg.check_tolerance):
+                self._proven_infeasible = True
                 return np.minimum(np.maximum(np.zeros(n), lo), hi), False, 0, 0
             qdot = np.empty(n)
         else:
             reach = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
             strict = ~relaxed if active is None else ~relaxed & active
             if (strict & (reach < rows.lower - cfg.check_tolerance)).any():
+                self._proven_infeasible = True
                 return np.clip(np.zeros(n), lo, hi), False, 0, 0
         for _ in range(cfg.working_set_rounds):
             idx = np.flatnonzero(working if active is None else working & active)
@@ -914,6 +953,15 @@ class HierarchicalCBFFilter:
             l_box[:n] = lo
             u_box[:n] = hi
         ws.k = k
+        counts = self._qp_count
+        counts[0] += 1
+        if cfg.polish and cfg.polish_guess:
+            x = self._guessed(ws, k, idx)
+            if x is not None:  # the exact optimum, without a ProxSuite call
+                counts[1] += 1
+                if n_groups:
+                    x[n:] *= c[:n_groups]
+                return x, True, 0, 0
 
         # The last resort is feasible by construction, so a larger cap there only costs time
         # on the rare problems that converge slowly (seen: 72 outer iterations), instead of
@@ -926,7 +974,7 @@ class HierarchicalCBFFilter:
         # The probe (FilterConfig.probe_iter, and the Farkas test) only where infeasibility is
         # the common way to fail: the primary and secondary stages. The last resort (feasible
         # by construction) and the lexicographic stages (after a solved stage) get neither.
-        probed = stage in ("primary", "secondary") and cfg.probe_iter < max_iter
+        probed = (problem.farkas or stage in ("primary", "secondary")) and cfg.probe_iter < max_iter
         # The solve runs in segments (cumulative outer-iteration caps), each continuing from the
         # previous iterate: after each, an exactly checked answer from the active set the
         # multipliers show ends the solve (polish); in the probed stages a Farkas certificate
@@ -964,10 +1012,11 @@ class HierarchicalCBFFilter:
         settings = qp.settings
         for cap in caps[1:]:
             z = np.array(results.z, dtype=float)
-            x = self._polished(ws, k, z)
+            x = self._polished(ws, k, z, idx)
             if x is not None or info.status == _SOLVED:
                 break
             if probed and self._certified_infeasible(z, problem, rows, idx, lo, hi):
+                self._proven_infeasible = True
                 return np.array(results.x, dtype=float) * np.nan, False, iterations, ns
             # Not solved, not proven infeasible: carry on from the iterate (x, y, z).
             settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
@@ -981,7 +1030,7 @@ class HierarchicalCBFFilter:
             iterations += int(info.iter)
             done = cap
         else:
-            x = self._polished(ws, k, np.array(results.z, dtype=float))
+            x = self._polished(ws, k, np.array(results.z, dtype=float), idx)
         if x is not None:  # the exact optimum (polish: passed the KKT test)
             solved = True
         else:
@@ -991,18 +1040,51 @@ class HierarchicalCBFFilter:
             x[n:] *= c[:n_groups]
         return x, solved, iterations, ns
 
-    def _polished(self, ws: _Workspace, k: int, z: np.ndarray) -> np.ndarray | None:
+    def _polished(self, ws: _Workspace, k: int, z: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
         """The exact optimum of the QP in ``ws`` for the active set of the multipliers ``z``
-        (``services.safety.polish``), or None if it fails the KKT test or polishing is off."""
+        (``services.safety.polish``), or None if it fails the KKT test or polishing is off. On
+        success the set is kept (as indices ``idx`` of the cycle's rows) for ``_guessed``."""
         if not self.config.polish:
             return None
         if self.use_kernels:
             out = np.empty(ws.g.shape[0])
             ok = kernels.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, polish.PRIMAL_TOLERANCE,
                                 polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS,
-                                out)
-            return out if ok else None
-        return polish.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z)
+                                out, ws.act_rows, ws.act_state)
+            if not ok:
+                return None
+        else:
+            out = polish.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, act_rows=ws.act_rows,
+                                act_state=ws.act_state)
+            if out is None:
+                return None
+        count = int(ws.act_rows[0])
+        prev = self._prev_rows
+        prev[0] = count
+        prev[1:1 + count] = idx[ws.act_rows[1:1 + count]]
+        self._prev_state[:] = ws.act_state[:self.n]
+        return out
+
+    def _guessed(self, ws: _Workspace, k: int, idx: np.ndarray) -> np.ndarray | None:
+        """The optimum of the QP in ``ws`` from a guessed active set, or None if no guess passes
+        the KKT test. Tried in order: the set the cycle's previous polished QP ended with (a
+        re-centred pass, the next working-set round or stage: often the same set), then the box-
+        only optimum's (``polish.guess_multipliers``, ``previous_multipliers``)."""
+        if self._prev_rows[0] >= 0:
+            if self.use_kernels:
+                kernels.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k, ws.l_box,
+                                             ws.u_box, ws.g, ws.z)
+                z = ws.z
+            else:
+                z = polish.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k,
+                                                ws.l_box, ws.u_box, ws.g)
+            x = self._polished(ws, k, z, idx)
+            if x is not None:
+                return x
+        if self.use_kernels:
+            kernels.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, ws.z)
+            return self._polished(ws, k, ws.z, idx)
+        return self._polished(ws, k, polish.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g), idx)
 
     def _certified_infeasible(self, z: np.ndarray, problem: _Problem, rows: BarrierRows, idx: np.ndarray,
                               lo: np.ndarray, hi: np.ndarray) -> bool:
@@ -1117,6 +1199,8 @@ class HierarchicalCBFFilter:
             solve_us=(time.perf_counter_ns() - t0) / 1e3,
             qp_us=qp_ns / 1e3,
             attempts=attempts,
+            qps=self._qp_count[0],
+            guessed=self._qp_count[1],
         )
 
 

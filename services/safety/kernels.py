@@ -17,7 +17,9 @@ round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
 ``_solve_working_set``, whose NumPy code is the reference the kernels are compared against).
 
 :func:`polish` - the exact optimum of a QP from the active set ProxSuite's multipliers identify,
-accepted only if it passes the KKT test (``services.safety.polish`` is the reference).
+accepted only if it passes the KKT test (``services.safety.polish`` is the reference);
+:func:`guess_multipliers` / :func:`previous_multipliers` - the multipliers of a guessed active set
+(the box-only optimum's, or the one the cycle's previous QP ended with), tried before ProxSuite.
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "out_of_reach", "polish", "rows",
-           "vectors_ok"]
+__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers",
+           "out_of_reach", "polish", "previous_multipliers", "rows", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -305,13 +307,16 @@ def braking(C, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, 
 
 
 @_jit
-def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out):  # pragma: no cover
+def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows,
+           act_state):  # pragma: no cover
     """``services.safety.polish.polish`` (its NumPy code is the reference), into ``out``.
 
     Returns True if the active set of ``z``, after at most ``rounds`` corrections, gives a point
-    passing the KKT test (``out`` is then that point, clipped to the box), False otherwise
-    (``out`` is then undefined). The rows' system is factorised in order (Cholesky, no BLAS),
-    so the answer is the same bits for the same data and active set."""
+    passing the KKT test (``out`` is then that point, clipped to the box, and the set is in
+    ``act_rows``: its count, then the rows strongest first, and ``act_state``: 0 free, 1 / 2 at
+    the lower / upper bound), False otherwise (all three are then undefined). The rows' system
+    is factorised in order (Cholesky, no BLAS), so the answer is the same bits for the same data
+    and active set."""
     nv = g.shape[0]
     bucket = C.shape[0]
     if z.shape[0] != bucket + nv:
@@ -471,5 +476,52 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
             continue
         for j in range(nv):
             out[j] = x[j]
+            act_state[j] = state[j]
+        act_rows[0] = na
+        for a in range(na):
+            act_rows[1 + a] = rows[a]
         return True
     return False
+
+
+@_jit
+def guess_multipliers(C, lower, k, l_box, u_box, g, z):  # pragma: no cover - compiled
+    """``services.safety.polish.guess_multipliers`` (its NumPy code is the reference), into ``z``."""
+    nv = g.shape[0]
+    bucket = C.shape[0]
+    x = np.empty(nv)
+    for j in range(nv):
+        v = -0.5 * g[j]
+        zb = 0.0
+        if v < l_box[j]:
+            v, zb = l_box[j], -1.0
+        elif v > u_box[j]:
+            v, zb = u_box[j], 1.0
+        x[j] = v
+        z[bucket + j] = zb
+    for i in range(bucket):
+        z[i] = 0.0
+    for i in range(k):
+        if np.isfinite(lower[i]):
+            s = lower[i]
+            for j in range(nv):
+                s -= C[i, j] * x[j]
+            if s > 0.0:
+                z[i] = -s
+
+
+@_jit
+def previous_multipliers(idx, prev_rows, prev_state, n, C, lower, k, l_box, u_box, g, z):  # pragma: no cover
+    """``services.safety.polish.previous_multipliers`` (its NumPy code is the reference), into ``z``."""
+    guess_multipliers(C, lower, k, l_box, u_box, g, z)
+    bucket = C.shape[0]
+    for i in range(k):
+        z[i] = 0.0
+    count = prev_rows[0]
+    for i in range(k):
+        for a in range(count):
+            if prev_rows[1 + a] == idx[i]:
+                z[i] = -float(count - a)
+                break
+    for j in range(n):
+        z[bucket + j] = -1.0 if prev_state[j] == 1 else (1.0 if prev_state[j] == 2 else 0.0)

@@ -32,8 +32,14 @@ deterministic function of the data and the active set (ProxSuite's last digits d
 memory alignment of its buffers: seen as run-to-run differences of ``hcbf eval table3``), and a
 solve can stop as soon as the active set is right (``FilterConfig.polish_iter``).
 
-``polish`` here is the NumPy reference; ``services.safety.kernels.polish`` is the compiled
-version the filter runs (same arithmetic; tests/unit/test_polish.py compares them).
+The same test makes a *guessed* active set as good as ProxSuite's: ``guess_multipliers`` marks
+the rows the box-only minimiser ``clip(-g / 2)`` violates (ordered by how much) and the box
+entries it is clipped at; when that set, after the corrections, passes the test, its point is
+the optimum and ProxSuite is not called (``FilterConfig.polish_guess``). Otherwise ProxSuite
+solves the QP as before: a guess can only save a solve, never change an answer.
+
+``polish`` and ``guess_multipliers`` here are the NumPy references; ``services.safety.kernels.polish`` is the compiled
+versions the filter runs (same arithmetic; tests/unit/test_polish.py compares them).
 """
 
 from __future__ import annotations
@@ -104,6 +110,8 @@ def polish(
     ptol: float = PRIMAL_TOLERANCE,
     dtol: float = DUAL_TOLERANCE,
     rounds: int = ROUNDS,
+    act_rows: np.ndarray | None = None,
+    act_state: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """The exact optimum from the active set of ``z`` (rows ``0..k-1`` of ``C`` / ``lower``, then
     the box; ProxSuite's ``results.z``), corrected for at most ``rounds`` rounds, or None.
@@ -111,7 +119,10 @@ def polish(
     Each round solves the KKT system of the current set and, if the point fails the test,
     changes the set by one entry, in this order: drop the active row with the most negative
     multiplier; free the bound entry with the most wrongly signed multiplier; hold the free entry
-    furthest outside the box at that bound; add the most violated row."""
+    furthest outside the box at that bound; add the most violated row.
+
+    On success, the final active set goes to ``act_rows`` (its count, then the rows strongest
+    first) and ``act_state`` (0 free, 1 / 2 at the lower / upper bound), when given."""
     nv = g.shape[0]
     bucket = C.shape[0]
     if z.shape[0] != bucket + nv:
@@ -145,5 +156,43 @@ def polish(
         if k and slack.min() < -ptol:
             rows.append(int(np.argmin(slack)))
             continue
+        if act_rows is not None and act_state is not None:
+            act_rows[0] = len(rows)
+            act_rows[1:1 + len(rows)] = rows
+            act_state[:] = state
         return x
     return None
+
+
+def guess_multipliers(C: np.ndarray, lower: np.ndarray, k: int, l_box: np.ndarray, u_box: np.ndarray,
+                      g: np.ndarray) -> np.ndarray:
+    """Multipliers in ProxSuite's layout (``[rows of C; box]``, its sign convention) of a guessed
+    active set: the rows ``0..k-1`` that ``x0 = clip(-g / 2, l_box, u_box)`` (the box-only
+    optimum) violates, each weighted by its violation (the factorisation order of ``polish``),
+    and the box entries ``x0`` is clipped at (``-1`` lower, ``+1`` upper)."""
+    nv, bucket = g.shape[0], C.shape[0]
+    v = -0.5 * g
+    x0 = np.minimum(np.maximum(v, l_box), u_box)
+    z = np.zeros(bucket + nv)
+    z[bucket:] = np.where(v < l_box, -1.0, np.where(v > u_box, 1.0, 0.0))
+    with np.errstate(invalid="ignore"):
+        viol = np.where(np.isfinite(lower[:k]), lower[:k] - C[:k] @ x0, 0.0)
+    z[:k] = np.where(viol > 0.0, -viol, 0.0)
+    return z
+
+
+def previous_multipliers(idx: np.ndarray, prev_rows: np.ndarray, prev_state: np.ndarray, n: int, C: np.ndarray,
+                         lower: np.ndarray, k: int, l_box: np.ndarray, u_box: np.ndarray,
+                         g: np.ndarray) -> np.ndarray:
+    """Multipliers (layout of ``guess_multipliers``) of the active set a previous QP of the same
+    cycle ended with: ``prev_rows`` (count, then the rows strongest first, as indices of the
+    cycle's rows: ``idx`` maps this QP's rows to them) and ``prev_state`` (box state of the first
+    ``n`` entries, the joints). Other entries (relaxation variables) get
+    ``guess_multipliers``'s."""
+    z = guess_multipliers(C, lower, k, l_box, u_box, g)
+    bucket = C.shape[0]
+    count = int(prev_rows[0])
+    order = {int(r): count - a for a, r in enumerate(prev_rows[1:1 + count])}
+    z[:k] = [-float(order.get(int(r), 0)) for r in idx[:k]]
+    z[bucket:bucket + n] = np.where(prev_state[:n] == 1, -1.0, np.where(prev_state[:n] == 2, 1.0, 0.0))
+    return z

@@ -41,4 +41,8 @@ def test_case_reports_overhead_allocations_and_stage_times():
             assert case["stage_us"]["fast"]["python_overhead"] == case["stage_us"]["fast"]["median"]
             assert case["stage_us"]["fast"]["proxsuite_iterations"] == 0
         its = case["proxsuite_iterations"]
-        assert its["p99"] >= its["median"] >= 0 and its["mean"] > 0  # paper_active: a QP every call
+        assert its["p99"] >= its["median"] >= 0 and its["mean"] >= 0
+        qps = case["qps"]
+        assert qps["p99"] >= 0 and 0.0 <= qps["guessed_fraction"] <= 1.0
+        if case["name"] == "paper_active":  # a QP every call: ProxSuite's or a guessed set's
+            assert qps["mean"] >= 1 and (its["mean"] > 0 or qps["guessed_fraction"] > 0)

@@ -202,7 +202,8 @@ def test_obstacle_in_the_way_changes_the_command_and_strict_rows_hold(fr3, pose)
     # It is the minimiser of Eq. 14 (checked against an independent solver).
     ref, _ = reference_qp(rows.C, rows.lower, lo, hi, qdot_perf)
     np.testing.assert_allclose(res.qdot, ref, atol=1e-4)
-    assert res.solve_us > 0 and res.qp_us > 0 and res.iterations > 0
+    # A QP whose guessed active set passes the KKT test needs no ProxSuite iteration.
+    assert res.solve_us > 0 and res.qp_us >= 0 and res.iterations >= 0
 
 
 def test_hcbf_head_strict_hand_relaxed_under_conflict(fr3, pose):
@@ -625,7 +626,7 @@ def test_config_validate_rejects_solver_settings(kwargs):
 
 def test_qp_object_reused_across_cycles_point_robot():
     robot = PointRobot()
-    filt = HierarchicalCBFFilter(3)
+    filt = HierarchicalCBFFilter(3, FilterConfig(polish_guess=False))  # every QP through ProxSuite
     rng = np.random.default_rng(7)
     statuses = set()
     for _ in range(60):
@@ -642,7 +643,7 @@ def test_qp_object_reused_across_cycles_point_robot():
 def test_qp_objects_reused_across_cycles_fr3(fr3, pose):
     q, kin, lo, hi = pose
     ee = kin.sphere_positions[-1]
-    step = SafetyStep(fr3)
+    step = SafetyStep(fr3, FilterConfig(polish_guess=False))  # every QP through ProxSuite
     obs = obstacles([ee - 0.25 * Y, ee + 0.25 * Y], vel=[0.5 * Y, -0.5 * Y], prio=[0, 1])
     first = step(q, np.zeros(7), obs)
     qps = dict(step.filter._qps)

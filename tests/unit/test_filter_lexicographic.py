@@ -238,6 +238,27 @@ def test_failing_later_stage_keeps_the_earlier_answer(monkeypatch):
     assert res.deltas[1] == pytest.approx(0.6, abs=1e-3)  # level 1 at its optimum
 
 
+@pytest.mark.parametrize("levels", [[0, 0, 1], [0, 0]])
+def test_weighted_primary_is_skipped_when_it_is_known_to_fail(levels):
+    # qx >= 0.9 and qx <= -0.5: level 0 infeasible, which lex1's Farkas test proves (its strict
+    # rows are the weighted primary's); without a relaxed level the weighted primary is the
+    # strict stage already tried. Either way it is skipped, and the chain goes on as before.
+    pos, vel = [[-0.2, 0, 0], [0.2, 0, 0], [0, 0.2, 0]], [[1.0, 0, 0], [-0.6, 0, 0], [0, 0, 0]]
+    obs = point_obstacles(pos[:len(levels)], vel[:len(levels)], levels)
+    box = np.ones(3)
+    lex = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL))
+    res = lex.solve(np.zeros(3), P, J, R, obs, -box, box)
+    expected = ["primary:not-solved", "lex1:not-solved", "primary:skipped"] if 1 in levels else \
+        ["primary:not-solved", "primary:skipped"]
+    assert res.attempts[:len(expected)] == expected
+    assert res.stage == "secondary" and res.status == "degraded", res.attempts
+    # The weighted chain's answer from its secondary stage on: the same point.
+    hcbf = HierarchicalCBFFilter(3, FilterConfig(mode="hcbf", **VELOCITY_LEVEL)).solve(
+        np.zeros(3), P, J, R, obs, -box, box)
+    assert hcbf.attempts == ["primary:not-solved", "secondary:solved"]
+    np.testing.assert_allclose(res.qdot, hcbf.qdot, atol=1e-9)
+
+
 def test_level_zero_infeasible_runs_the_fallback_chain():
     # Two heads squeezing: qx >= 0.9 and qx <= -0.9 cannot both hold.
     obs = point_obstacles([[-0.2, 0, 0], [0.2, 0, 0], [0, 0.2, 0]], [[1.0, 0, 0], [-1.0, 0, 0], [0, 0, 0]], [0, 0, 1])
@@ -245,6 +266,7 @@ def test_level_zero_infeasible_runs_the_fallback_chain():
     res = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL)).solve(
         np.zeros(3), P, J, R, obs, -box, box)
     assert res.stage in ("secondary", "last_resort") and res.status in ("degraded", "infeasible"), res.attempts
+    # Symmetric: ProxSuite's multipliers stay 0, so no Farkas proof; the weighted primary is tried.
     assert res.attempts[:3] == ["primary:not-solved", "lex1:not-solved", "primary:not-solved"]
     assert np.all(np.abs(res.qdot) <= 1.0)
 

@@ -47,10 +47,13 @@ def _proxsuite(C, lower, lo, hi, g, eps=1e-12, max_iter=10_000):
         np.array(qp.results.x), np.array(qp.results.z)
 
 
-def _kernel(C, lower, k, lo, hi, g, z):
-    out = np.empty(g.shape[0])
+def _kernel(C, lower, k, lo, hi, g, z, act_rows=None, act_state=None):
+    nv = g.shape[0]
+    out = np.empty(nv)
+    act_rows = np.zeros(nv + 1, dtype=np.int64) if act_rows is None else act_rows
+    act_state = np.zeros(nv, dtype=np.int64) if act_state is None else act_state
     ok = kernels.polish(C, lower, k, lo, hi, g, z, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
-                        polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS, out)
+                        polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS, out, act_rows, act_state)
     return out if ok else None
 
 
@@ -60,13 +63,64 @@ def test_polished_point_is_the_optimum_and_the_kernel_agrees(seed):
     C, lower, k, lo, hi, g = _qp(rng, nv=int(rng.integers(7, 11)), k=int(rng.integers(1, 9)), bucket=8)
     solved, x_ref, z = _proxsuite(C, lower, lo, hi, g)
     assert solved
-    x = polish.polish(C, lower, k, lo, hi, g, z)
+    nv = g.shape[0]
+    rows, state = np.zeros(nv + 1, dtype=np.int64), np.zeros(nv, dtype=np.int64)
+    x = polish.polish(C, lower, k, lo, hi, g, z, act_rows=rows, act_state=state)
     assert x is not None
     np.testing.assert_allclose(x, x_ref, atol=1e-7)
     assert np.all(x >= lo) and np.all(x <= hi)  # exactly inside the box
-    xk = _kernel(C, lower, k, lo, hi, g, z)
+    rows_k, state_k = np.zeros(nv + 1, dtype=np.int64), np.zeros(nv, dtype=np.int64)
+    xk = _kernel(C, lower, k, lo, hi, g, z, rows_k, state_k)
     assert xk is not None
     np.testing.assert_allclose(xk, x, atol=1e-12)
+    # The active set it reports: the same from both, and it is the point's own.
+    np.testing.assert_array_equal(rows_k[:1 + rows[0]], rows[:1 + rows[0]])
+    np.testing.assert_array_equal(state_k, state)
+    active = rows[1:1 + rows[0]]
+    np.testing.assert_allclose(C[active] @ x, lower[active], atol=1e-9)
+    np.testing.assert_array_equal(x[state == 1], lo[state == 1])
+    np.testing.assert_array_equal(x[state == 2], hi[state == 2])
+    # From that set alone (previous_multipliers, as the next QP of a cycle would start) the
+    # same point, without any ProxSuite iterate.
+    idx = np.arange(k)
+    for fn in (polish.previous_multipliers, _previous_kernel):
+        z_prev = fn(idx, rows, state, nv, C, lower, k, lo, hi, g)
+        np.testing.assert_allclose(_kernel(C, lower, k, lo, hi, g, z_prev), x, atol=1e-12)
+
+
+def _guess_kernel(C, lower, k, lo, hi, g):
+    z = np.full(C.shape[0] + g.shape[0], np.nan)
+    kernels.guess_multipliers(C, lower, k, lo, hi, g, z)
+    return z
+
+
+def _previous_kernel(idx, rows, state, n, C, lower, k, lo, hi, g):
+    z = np.full(C.shape[0] + g.shape[0], np.nan)
+    kernels.previous_multipliers(idx, rows, state, n, C, lower, k, lo, hi, g, z)
+    return z
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_guessed_multipliers_mark_what_the_box_only_optimum_breaks(seed):
+    rng = np.random.default_rng(300 + seed)
+    C, lower, k, lo, hi, g = _qp(rng, nv=8, k=int(rng.integers(1, 8)), bucket=8)
+    z = polish.guess_multipliers(C, lower, k, lo, hi, g)
+    np.testing.assert_allclose(_guess_kernel(C, lower, k, lo, hi, g), z, rtol=1e-12, atol=1e-15)
+    x0 = np.clip(-g / 2, lo, hi)
+    violation = lower[:k] - C[:k] @ x0
+    np.testing.assert_allclose(z[:k], np.where(violation > 0, -violation, 0.0))
+    assert not z[k:8].any()  # padding rows
+    np.testing.assert_array_equal(z[8:], np.where(-g / 2 < lo, -1.0, np.where(-g / 2 > hi, 1.0, 0.0)))
+    # Mapped through idx: only the previous set's rows that this QP holds, strongest first.
+    idx = np.array([5, 9, 2, 7, 11, 3, 4, 6])[:k]
+    rows, state = np.array([3, 7, 2, 42, 0, 0, 0, 0, 0]), np.array([1, 0, 2, 0, 0, 0, 0, 0])
+    zp = polish.previous_multipliers(idx, rows, state, 7, C, lower, k, lo, hi, g)
+    np.testing.assert_allclose(_previous_kernel(idx, rows, state, 7, C, lower, k, lo, hi, g), zp, rtol=1e-12,
+                               atol=1e-15)
+    order = {7: -3.0, 2: -2.0, 42: -1.0}
+    np.testing.assert_array_equal(zp[:k], [order.get(int(r), 0.0) for r in idx])
+    np.testing.assert_array_equal(zp[8:15], [-1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    assert zp[15] == z[15]  # the relaxation entry: the box-only guess
 
 
 @pytest.mark.parametrize("seed", range(40))
@@ -88,7 +142,7 @@ def test_an_infeasible_problem_is_never_polished():
         C, lower, k, lo, hi, g = _qp(rng, feasible=False)
         solved, _, z = _proxsuite(C, lower, lo, hi, g, eps=1e-9, max_iter=200)
         assert not solved
-        for guess in (z, np.zeros_like(z), -np.ones_like(z)):
+        for guess in (z, np.zeros_like(z), -np.ones_like(z), polish.guess_multipliers(C, lower, k, lo, hi, g)):
             assert polish.polish(C, lower, k, lo, hi, g, guess) is None
             assert _kernel(C, lower, k, lo, hi, g, guess) is None
 
@@ -108,12 +162,13 @@ def test_dependent_rows_are_left_out_of_the_system():
         np.testing.assert_allclose(x, x_ref, atol=1e-7)
 
 
-def test_the_filter_gives_the_same_answers_with_and_without_the_polish():
+@pytest.mark.parametrize("mode", ["hcbf", "lexicographic"])
+def test_the_filter_gives_the_same_answers_with_and_without_the_polish(mode):
     from hcbf.bench.filter import _random_state
 
     model = RobotModel()
-    on = SafetyStep(model, FilterConfig(mode="hcbf"))
-    off = SafetyStep(model, FilterConfig(mode="hcbf", polish=False))
+    on = SafetyStep(model, FilterConfig(mode=mode))
+    off = SafetyStep(model, FilterConfig(mode=mode, polish=False))
     rng = np.random.default_rng(3)
     compared = 0
     for _ in range(300):
@@ -125,6 +180,34 @@ def test_the_filter_gives_the_same_answers_with_and_without_the_polish():
             np.testing.assert_allclose(a.qdot, b.qdot, atol=2e-5)
             compared += 1
     assert compared > 100
+
+
+@pytest.mark.parametrize("mode", ["hcbf", "lexicographic"])
+def test_guessed_active_sets_change_no_answer(mode):
+    # The guesses only spare ProxSuite calls: with and without them the same stages and points
+    # (both polished: the same active set gives the same point), except where a guess finds the
+    # optimum of a QP ProxSuite does not solve within its cap: that stage then succeeds.
+    from hcbf.bench.filter import _random_state
+
+    model = RobotModel()
+    on = SafetyStep(model, FilterConfig(mode=mode))
+    off = SafetyStep(model, FilterConfig(mode=mode, polish_guess=False))
+    rng = np.random.default_rng(4)
+    spared = rescued = 0
+    for _ in range(300):
+        q, kin, qdot_perf, obstacles = _random_state(rng, model, 3)
+        a, b = on(q, qdot_perf, obstacles, kin=kin), off(q, qdot_perf, obstacles, kin=kin)
+        if a.attempts != b.attempts:
+            at = next(i for i, (x, y) in enumerate(zip(a.attempts, b.attempts)) if x != y)
+            stage = a.attempts[at].split(":")[0]
+            assert (a.attempts[at], b.attempts[at]) == (f"{stage}:solved", f"{stage}:not-solved"), (a.attempts,
+                                                                                                  b.attempts)
+            rescued += 1
+            continue
+        assert (a.stage, a.status) == (b.stage, b.status)
+        np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-6)
+        spared += a.iterations < b.iterations
+    assert spared > 50 and rescued < 10
 
 
 def test_polish_settings_are_validated():
