@@ -245,6 +245,9 @@ class FilterConfig:
     #: absolute tolerance (m/s, the rows' unit) a fixed level may exceed its optimum by later.
     lexicographic_ratio: float = bounded(1.0e6, ge=10.0)
     lexicographic_tolerance: float = bounded(1.0e-4, gt=0.0, unit="m/s")
+    #: Lexicographic mode: most solves of one stage (the first, then re-centred passes, each
+    #: taken only while the stage's delta is not certified within tolerance of its optimum).
+    lexicographic_passes: int = bounded(3, ge=1)
 
     def validate(self) -> None:
         check_bounds(self, "safety.")
@@ -315,6 +318,8 @@ class _Problem:
     #: first relaxed lexicographic stage, whose strict rows (environment, level 0) are the
     #: weighted primary's, so a proof there spares that stage.
     farkas: bool = False
+    #: A lexicographic stage's own level: its relaxation group (the one it minimises).
+    stage_group: int = -1
 
 
 class _Workspace:
@@ -323,8 +328,8 @@ class _Workspace:
     ``k`` is the number of rows the last fill used: rows ``k..bucket`` hold the padding
     (``0 qdot >= -inf``). ``H`` (``2 I``) and ``upper`` (``+inf``) never change."""
 
-    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "c", "z", "act_rows", "act_state", "k", "max_iter",
-                 "mu_in")
+    __slots__ = ("H", "C", "lower", "upper", "g", "l_box", "u_box", "c", "z", "act_rows", "act_state", "act_lam", "k",
+                 "max_iter", "mu_in")
 
     def __init__(self, nv: int, bucket: int) -> None:
         self.H = 2.0 * np.eye(nv)
@@ -338,6 +343,7 @@ class _Workspace:
         self.z = np.zeros(bucket + nv)  # guessed multipliers (``polish.guess_multipliers``)
         self.act_rows = np.zeros(nv + 1, dtype=np.int64)  # the polished answer's active set
         self.act_state = np.zeros(nv, dtype=np.int64)
+        self.act_lam = np.zeros(nv)
         self.k = 0
         self.max_iter = -1
         self.mu_in = -1.0
@@ -372,6 +378,8 @@ class HierarchicalCBFFilter:
         # first) and the joints' box state: the first guess of its next QP (``_guessed``).
         self._prev_rows = np.zeros(self.n + MAX_LEVEL + 4, dtype=np.int64)
         self._prev_state = np.zeros(self.n, dtype=np.int64)
+        self._prev_lam = np.zeros(self.n + MAX_LEVEL + 3)  # their multipliers (scaled QP)
+        self._last_polished = False  # the last QP's answer is that polished point
         self._proven_infeasible = False  # the last working-set solve's strict rows: proven infeasible
         self._qp_count = [0, 0]  # this cycle's QPs posed, and answered by a guess
 
@@ -606,15 +614,22 @@ class HierarchicalCBFFilter:
             qdot, solved, iters, ns = self._solve_working_set(problem, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
-            # The second pass sharpens delta_k*; an answer that already keeps level ``refine``
-            # fixes it at 0 (strict) whatever the excess, so it needs none.
-            if solved and refine is not None and violation(qdot, refine) > cfg.relaxed_tolerance:
-                # Second pass, regulariser centred at the first answer (module doc).
+            if not solved or refine is None:
+                return qdot, solved
+            # Re-centred passes sharpen delta_k* (module doc) until a lower bound certifies it
+            # within tolerance. An answer that already keeps level ``refine`` fixes it at 0
+            # (strict) whatever the excess, so it needs none.
+            v = violation(qdot, refine)
+            for _ in range(cfg.lexicographic_passes - 1):
+                if v <= cfg.relaxed_tolerance or v - self._stage_lower_bound(problem, rows, lo, hi) <= tol(v):
+                    break
                 again, ok, iters, ns = self._solve_working_set(problem, rows, working, qdot, lo, hi)
                 iterations += iters
                 qp_ns += ns
-                if ok:
-                    qdot = again
+                if not ok:
+                    break
+                qdot = again
+                v = violation(qdot, refine)
             return qdot, solved
 
         qdot, solved = run(_Problem("primary", strict_all, np.zeros(0), np.zeros(0)))
@@ -646,7 +661,7 @@ class HierarchicalCBFFilter:
             active = env | (level_of_row == 0) | np.isin(level_of_row, levels_in)
             return _Problem(stage, groups, np.array([weights[lv] for lv in relaxed]),
                             np.array([caps[lv] for lv in relaxed]), active=active, performance_weight=perf,
-                            staged=staged, farkas=farkas)
+                            staged=staged, farkas=farkas, stage_group=len(relaxed) - 1 if staged else -1)
 
         for k in relaxed_levels:
             if best is not None and violation(best, k) <= cfg.relaxed_tolerance:
@@ -955,6 +970,7 @@ class HierarchicalCBFFilter:
         ws.k = k
         counts = self._qp_count
         counts[0] += 1
+        self._last_polished = False
         if cfg.polish and cfg.polish_guess:
             x = self._guessed(ws, k, idx)
             if x is not None:  # the exact optimum, without a ProxSuite call
@@ -1050,19 +1066,21 @@ class HierarchicalCBFFilter:
             out = np.empty(ws.g.shape[0])
             ok = kernels.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, polish.PRIMAL_TOLERANCE,
                                 polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS,
-                                out, ws.act_rows, ws.act_state)
+                                out, ws.act_rows, ws.act_state, ws.act_lam)
             if not ok:
                 return None
         else:
             out = polish.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, act_rows=ws.act_rows,
-                                act_state=ws.act_state)
+                                act_state=ws.act_state, act_lam=ws.act_lam)
             if out is None:
                 return None
         count = int(ws.act_rows[0])
         prev = self._prev_rows
         prev[0] = count
         prev[1:1 + count] = idx[ws.act_rows[1:1 + count]]
+        self._prev_lam[:count] = ws.act_lam[:count]
         self._prev_state[:] = ws.act_state[:self.n]
+        self._last_polished = True
         return out
 
     def _guessed(self, ws: _Workspace, k: int, idx: np.ndarray) -> np.ndarray | None:
@@ -1085,6 +1103,46 @@ class HierarchicalCBFFilter:
             kernels.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, ws.z)
             return self._polished(ws, k, ws.z, idx)
         return self._polished(ws, k, polish.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g), idx)
+
+    def _stage_lower_bound(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray, hi: np.ndarray) -> float:
+        """A lower bound on the stage's ``delta*`` (the LP ``min t`` s.t. its level's rows
+        ``C_i q + t >= l_i``, the strict rows ``C_i q >= l_i``, the fixed levels' rows ``C_i q
+        >= l_i - cap_g``, ``q`` in the box), from the multipliers of the last polished QP, or 0.
+
+        Weak duality with any ``w >= 0`` on the level's rows (``sum w = 1``) and ``v >= 0`` on
+        the others: every feasible point has ``t >= sum w_i (l_i - C_i q) - sum v_i (C_i q -
+        l'_i)``, hence ``t >= w^T l + v^T l' - reach(C^T (w + v))`` (``reach``: the largest value
+        of that linear function over the box). The multipliers only choose ``w`` and ``v``
+        (unscaled: ``lam_i / norm_i``); the bound itself is exact arithmetic on the rows, so it
+        holds however accurate they are. Near the stage's optimum it is tight."""
+        count = int(self._prev_rows[0])
+        if not self._last_polished or count <= 0 or problem.stage_group < 0:
+            return 0.0
+        act = self._prev_rows[1:1 + count]
+        lam = np.maximum(self._prev_lam[:count], 0.0)
+        groups = problem.group_of_row[act]
+        relaxed = groups >= 0
+        perf = self.config.performance_weight if problem.performance_weight is None else problem.performance_weight
+        c = np.sqrt(perf / problem.group_weight)
+        Ca = rows.C[act]
+        sq = np.einsum("ij,ij->i", Ca, Ca)
+        sq[relaxed] += c[groups[relaxed]] ** 2
+        w = lam / np.sqrt(np.maximum(sq, 1e-24))
+        own = groups == problem.stage_group
+        total = w[own].sum()
+        if not total > 0.0:
+            return 0.0
+        w /= total
+        lower = rows.lower[act].copy()
+        other = relaxed & ~own
+        lower[other] -= problem.group_cap[groups[other]]  # inf cap: no bound from that row
+        use = w > 0.0
+        if not np.isfinite(lower[use]).all():
+            return 0.0
+        s = w[use] @ Ca[use]
+        reach = s @ (0.5 * (lo + hi)) + np.abs(s) @ (0.5 * (hi - lo))
+        bound = float(w[use] @ lower[use] - reach)
+        return bound if bound > 0.0 else 0.0
 
     def _certified_infeasible(self, z: np.ndarray, problem: _Problem, rows: BarrierRows, idx: np.ndarray,
                               lo: np.ndarray, hi: np.ndarray) -> bool:

@@ -308,13 +308,14 @@ def braking(C, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, 
 
 @_jit
 def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows,
-           act_state):  # pragma: no cover
+           act_state, act_lam):  # pragma: no cover
     """``services.safety.polish.polish`` (its NumPy code is the reference), into ``out``.
 
     Returns True if the active set of ``z``, after at most ``rounds`` corrections, gives a point
     passing the KKT test (``out`` is then that point, clipped to the box, and the set is in
-    ``act_rows``: its count, then the rows strongest first, and ``act_state``: 0 free, 1 / 2 at
-    the lower / upper bound), False otherwise (all three are then undefined). The rows' system
+    ``act_rows``: its count, then the rows strongest first, their multipliers in ``act_lam``, and
+    ``act_state``: 0 free, 1 / 2 at the lower / upper bound), False otherwise (all four are then
+    undefined). The rows' system
     is factorised in order (Cholesky, no BLAS), so the answer is the same bits for the same data
     and active set."""
     nv = g.shape[0]
@@ -480,6 +481,7 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
         act_rows[0] = na
         for a in range(na):
             act_rows[1 + a] = rows[a]
+            act_lam[a] = lam[a]
         return True
     return False
 

@@ -112,6 +112,7 @@ def polish(
     rounds: int = ROUNDS,
     act_rows: np.ndarray | None = None,
     act_state: np.ndarray | None = None,
+    act_lam: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """The exact optimum from the active set of ``z`` (rows ``0..k-1`` of ``C`` / ``lower``, then
     the box; ProxSuite's ``results.z``), corrected for at most ``rounds`` rounds, or None.
@@ -122,7 +123,8 @@ def polish(
     furthest outside the box at that bound; add the most violated row.
 
     On success, the final active set goes to ``act_rows`` (its count, then the rows strongest
-    first) and ``act_state`` (0 free, 1 / 2 at the lower / upper bound), when given."""
+    first), their multipliers to ``act_lam`` and the box state to ``act_state`` (0 free, 1 / 2 at
+    the lower / upper bound), when given."""
     nv = g.shape[0]
     bucket = C.shape[0]
     if z.shape[0] != bucket + nv:
@@ -160,6 +162,8 @@ def polish(
             act_rows[0] = len(rows)
             act_rows[1:1 + len(rows)] = rows
             act_state[:] = state
+        if act_lam is not None:
+            act_lam[:len(rows)] = lam
         return x
     return None
 

@@ -47,13 +47,15 @@ def _proxsuite(C, lower, lo, hi, g, eps=1e-12, max_iter=10_000):
         np.array(qp.results.x), np.array(qp.results.z)
 
 
-def _kernel(C, lower, k, lo, hi, g, z, act_rows=None, act_state=None):
+def _kernel(C, lower, k, lo, hi, g, z, act_rows=None, act_state=None, act_lam=None):
     nv = g.shape[0]
     out = np.empty(nv)
     act_rows = np.zeros(nv + 1, dtype=np.int64) if act_rows is None else act_rows
     act_state = np.zeros(nv, dtype=np.int64) if act_state is None else act_state
+    act_lam = np.zeros(nv) if act_lam is None else act_lam
     ok = kernels.polish(C, lower, k, lo, hi, g, z, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
-                        polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS, out, act_rows, act_state)
+                        polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS, out, act_rows, act_state,
+                        act_lam)
     return out if ok else None
 
 
