@@ -177,6 +177,7 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
     Python and the compiled kernels (kinematics, box, rows, QP set-up, checks, result)."""
     step, states = build(case, samples, seed)
     cfg = step.config
+    step.filter.warm_up()  # as the safety service does before its loop
     for q, qdot_perf, obstacles in states[: min(50, samples)]:  # warm-up: allocate QP objects
         step(q, qdot_perf, obstacles)
     times = np.empty(samples)

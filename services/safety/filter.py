@@ -454,6 +454,33 @@ class HierarchicalCBFFilter:
         return self._solve(qdot_perf, geometry, obstacles, qdot_lo, qdot_hi, environment, t0, dq, a_max, j_max,
                            v_max)
 
+    def warm_up(self, max_rows: int = 64, max_groups: int = 4) -> None:
+        """Pay every first-use cost before the first real cycle (the safety service's start-up).
+
+        A kernel's first call loads it from numba's cache (or compiles it), and a QP shape's
+        first solve creates its ProxSuite object: together ~30 ms, then 4-10 ms the first time a
+        cycle reaches a lexicographic, secondary or last-resort stage (measured), which would be
+        a late command exactly when a person comes near. So: a small point-robot filter runs
+        the stages once (fast path; a QP answered by a guess and one by ProxSuite; staged
+        solves; a Farkas-proven level 0; secondary; last resort: every kernel, in the argument
+        types the filter passes), and this filter creates its QP objects for up to
+        ``max_groups`` relaxation groups and ``max_rows`` rows (larger ones are created when
+        first needed)."""
+        _exercise_kernels(self.config)
+        for groups in range(max_groups + 1):
+            nv = self.n + groups
+            bucket = 4
+            while bucket <= max_rows:
+                key = (nv, bucket)
+                if key not in self._qps:
+                    ws = self._ws.get(key)
+                    if ws is None:
+                        ws = self._ws[key] = _Workspace(nv, bucket)
+                    qp = self._qps[key] = self._new_qp(nv, bucket)
+                    qp.init(ws.H, ws.g, None, None, ws.C, ws.lower, ws.upper, ws.l_box, ws.u_box,
+                            compute_preconditioner=False)
+                bucket *= 2
+
     def cycle_rows(
         self,
         geometry: GeometryState,
@@ -1263,6 +1290,38 @@ class HierarchicalCBFFilter:
 
 
 _SCALAR_LIMITS: dict[tuple[float, int], np.ndarray] = {}
+
+
+def _exercise_kernels(config: FilterConfig) -> None:
+    """Run a 3-joint point robot (identity Jacobian, at rest; velocity-level barrier, no margin,
+    so the cases below reach the stages they name) through every stage of the filter once, in
+    lexicographic and hcbf mode (``HierarchicalCBFFilter.warm_up``). The rows and braking
+    kernels also see the real geometry in the service's own warm-up cycles."""
+    from dataclasses import replace
+
+    plain = replace(config, acceleration_aware={}, epsilon=0.0)
+    filters = [HierarchicalCBFFilter(3, replace(plain, mode=mode)) for mode in ("lexicographic", "hcbf")]
+    geometry = GeometryState.spheres(np.zeros((1, 3)), np.eye(3)[None], np.array([0.05]))
+    box = np.ones(3)
+    x, y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    cases = (
+        ([2 * x], [0 * x], [0]),  # far: the fast path
+        ([0.3 * x], [-0.5 * x], [0]),  # the head ahead: one QP (a guessed active set)
+        ([0.3 * x, 0.2 * y, -0.2 * y], [-0.5 * x, -1.5 * y, 1.5 * y], [0, 1, 2]),  # levels 1, 2 relaxed
+        ([-0.2 * x, 0.2 * x, 0.2 * y], [x, -0.6 * x, 0 * y], [0, 0, 1]),  # level 0 infeasible: Farkas, secondary
+        ([0.12 * x, -0.2 * x], [-2.0 * x, 0.3 * x], [0, 0]),  # the head too fast: last resort
+    )
+    for pos, vel, levels in cases:
+        obstacles = SphereObstacles(np.array(pos, float), np.array(vel, float), np.full(len(pos), 0.05),
+                                    np.array(levels))
+        for filt in filters:
+            for perf in (0.5 * x, np.array([0.4, -0.3, 0.2])):
+                filt.solve_geometry(perf, geometry, obstacles, -box, box, dq=np.zeros(3))
+    # A QP solved by ProxSuite (no guess), its polish and probe.
+    strict = replace(plain, mode="hcbf", polish_guess=False)
+    obstacles = SphereObstacles(np.array([0.3 * x, 0.25 * y]), np.array([-0.5 * x, -0.4 * y]), np.full(2, 0.05),
+                                np.array([0, 1]))
+    HierarchicalCBFFilter(3, strict).solve_geometry(0.5 * (x + y), geometry, obstacles, -box, box, dq=np.zeros(3))
 
 
 def _per_joint(value: np.ndarray | float, n: int) -> np.ndarray:

@@ -93,9 +93,11 @@ class SafetyService(Service):
         self.parts_guard = SequenceGuard()
 
     def _warm_up(self) -> None:
-        """Filter calls before the loop starts: compile (or load) the numba kernels, so the
-        first real cycle is not seconds late: one on the fast path, one through the QP (a part
-        on the last primitive: its row is violated at rest)."""
+        """Filter calls before the loop starts: compile (or load) the numba kernels and create
+        the QP objects, so no cycle is late for a first use (``HierarchicalCBFFilter.warm_up``:
+        every stage once), then two real cycles: one on the fast path, one through the QP (a
+        part on the last primitive: its row is violated at rest)."""
+        self.step.filter.warm_up()
         q = self.model.q_mid
         last = self.model.compute(q).sphere_positions[-1:]
         for offset in (0.3, 0.0):

@@ -102,6 +102,39 @@ def violation(C, lower, level, qdot, lv) -> float:
     return float(max(0.0, (lower[sel] - C[sel] @ qdot).max())) if sel.any() else 0.0
 
 
+@settings(max_examples=80, **SETTINGS)
+@given(scenarios())
+def test_stage_lower_bound_never_exceeds_the_stage_lp_optimum(scenario):
+    # The certificate that ends a stage's re-centred passes (filter._stage_lower_bound) is a
+    # weak-duality bound: never above the stage's LP optimum (its levels' caps as posed).
+    q, kin, obs, qdot_perf = scenario
+    step = SafetyStep(MODEL, FilterConfig(mode="lexicographic"))
+    filt = step.filter
+    seen = []
+    bound_of = filt._stage_lower_bound
+
+    def record(problem, rows, lo, hi):
+        bound = bound_of(problem, rows, lo, hi)
+        seen.append((problem, rows, lo, hi, bound))
+        return bound
+
+    filt._stage_lower_bound = record
+    step(q, qdot_perf, obs, kin=kin)
+    _, level = step.cycle_rows(kin.geometry, obs)
+    for problem, rows, lo, hi, bound in seen:
+        use = problem.active & (rows.lower > -np.inf)
+        groups = problem.group_of_row
+        caps = {int(level[r]): float(problem.group_cap[groups[r]]) for r in np.flatnonzero(use & (groups >= 0))
+                if groups[r] != problem.stage_group}
+        target = {int(level[r]) for r in np.flatnonzero(use & (groups == problem.stage_group))}
+        assert len(target) == 1
+        strict = use & (groups < 0)
+        lv = np.where(strict, 0, level)  # the LP's strict class: environment, level 0, kept levels
+        d = min_violation(rows.C[use], rows.lower[use], lv[use], lo, hi, target.pop(), caps)
+        event("bound > 0" if bound > 0 else "bound 0")
+        assert bound <= d + 1e-7, (bound, d)
+
+
 @settings(max_examples=120, **SETTINGS)
 @given(scenarios())
 def test_lexicographic_levels_match_the_lp_optimum_level_by_level(scenario):
