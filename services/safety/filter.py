@@ -1055,7 +1055,7 @@ class HierarchicalCBFFilter:
         settings = qp.settings
         for cap in caps[1:]:
             z = np.array(results.z, dtype=float)
-            x = self._polished(ws, k, z, idx)
+            x = self._polished_iterate(ws, k, z, np.array(results.x, dtype=float), idx)
             if x is not None or info.status == _SOLVED:
                 break
             if probed and self._certified_infeasible(z, problem, rows, idx, lo, hi):
@@ -1073,7 +1073,7 @@ class HierarchicalCBFFilter:
             iterations += int(info.iter)
             done = cap
         else:
-            x = self._polished(ws, k, np.array(results.z, dtype=float), idx)
+            x = self._polished_iterate(ws, k, np.array(results.z, dtype=float), np.array(results.x, dtype=float), idx)
         if x is not None:  # the exact optimum (polish: passed the KKT test)
             solved = True
         else:
@@ -1083,7 +1083,8 @@ class HierarchicalCBFFilter:
             x[n:] *= c[:n_groups]
         return x, solved, iterations, ns
 
-    def _polished(self, ws: _Workspace, k: int, z: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
+    def _polished(self, ws: _Workspace, k: int, z: np.ndarray, idx: np.ndarray,
+                  rounds: int = polish.ROUNDS) -> np.ndarray | None:
         """The exact optimum of the QP in ``ws`` for the active set of the multipliers ``z``
         (``services.safety.polish``), or None if it fails the KKT test or polishing is off. On
         success the set is kept (as indices ``idx`` of the cycle's rows) for ``_guessed``."""
@@ -1092,12 +1093,12 @@ class HierarchicalCBFFilter:
         if self.use_kernels:
             out = np.empty(ws.g.shape[0])
             ok = kernels.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, polish.PRIMAL_TOLERANCE,
-                                polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.ROUNDS,
+                                polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, rounds,
                                 out, ws.act_rows, ws.act_state, ws.act_lam)
             if not ok:
                 return None
         else:
-            out = polish.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, act_rows=ws.act_rows,
+            out = polish.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, rounds=rounds, act_rows=ws.act_rows,
                                 act_state=ws.act_state, act_lam=ws.act_lam)
             if out is None:
                 return None
@@ -1123,13 +1124,26 @@ class HierarchicalCBFFilter:
             else:
                 z = polish.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k,
                                                 ws.l_box, ws.u_box, ws.g)
-            x = self._polished(ws, k, z, idx)
+            x = self._polished(ws, k, z, idx, polish.GUESS_ROUNDS)
             if x is not None:
                 return x
         if self.use_kernels:
             kernels.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, ws.z)
+            return self._polished(ws, k, ws.z, idx, polish.GUESS_ROUNDS)
+        return self._polished(ws, k, polish.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g), idx,
+                              polish.GUESS_ROUNDS)
+
+    def _polished_iterate(self, ws: _Workspace, k: int, z: np.ndarray, x: np.ndarray,
+                          idx: np.ndarray) -> np.ndarray | None:
+        """The optimum from a ProxSuite iterate: the active set of its multipliers ``z``, else the
+        set its primal ``x`` holds tight (``polish.tight_multipliers``); None if neither passes."""
+        out = self._polished(ws, k, z, idx)
+        if out is not None or not self.config.polish or x.shape[0] != ws.g.shape[0]:
+            return out
+        if self.use_kernels:
+            kernels.tight_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, x, polish.TIGHT_TOLERANCE, ws.z)
             return self._polished(ws, k, ws.z, idx)
-        return self._polished(ws, k, polish.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g), idx)
+        return self._polished(ws, k, polish.tight_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, x), idx)
 
     def _stage_lower_bound(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray, hi: np.ndarray) -> float:
         """A lower bound on the stage's ``delta*`` (the LP ``min t`` s.t. its level's rows

@@ -18,8 +18,9 @@ round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
 
 :func:`polish` - the exact optimum of a QP from the active set ProxSuite's multipliers identify,
 accepted only if it passes the KKT test (``services.safety.polish`` is the reference);
-:func:`guess_multipliers` / :func:`previous_multipliers` - the multipliers of a guessed active set
-(the box-only optimum's, or the one the cycle's previous QP ended with), tried before ProxSuite.
+:func:`guess_multipliers` / :func:`previous_multipliers` / :func:`tight_multipliers` - the
+multipliers of a guessed active set (the box-only optimum's, the one the cycle's previous QP
+ended with, or the set an iterate holds tight), tried before / beside ProxSuite's own.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 from shared.robot.kernels import ENABLED, _jit
 
 __all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers",
-           "out_of_reach", "polish", "previous_multipliers", "rows", "vectors_ok"]
+           "out_of_reach", "polish", "previous_multipliers", "rows", "tight_multipliers", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -527,3 +528,26 @@ def previous_multipliers(idx, prev_rows, prev_state, n, C, lower, k, l_box, u_bo
                 break
     for j in range(n):
         z[bucket + j] = -1.0 if prev_state[j] == 1 else (1.0 if prev_state[j] == 2 else 0.0)
+
+
+@_jit
+def tight_multipliers(C, lower, k, l_box, u_box, x, tol, z):  # pragma: no cover - compiled
+    """``services.safety.polish.tight_multipliers`` (its NumPy code is the reference), into ``z``."""
+    nv = x.shape[0]
+    bucket = C.shape[0]
+    for j in range(nv):
+        zb = 0.0
+        if x[j] <= l_box[j] + tol:
+            zb = -1.0
+        elif x[j] >= u_box[j] - tol:
+            zb = 1.0
+        z[bucket + j] = zb
+    for i in range(bucket):
+        z[i] = 0.0
+    for i in range(k):
+        if np.isfinite(lower[i]):
+            s = lower[i]
+            for j in range(nv):
+                s -= C[i, j] * x[j]
+            if s > -tol:
+                z[i] = -1.0 - max(s, 0.0)

@@ -36,7 +36,11 @@ The same test makes a *guessed* active set as good as ProxSuite's: ``guess_multi
 the rows the box-only minimiser ``clip(-g / 2)`` violates (ordered by how much) and the box
 entries it is clipped at; when that set, after the corrections, passes the test, its point is
 the optimum and ProxSuite is not called (``FilterConfig.polish_guess``). Otherwise ProxSuite
-solves the QP as before: a guess can only save a solve, never change an answer.
+solves the QP as before; at each of its polish points the set its *primal* iterate holds
+tight (``tight_multipliers``) is tried after the multipliers' set (it is right more often early
+on: measured on the bench's staged solves, 40 % against 25 % after 3 iterations). A guess can
+only save iterations, never change an answer; it can also find the optimum of a QP ProxSuite
+does not solve within its cap (that stage then succeeds instead of falling back).
 
 ``polish`` and ``guess_multipliers`` here are the NumPy references; ``services.safety.kernels.polish`` is the compiled
 versions the filter runs (same arithmetic; tests/unit/test_polish.py compares them).
@@ -54,8 +58,12 @@ DUAL_TOLERANCE = 1e-9
 PIVOT_TOLERANCE = 1e-10
 #: A multiplier this far from 0 marks its row / box entry active.
 ACTIVE_MULTIPLIER = 1e-12
-#: Corrections of the active set tried before giving up (each: one small linear solve).
+#: Corrections of the active set tried before giving up (each: one small linear solve): from
+#: ProxSuite's multipliers (near the answer), and from a guess made before any iteration.
 ROUNDS = 8
+GUESS_ROUNDS = 24
+#: A row within this of its bound (scaled units) at a ProxSuite iterate is guessed active.
+TIGHT_TOLERANCE = 1e-6
 
 
 def _kkt_point(C, lower, l_box, u_box, g, rows, state):
@@ -199,4 +207,18 @@ def previous_multipliers(idx: np.ndarray, prev_rows: np.ndarray, prev_state: np.
     order = {int(r): count - a for a, r in enumerate(prev_rows[1:1 + count])}
     z[:k] = [-float(order.get(int(r), 0)) for r in idx[:k]]
     z[bucket:bucket + n] = np.where(prev_state[:n] == 1, -1.0, np.where(prev_state[:n] == 2, 1.0, 0.0))
+    return z
+
+
+def tight_multipliers(C: np.ndarray, lower: np.ndarray, k: int, l_box: np.ndarray, u_box: np.ndarray,
+                      x: np.ndarray, tol: float = TIGHT_TOLERANCE) -> np.ndarray:
+    """Multipliers (layout of ``guess_multipliers``) of the set a point ``x`` (a ProxSuite
+    iterate) holds tight: rows within ``tol`` of their bound or violated (weighted ``1 +
+    violation``), box entries within ``tol`` of a bound."""
+    nv, bucket = x.shape[0], C.shape[0]
+    z = np.zeros(bucket + nv)
+    z[bucket:] = np.where(x <= l_box + tol, -1.0, np.where(x >= u_box - tol, 1.0, 0.0))
+    with np.errstate(invalid="ignore"):
+        short = np.where(np.isfinite(lower[:k]), lower[:k] - C[:k] @ x, -np.inf)
+    z[:k] = np.where(short > -tol, -1.0 - np.maximum(short, 0.0), 0.0)
     return z

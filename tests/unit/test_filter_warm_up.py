@@ -18,7 +18,7 @@ from services.safety.step import SafetyStep
 from shared.robot.model import RobotModel
 
 #: The filter's internal kernels (their argument types do not depend on the caller's arrays).
-INTERNAL = ("check_answer", "farkas", "fill_qp", "guess_multipliers", "out_of_reach", "polish",
+INTERNAL = ("check_answer", "farkas", "fill_qp", "guess_multipliers", "out_of_reach", "polish", "tight_multipliers",
             "previous_multipliers", "vectors_ok", "geometry_finite")
 
 

@@ -96,6 +96,32 @@ def _guess_kernel(C, lower, k, lo, hi, g):
     return z
 
 
+def _tight_kernel(C, lower, k, lo, hi, x):
+    z = np.full(C.shape[0] + x.shape[0], np.nan)
+    kernels.tight_multipliers(C, lower, k, lo, hi, x, polish.TIGHT_TOLERANCE, z)
+    return z
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_tight_multipliers_mark_what_a_point_holds_tight(seed):
+    rng = np.random.default_rng(400 + seed)
+    C, lower, k, lo, hi, g = _qp(rng, nv=8, k=int(rng.integers(1, 8)), bucket=8)
+    solved, x_ref, _ = _proxsuite(C, lower, lo, hi, g)
+    assert solved
+    x = x_ref + rng.normal(scale=1e-8, size=x_ref.shape)  # an iterate near the optimum
+    z = polish.tight_multipliers(C, lower, k, lo, hi, x)
+    np.testing.assert_allclose(_tight_kernel(C, lower, k, lo, hi, x), z, rtol=1e-12, atol=1e-15)
+    short = lower[:k] - C[:k] @ x
+    assert np.array_equal(z[:k] < 0, short > -polish.TIGHT_TOLERANCE)
+    assert not z[k:8].any()
+    at_lo, at_hi = x <= lo + polish.TIGHT_TOLERANCE, x >= hi - polish.TIGHT_TOLERANCE
+    np.testing.assert_array_equal(z[8:], np.where(at_lo, -1.0, np.where(at_hi, 1.0, 0.0)))
+    # Near the optimum that set is the optimum's: the polish gives the optimum from it.
+    xp = polish.polish(C, lower, k, lo, hi, g, z)
+    assert xp is not None
+    np.testing.assert_allclose(xp, x_ref, atol=1e-7)
+
+
 def _previous_kernel(idx, rows, state, n, C, lower, k, lo, hi, g):
     z = np.full(C.shape[0] + g.shape[0], np.nan)
     kernels.previous_multipliers(idx, rows, state, n, C, lower, k, lo, hi, g, z)
