@@ -131,7 +131,7 @@ from typing import Literal
 import numpy as np
 import proxsuite
 
-from services.safety import kernels, polish
+from services.safety import kernels, polish, reach
 from services.safety.barrier import (
     MAX_LEVEL,
     BarrierRows,
@@ -869,14 +869,18 @@ class HierarchicalCBFFilter:
         # fails every answer of this stage: no QP is tried (row-wise Farkas).
         if use_kernels:
             active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
-            if kernels.out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi, cfg.check_tolerance):
+            if (kernels.out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi, cfg.check_tolerance)
+                    or kernels.pair_out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi,
+                                                 cfg.check_tolerance, reach.PAIR_LIMIT)):
                 self._proven_infeasible = True
                 return np.minimum(np.maximum(np.zeros(n), lo), hi), False, 0, 0
             qdot = np.empty(n)
         else:
-            reach = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
+            reach_rows = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
             strict = ~relaxed if active is None else ~relaxed & active
-            if (strict & (reach < rows.lower - cfg.check_tolerance)).any():
+            if (strict & (reach_rows < rows.lower - cfg.check_tolerance)).any() or reach.pair_out_of_reach(
+                    rows.C, rows.lower, group_of_row, self._all_rows(rows.lower.shape[0]) if active is None else active,
+                    lo, hi, cfg.check_tolerance):
                 self._proven_infeasible = True
                 return np.clip(np.zeros(n), lo, hi), False, 0, 0
         for _ in range(cfg.working_set_rounds):
@@ -1181,8 +1185,8 @@ class HierarchicalCBFFilter:
         if not np.isfinite(lower[use]).all():
             return 0.0
         s = w[use] @ Ca[use]
-        reach = s @ (0.5 * (lo + hi)) + np.abs(s) @ (0.5 * (hi - lo))
-        bound = float(w[use] @ lower[use] - reach)
+        top = s @ (0.5 * (lo + hi)) + np.abs(s) @ (0.5 * (hi - lo))  # reach(s)
+        bound = float(w[use] @ lower[use] - top)
         return bound if bound > 0.0 else 0.0
 
     def _certified_infeasible(self, z: np.ndarray, problem: _Problem, rows: BarrierRows, idx: np.ndarray,
@@ -1217,8 +1221,8 @@ class HierarchicalCBFFilter:
         if not np.isfinite(w).all():
             return False
         s = Ck.T @ w
-        reach = s @ (0.5 * (lo + hi)) + np.abs(s) @ (0.5 * (hi - lo))
-        return bool(reach < w[strict] @ lower[strict] - self.config.check_tolerance)
+        top = s @ (0.5 * (lo + hi)) + np.abs(s) @ (0.5 * (hi - lo))  # reach(s)
+        return bool(top < w[strict] @ lower[strict] - self.config.check_tolerance)
 
     def _new_qp(self, nv: int, bucket: int):
         cfg = self.config
@@ -1318,11 +1322,15 @@ def _exercise_kernels(config: FilterConfig) -> None:
     geometry = GeometryState.spheres(np.zeros((1, 3)), np.eye(3)[None], np.array([0.05]))
     box = np.ones(3)
     x, y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    # Three heads 120 degrees apart, each pushing the robot away: any two rows can hold, not all
+    # three (a three-row Farkas certificate, which the pairwise test cannot give).
+    spread = [np.cos(a) * x + np.sin(a) * y for a in (0.0, 2 * np.pi / 3, 4 * np.pi / 3)]
     cases = (
         ([2 * x], [0 * x], [0]),  # far: the fast path
         ([0.3 * x], [-0.5 * x], [0]),  # the head ahead: one QP (a guessed active set)
         ([0.3 * x, 0.2 * y, -0.2 * y], [-0.5 * x, -1.5 * y, 1.5 * y], [0, 1, 2]),  # levels 1, 2 relaxed
-        ([-0.2 * x, 0.2 * x, 0.2 * y], [x, -0.6 * x, 0 * y], [0, 0, 1]),  # level 0 infeasible: Farkas, secondary
+        ([-0.2 * x, 0.2 * x, 0.2 * y], [x, -0.6 * x, 0 * y], [0, 0, 1]),  # level 0: two rows apart, secondary
+        ([-0.2 * u for u in spread], [s * u for s, u in zip((0.35, 0.4, 0.45), spread)], [0, 0, 0]),  # Farkas
         ([0.12 * x, -0.2 * x], [-2.0 * x, 0.3 * x], [0, 0]),  # the head too fast: last resort
     )
     for pos, vel, levels in cases:

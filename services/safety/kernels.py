@@ -16,6 +16,9 @@ is kept as the tested reference (``tests/unit/test_kernels.py``). ``ENABLED`` fo
 round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
 ``_solve_working_set``, whose NumPy code is the reference the kernels are compared against).
 
+:func:`pair_out_of_reach` - two strict rows no velocity of the box satisfies together
+(``services.safety.reach`` is the reference).
+
 :func:`polish` - the exact optimum of a QP from the active set ProxSuite's multipliers identify,
 accepted only if it passes the KKT test (``services.safety.polish`` is the reference);
 :func:`guess_multipliers` / :func:`previous_multipliers` / :func:`tight_multipliers` - the
@@ -30,7 +33,7 @@ import numpy as np
 from shared.robot.kernels import ENABLED, _jit
 
 __all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers",
-           "out_of_reach", "polish", "previous_multipliers", "rows", "tight_multipliers", "vectors_ok"]
+           "out_of_reach", "pair_out_of_reach", "polish", "previous_multipliers", "rows", "tight_multipliers", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -551,3 +554,48 @@ def tight_multipliers(C, lower, k, l_box, u_box, x, tol, z):  # pragma: no cover
                 s -= C[i, j] * x[j]
             if s > -tol:
                 z[i] = -1.0 - max(s, 0.0)
+
+
+@_jit
+def pair_out_of_reach(Crows, lower_rows, group_of_row, active, lo, hi, tol, limit):  # pragma: no cover
+    """``services.safety.reach.pair_out_of_reach`` (its NumPy code is the reference)."""
+    n = lo.shape[0]
+    m = 0
+    for i in range(Crows.shape[0]):
+        if active[i] and group_of_row[i] < 0 and np.isfinite(lower_rows[i]):
+            m += 1
+    if m < 2:
+        return False
+    rows = np.empty(m, dtype=np.int64)
+    margin = np.empty(m)
+    m = 0
+    for i in range(Crows.shape[0]):
+        if active[i] and group_of_row[i] < 0 and np.isfinite(lower_rows[i]):
+            r = 0.0
+            for j in range(n):
+                v = Crows[i, j]
+                r += max(v * hi[j], v * lo[j])
+            rows[m] = i
+            margin[m] = r - lower_rows[i]
+            m += 1
+    order = np.argsort(margin, kind="mergesort")  # stable, as the reference
+    count = min(m, limit)
+    for p in range(count):
+        i = rows[order[p]]
+        for q in range(p + 1, count):
+            k = rows[order[q]]
+            li, lk = lower_rows[i], lower_rows[k]
+            for t in range(n):
+                d = Crows[i, t] - Crows[k, t]
+                if not abs(d) > 1e-15:
+                    continue
+                a = -Crows[k, t] / d
+                if not (0.0 < a < 1.0):
+                    continue
+                r = 0.0
+                for j in range(n):
+                    v = a * Crows[i, j] + (1.0 - a) * Crows[k, j]
+                    r += max(v * hi[j], v * lo[j])
+                if a * li + (1.0 - a) * lk - r > tol:
+                    return True
+    return False

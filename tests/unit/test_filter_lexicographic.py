@@ -273,8 +273,8 @@ def test_failing_later_stage_keeps_the_earlier_answer(monkeypatch):
 
 @pytest.mark.parametrize("levels", [[0, 0, 1], [0, 0]])
 def test_weighted_primary_is_skipped_when_it_is_known_to_fail(levels):
-    # qx >= 0.9 and qx <= -0.5: level 0 infeasible, which lex1's Farkas test proves (its strict
-    # rows are the weighted primary's); without a relaxed level the weighted primary is the
+    # qx >= 0.9 and qx <= -0.5: level 0 infeasible, which lex1 proves (its strict rows are the
+    # weighted primary's); without a relaxed level the weighted primary is the
     # strict stage already tried. Either way it is skipped, and the chain goes on as before.
     pos, vel = [[-0.2, 0, 0], [0.2, 0, 0], [0, 0.2, 0]], [[1.0, 0, 0], [-0.6, 0, 0], [0, 0, 0]]
     obs = point_obstacles(pos[:len(levels)], vel[:len(levels)], levels)
@@ -299,8 +299,10 @@ def test_level_zero_infeasible_runs_the_fallback_chain():
     res = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL)).solve(
         np.zeros(3), P, J, R, obs, -box, box)
     assert res.stage in ("secondary", "last_resort") and res.status in ("degraded", "infeasible"), res.attempts
-    # Symmetric: ProxSuite's multipliers stay 0, so no Farkas proof; the weighted primary is tried.
-    assert res.attempts[:3] == ["primary:not-solved", "lex1:not-solved", "primary:not-solved"]
+    # The pairwise test proves the two head rows infeasible together (ProxSuite's multipliers
+    # stay 0 on this symmetric pair: no Farkas proof from them); the weighted primary, whose
+    # strict rows they are too, is skipped.
+    assert res.attempts[:3] == ["primary:not-solved", "lex1:not-solved", "primary:skipped"]
     assert np.all(np.abs(res.qdot) <= 1.0)
 
 

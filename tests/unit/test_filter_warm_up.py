@@ -18,8 +18,8 @@ from services.safety.step import SafetyStep
 from shared.robot.model import RobotModel
 
 #: The filter's internal kernels (their argument types do not depend on the caller's arrays).
-INTERNAL = ("check_answer", "farkas", "fill_qp", "guess_multipliers", "out_of_reach", "polish", "tight_multipliers",
-            "previous_multipliers", "vectors_ok", "geometry_finite")
+INTERNAL = ("check_answer", "farkas", "fill_qp", "guess_multipliers", "out_of_reach", "pair_out_of_reach", "polish",
+            "previous_multipliers", "tight_multipliers", "vectors_ok", "geometry_finite")
 
 
 def _signatures() -> dict[str, set[str]]:
@@ -35,6 +35,7 @@ def test_after_warm_up_no_cycle_adds_a_kernel_signature_or_a_qp_object():
     step = SafetyStep(model, FilterSection().to_filter_config())
     step.filter.warm_up()
     before, objects = _signatures(), dict(step.filter._qps)
+    assert all(before.values()), before  # every internal kernel was reached
     assert len(objects) == 5 * 5  # 0-4 relaxation groups x buckets 4 ... 64
     rng = np.random.default_rng(11)
     stages = set()
