@@ -381,6 +381,7 @@ class HierarchicalCBFFilter:
         self._prev_lam = np.zeros(self.n + MAX_LEVEL + 3)  # their multipliers (scaled QP)
         self._last_polished = False  # the last QP's answer is that polished point
         self._proven_infeasible = False  # the last working-set solve's strict rows: proven infeasible
+        self._pairs_tested = False
         self._qp_count = [0, 0]  # this cycle's QPs posed, and answered by a guess
 
     # -- public ----------------------------------------------------------------------------
@@ -626,7 +627,6 @@ class HierarchicalCBFFilter:
         (environment and level 0: the weighted primary's) were proven infeasible."""
         cfg = self.config
         iterations, qp_ns = 0, 0
-        env = level_of_row == ENVIRONMENT_LEVEL
         strict_all = np.full(level_of_row.shape, -1)
         active_rows = rows.lower > -np.inf  # unactuated rows never constrain
 
@@ -673,6 +673,8 @@ class HierarchicalCBFFilter:
         reg = 1.0
         top = reg * cfg.lexicographic_ratio
 
+        shifted = level_of_row + 1  # table index of each row's level (problem_for)
+
         def tol(delta: float) -> float:
             return cfg.lexicographic_tolerance + 1e-3 * delta
 
@@ -681,11 +683,13 @@ class HierarchicalCBFFilter:
             # A level fixed at 0 (kept) stays strict; the others get their relaxation variable.
             kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
             relaxed = [lv for lv in levels_in if lv not in kept]
-            lut = np.full(MAX_LEVEL + 1, -1)
-            lut[relaxed] = np.arange(len(relaxed))
-            groups = lut[np.maximum(level_of_row, 0)]  # level 0 and the environment (-1): strict
-            groups[env] = -1
-            active = env | (level_of_row == 0) | np.isin(level_of_row, levels_in)
+            # Tables indexed by level + 1 (the environment, -1, at 0): strict and taking part.
+            lut = np.full(MAX_LEVEL + 2, -1)
+            lut[[lv + 1 for lv in relaxed]] = np.arange(len(relaxed))
+            groups = lut[shifted]  # level 0 and the environment: strict
+            takes_part = np.zeros(MAX_LEVEL + 2, dtype=bool)
+            takes_part[[0, 1, *(lv + 1 for lv in levels_in)]] = True
+            active = takes_part[shifted]
             return _Problem(stage, groups, np.array([weights[lv] for lv in relaxed]),
                             np.array([caps[lv] for lv in relaxed]), active=active, performance_weight=perf,
                             staged=staged, farkas=farkas, stage_group=len(relaxed) - 1 if staged else -1)
@@ -865,22 +869,19 @@ class HierarchicalCBFFilter:
         active = problem.active
         use_kernels = self.use_kernels
         self._proven_infeasible = False  # set when this stage's strict rows are proven infeasible
+        self._pairs_tested = False  # the pairwise test runs before the stage's first ProxSuite call
         # A strict row that no velocity in the box satisfies (by more than the check tolerance)
         # fails every answer of this stage: no QP is tried (row-wise Farkas).
         if use_kernels:
             active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
-            if (kernels.out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi, cfg.check_tolerance)
-                    or kernels.pair_out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi,
-                                                 cfg.check_tolerance, reach.PAIR_LIMIT)):
+            if kernels.out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi, cfg.check_tolerance):
                 self._proven_infeasible = True
                 return np.minimum(np.maximum(np.zeros(n), lo), hi), False, 0, 0
             qdot = np.empty(n)
         else:
             reach_rows = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
             strict = ~relaxed if active is None else ~relaxed & active
-            if (strict & (reach_rows < rows.lower - cfg.check_tolerance)).any() or reach.pair_out_of_reach(
-                    rows.C, rows.lower, group_of_row, self._all_rows(rows.lower.shape[0]) if active is None else active,
-                    lo, hi, cfg.check_tolerance):
+            if (strict & (reach_rows < rows.lower - cfg.check_tolerance)).any():
                 self._proven_infeasible = True
                 return np.clip(np.zeros(n), lo, hi), False, 0, 0
         for _ in range(cfg.working_set_rounds):
@@ -1009,6 +1010,17 @@ class HierarchicalCBFFilter:
                 if n_groups:
                     x[n:] *= c[:n_groups]
                 return x, True, 0, 0
+        if not self._pairs_tested:
+            # Before the stage's first ProxSuite solve (the guesses failed): two strict rows no
+            # velocity of the box satisfies together end the stage (``services.safety.reach``).
+            self._pairs_tested = True
+            active = self._all_rows(rows.lower.shape[0]) if problem.active is None else problem.active
+            if (kernels.pair_out_of_reach(rows.C, rows.lower, problem.group_of_row, active, lo, hi,
+                                          cfg.check_tolerance, reach.PAIR_LIMIT) if self.use_kernels else
+                    reach.pair_out_of_reach(rows.C, rows.lower, problem.group_of_row, active, lo, hi,
+                                            cfg.check_tolerance)):
+                self._proven_infeasible = True
+                return np.full(nv, np.nan), False, 0, 0
 
         # The last resort is feasible by construction, so a larger cap there only costs time
         # on the rare problems that converge slowly (seen: 72 outer iterations), instead of
@@ -1163,11 +1175,15 @@ class HierarchicalCBFFilter:
         count = int(self._prev_rows[0])
         if not self._last_polished or count <= 0 or problem.stage_group < 0:
             return 0.0
+        perf = self.config.performance_weight if problem.performance_weight is None else problem.performance_weight
+        if self.use_kernels:
+            return float(kernels.stage_lower_bound(rows.C, rows.lower, self._prev_rows, self._prev_lam,
+                                                   problem.group_of_row, problem.group_weight, problem.group_cap,
+                                                   perf, problem.stage_group, lo, hi))
         act = self._prev_rows[1:1 + count]
         lam = np.maximum(self._prev_lam[:count], 0.0)
         groups = problem.group_of_row[act]
         relaxed = groups >= 0
-        perf = self.config.performance_weight if problem.performance_weight is None else problem.performance_weight
         c = np.sqrt(perf / problem.group_weight)
         Ca = rows.C[act]
         sq = np.einsum("ij,ij->i", Ca, Ca)

@@ -19,6 +19,9 @@ round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
 :func:`pair_out_of_reach` - two strict rows no velocity of the box satisfies together
 (``services.safety.reach`` is the reference).
 
+:func:`stage_lower_bound` - the weak-duality bound that certifies a lexicographic stage's delta
+(``filter.HierarchicalCBFFilter._stage_lower_bound`` is the reference).
+
 :func:`polish` - the exact optimum of a QP from the active set ProxSuite's multipliers identify,
 accepted only if it passes the KKT test (``services.safety.polish`` is the reference);
 :func:`guess_multipliers` / :func:`previous_multipliers` / :func:`tight_multipliers` - the
@@ -33,7 +36,8 @@ import numpy as np
 from shared.robot.kernels import ENABLED, _jit
 
 __all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers",
-           "out_of_reach", "pair_out_of_reach", "polish", "previous_multipliers", "rows", "tight_multipliers", "vectors_ok"]
+           "out_of_reach", "pair_out_of_reach", "polish", "previous_multipliers", "rows", "stage_lower_bound",
+           "tight_multipliers", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -599,3 +603,48 @@ def pair_out_of_reach(Crows, lower_rows, group_of_row, active, lo, hi, tol, limi
                 if a * li + (1.0 - a) * lk - r > tol:
                     return True
     return False
+
+
+@_jit
+def stage_lower_bound(Crows, lower_rows, act_rows, act_lam, group_of_row, weights, caps, perf, stage_group, lo,
+                      hi):  # pragma: no cover - compiled
+    """``filter.HierarchicalCBFFilter._stage_lower_bound`` (its NumPy code is the reference):
+    the weak-duality bound on a lexicographic stage's delta from the multipliers ``act_lam`` of
+    the rows ``act_rows`` (count first), or 0."""
+    count = act_rows[0]
+    n = lo.shape[0]
+    w = np.zeros(count)
+    total = 0.0
+    for a in range(count):
+        i = act_rows[1 + a]
+        lam = act_lam[a] if act_lam[a] > 0.0 else 0.0
+        sq = 0.0
+        for j in range(n):
+            sq += Crows[i, j] * Crows[i, j]
+        g = group_of_row[i]
+        if g >= 0:
+            sq += perf / weights[g]
+        w[a] = lam / np.sqrt(max(sq, 1e-24))
+        if g == stage_group:
+            total += w[a]
+    if not total > 0.0:
+        return 0.0
+    s = np.zeros(n)
+    bound = 0.0
+    for a in range(count):
+        if not w[a] > 0.0:
+            continue
+        i = act_rows[1 + a]
+        wa = w[a] / total
+        low = lower_rows[i]
+        g = group_of_row[i]
+        if g >= 0 and g != stage_group:
+            low -= caps[g]
+        if not np.isfinite(low):
+            return 0.0
+        bound += wa * low
+        for j in range(n):
+            s[j] += wa * Crows[i, j]
+    for j in range(n):
+        bound -= max(s[j] * hi[j], s[j] * lo[j])
+    return bound if bound > 0.0 else 0.0

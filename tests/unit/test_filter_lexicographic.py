@@ -115,6 +115,11 @@ def test_stage_lower_bound_never_exceeds_the_stage_lp_optimum(scenario):
 
     def record(problem, rows, lo, hi):
         bound = bound_of(problem, rows, lo, hi)
+        filt.use_kernels = False  # the NumPy reference gives the kernel's bound
+        try:
+            assert bound_of(problem, rows, lo, hi) == pytest.approx(bound, rel=1e-9, abs=1e-12)
+        finally:
+            filt.use_kernels = True
         seen.append((problem, rows, lo, hi, bound))
         return bound
 

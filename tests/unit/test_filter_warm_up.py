@@ -19,7 +19,7 @@ from shared.robot.model import RobotModel
 
 #: The filter's internal kernels (their argument types do not depend on the caller's arrays).
 INTERNAL = ("check_answer", "farkas", "fill_qp", "guess_multipliers", "out_of_reach", "pair_out_of_reach", "polish",
-            "previous_multipliers", "tight_multipliers", "vectors_ok", "geometry_finite")
+            "previous_multipliers", "stage_lower_bound", "tight_multipliers", "vectors_ok", "geometry_finite")
 
 
 def _signatures() -> dict[str, set[str]]:
