@@ -212,9 +212,13 @@ class FilterConfig:
     #: iterations than ProxSuite's own 0.1 (bench QPs: median 5 instead of 9 outer, 39 instead of
     #: 58 us) at the same accuracy (against eps 1e-11 solves: median error 1e-8, max 1e-5 for
     #: both). It became the default with ``polish``: before, ``hcbf eval table3`` came out in one
-    #: of two variants of its last digits from run to run (module doc). The other stages keep 0.1
-    #: (1e-2 and 1e-3 there saved < 5 % of the iterations).
+    #: of two variants of its last digits from run to run (module doc). The secondary and the
+    #: last resort keep 0.1 (1e-2 and 1e-3 there saved < 5 % of the iterations).
     primary_mu_in: float = bounded(1e-3, gt=0.0)
+    #: The same for the lexicographic stages and their tracking solve. Once guessed active sets
+    #: answer most QPs, those left to ProxSuite are the hard ones, where 1e-3 saves 14 % of the
+    #: bench's iterations (1214 -> 1041 over the 1000 ``paper`` states).
+    lexicographic_mu_in: float = bounded(1e-3, gt=0.0)
     #: Start each solve from the previous cycle's solution (consecutive cycles are similar).
     warm_start: bool = False
     #: Replace each QP's answer by the exact optimum of the active set ProxSuite's multipliers
@@ -1046,7 +1050,12 @@ class HierarchicalCBFFilter:
                 cap *= 2
         caps = sorted(caps)
         # ``ns`` (FilterResult.qp_us) is the time inside ProxSuite's init/update and solve calls.
-        mu_in = cfg.primary_mu_in if stage == "primary" else _PROXSUITE_MU_IN
+        if stage == "primary":
+            mu_in = cfg.primary_mu_in
+        elif problem.staged or stage == "tracking":
+            mu_in = cfg.lexicographic_mu_in
+        else:
+            mu_in = _PROXSUITE_MU_IN
         qp = self._qps.get(key)
         if qp is None:
             qp = self._qps[key] = self._new_qp(nv, bucket)
