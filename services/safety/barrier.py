@@ -176,6 +176,20 @@ class BarrierRows:
 UNACTUATED_NORM = 1e-9
 
 
+_OBSTACLE_OF_ROW: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _obstacle_of_row(k: int, m: int) -> np.ndarray:
+    """``np.repeat(np.arange(k), m)``, cached read-only (every cycle of a layout needs it)."""
+    out = _OBSTACLE_OF_ROW.get((k, m))
+    if out is None:
+        if len(_OBSTACLE_OF_ROW) > 256:
+            _OBSTACLE_OF_ROW.clear()
+        out = _OBSTACLE_OF_ROW[(k, m)] = np.repeat(np.arange(k), m)
+        out.flags.writeable = False
+    return out
+
+
 def geometry_rows(
     geometry: GeometryState,
     obstacles: SphereObstacles,
@@ -194,7 +208,7 @@ def geometry_rows(
             geometry.half, obstacles.positions, obstacles.velocities, obstacles.radii,
             np.ascontiguousarray(gamma, dtype=float), float(epsilon), bool(geometry.sphere_only),
         )
-        return BarrierRows(C, lower, h, dist, normal, np.repeat(np.arange(k), len(geometry)), actuated)
+        return BarrierRows(C, lower, h, dist, normal, _obstacle_of_row(k, len(geometry)), actuated)
     P = obstacles.positions
     k, m, n = len(obstacles), len(geometry), geometry.Jc.shape[2]
     W = geometry.witness(P)  # (k, m, 3)

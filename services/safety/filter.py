@@ -325,6 +325,13 @@ class _Problem:
     #: A lexicographic stage's own level: its relaxation group (the one it minimises).
     stage_group: int = -1
 
+    def __post_init__(self) -> None:
+        # Read-only: a problem may be shared between cycles (layouts), and the kernels then see
+        # one argument type whatever built it (one compiled signature, warmed up once).
+        for arr in (self.group_of_row, self.group_weight, self.group_cap, self.active):
+            if arr is not None:
+                arr.flags.writeable = False
+
 
 class _Workspace:
     """Preallocated padded QP data of one ProxSuite object (``(nv, bucket)`` key), filled in place.
@@ -365,6 +372,8 @@ class HierarchicalCBFFilter:
         self._ws: dict[tuple[int, int], _Workspace] = {}
         self._ones: dict[int, np.ndarray] = {}
         self._layouts: dict = {}  # (levels, rows) -> primary / last-resort problems (``_stages``)
+        self._strict_problems: dict[int, _Problem] = {}  # rows -> the lexicographic strict stage
+        self._viol_of: tuple = (None, None)  # (qdot, lower - C qdot) of the last ``_status``
         self._initial_guess = (
             proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             if self.config.warm_start
@@ -631,7 +640,6 @@ class HierarchicalCBFFilter:
         (environment and level 0: the weighted primary's) were proven infeasible."""
         cfg = self.config
         iterations, qp_ns = 0, 0
-        strict_all = np.full(level_of_row.shape, -1)
         active_rows = rows.lower > -np.inf  # unactuated rows never constrain
 
         def violation(qdot: np.ndarray, level: int) -> float:
@@ -663,7 +671,14 @@ class HierarchicalCBFFilter:
                 v = violation(qdot, refine)
             return qdot, solved
 
-        qdot, solved = run(_Problem("primary", strict_all, np.zeros(0), np.zeros(0)))
+        strict = self._strict_problems.get(level_of_row.shape[0])
+        if strict is None:  # every row strict (Eq. 14): one per row count, never written to
+            if len(self._strict_problems) > 64:
+                self._strict_problems.clear()
+            groups = np.full(level_of_row.shape, -1)
+            strict = self._strict_problems[level_of_row.shape[0]] = _Problem("primary", groups, np.zeros(0),
+                                                                             np.zeros(0))
+        qdot, solved = run(strict)
         if solved:
             attempts.append("primary:solved")
             return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
@@ -819,9 +834,6 @@ class HierarchicalCBFFilter:
             np.array(lr_weights),
             np.full(len(present), inf),
         )
-        for problem in (primary, last_resort):  # shared between cycles: never written to
-            for arr in (problem.group_of_row, problem.group_weight, problem.group_cap):
-                arr.flags.writeable = False
         return primary, last_resort, groups, weights, len(relaxed_levels), bool(np.isfinite(caps).any())
 
     @staticmethod
@@ -1127,12 +1139,16 @@ class HierarchicalCBFFilter:
                                 act_state=ws.act_state, act_lam=ws.act_lam)
             if out is None:
                 return None
-        count = int(ws.act_rows[0])
-        prev = self._prev_rows
-        prev[0] = count
-        prev[1:1 + count] = idx[ws.act_rows[1:1 + count]]
-        self._prev_lam[:count] = ws.act_lam[:count]
-        self._prev_state[:] = ws.act_state[:self.n]
+        if self.use_kernels:
+            kernels.keep_active(idx, ws.act_rows, ws.act_lam, ws.act_state, self.n, self._prev_rows, self._prev_lam,
+                                self._prev_state)
+        else:
+            count = int(ws.act_rows[0])
+            prev = self._prev_rows
+            prev[0] = count
+            prev[1:1 + count] = idx[ws.act_rows[1:1 + count]]
+            self._prev_lam[:count] = ws.act_lam[:count]
+            self._prev_state[:] = ws.act_state[:self.n]
         self._last_polished = True
         return out
 
@@ -1285,6 +1301,7 @@ class HierarchicalCBFFilter:
             return "infeasible"
         if viol is None:
             viol = rows.lower - rows.C @ qdot
+        self._viol_of = (qdot, viol)  # ``_result`` of the same answer reuses it
         return "relaxed" if viol.size and viol.max() > self.config.relaxed_tolerance else "ok"
 
     def _result(
@@ -1311,7 +1328,7 @@ class HierarchicalCBFFilter:
             deltas = dict.fromkeys(level_of_row[:body:m].tolist(), 0.0)
         else:
             if viol is None:
-                viol = rows.lower - rows.C @ qdot
+                viol = self._viol_of[1] if self._viol_of[0] is qdot else rows.lower - rows.C @ qdot
             per_obstacle = viol[:body].reshape(k, m).max(axis=1).tolist()
             deltas = {}
             for lv, value in zip(level_of_row[:body:m].tolist(), per_obstacle):

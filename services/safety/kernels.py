@@ -35,7 +35,7 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers",
+__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers", "keep_active",
            "out_of_reach", "pair_out_of_reach", "polish", "previous_multipliers", "rows", "stage_lower_bound",
            "tight_multipliers", "vectors_ok"]
 
@@ -648,3 +648,16 @@ def stage_lower_bound(Crows, lower_rows, act_rows, act_lam, group_of_row, weight
     for j in range(n):
         bound -= max(s[j] * hi[j], s[j] * lo[j])
     return bound if bound > 0.0 else 0.0
+
+
+@_jit
+def keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state):  # pragma: no cover
+    """Copy a polished QP's active set into the cycle's (``filter._polished``): its rows as
+    indices ``idx`` of the cycle's rows (count first), their multipliers, the joints' box state."""
+    count = act_rows[0]
+    prev_rows[0] = count
+    for a in range(count):
+        prev_rows[1 + a] = idx[act_rows[1 + a]]
+        prev_lam[a] = act_lam[a]
+    for j in range(n):
+        prev_state[j] = act_state[j]

@@ -19,7 +19,7 @@ from shared.robot.model import RobotModel
 
 #: The filter's internal kernels (their argument types do not depend on the caller's arrays).
 INTERNAL = ("check_answer", "farkas", "fill_qp", "guess_multipliers", "out_of_reach", "pair_out_of_reach", "polish",
-            "previous_multipliers", "stage_lower_bound", "tight_multipliers", "vectors_ok", "geometry_finite")
+            "previous_multipliers", "stage_lower_bound", "tight_multipliers", "vectors_ok", "geometry_finite", "keep_active")
 
 
 def _signatures() -> dict[str, set[str]]:
@@ -44,6 +44,14 @@ def test_after_warm_up_no_cycle_adds_a_kernel_signature_or_a_qp_object():
         res = step(q, qdot_perf, obstacles, kin=kin)
         stages.add(res.stage)
     assert {"fast", "primary", "lexicographic", "last_resort"} <= stages, stages
+    assert _signatures() == before
+    # Every bench case (its geometry, up to 420 rows, every mode): still none.
+    from hcbf.bench.filter import all_cases, build
+
+    for case in all_cases():
+        other, states = build(case, 60, 5)
+        for q, qdot_perf, obs in states:
+            other(q, qdot_perf, obs)
     assert _signatures() == before
     assert all(step.filter._qps[key] is qp for key, qp in objects.items())
     assert set(step.filter._qps) == set(objects)  # 3 obstacles x 6 spheres: within the warmed shapes
