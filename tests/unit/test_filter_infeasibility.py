@@ -86,9 +86,10 @@ def test_probe_gives_the_outcome_of_the_full_cap():
     assert fewer > 0  # some failing stage ended before the full cap
 
 
-def test_numpy_reference_gives_the_kernels_results():
-    fast = HierarchicalCBFFilter(3, FilterConfig(acceleration_aware={}))
-    ref = HierarchicalCBFFilter(3, FilterConfig(acceleration_aware={}))
+@pytest.mark.parametrize("mode", ["hcbf", "lexicographic"])
+def test_numpy_reference_gives_the_kernels_results(mode):
+    fast = HierarchicalCBFFilter(3, FilterConfig(mode=mode, acceleration_aware={}))
+    ref = HierarchicalCBFFilter(3, FilterConfig(mode=mode, acceleration_aware={}))
     ref.use_kernels = False
     for args in _point_robot_cases(6, 200):
         a, b = fast.solve(*args), ref.solve(*args)
