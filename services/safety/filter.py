@@ -37,11 +37,15 @@ Modes:
   tracking cheaper. ``mu = 1 / lexicographic_ratio`` (1e-6) only regularises the stage (unique
   ``qdot``); centred at ``qdot_perf`` it makes ``delta_k*`` exceed the exact minimum by about
   ``mu ||qdot - qdot_perf|| / sigma`` (``sigma`` the rows' sensitivity: large near singular
-  configurations), so each stage is solved twice, the second time with the regulariser centred
-  at the first answer (the excess then shrinks by the same factor again). The tolerance
-  ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage whose previous answer already
-  keeps level ``k`` (violation 0) is skipped. Each stage is one iteration-capped working-set QP,
-  so a cycle costs at most ``2 + levels`` bounded solves. If a level's cap makes its stage
+  configurations), so a stage is solved again with the regulariser centred at its previous
+  answer (the excess then shrinks by the same factor again) until a lower bound certifies it:
+  weak duality with the polished answer's multipliers gives ``LB <= delta_k*`` exactly
+  (``_stage_lower_bound``), and a pass whose violation ``v`` has ``v - LB <= tol_k`` needs no
+  other (at most ``lexicographic_passes``, 3; on the bench, 7 of 112 stages needed a second).
+  The tolerance ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage
+  whose previous answer already keeps level ``k`` (violation 0) is skipped. Each pass is one
+  iteration-capped working-set QP, so a cycle costs at most ``2 + 3 levels`` bounded solves.
+  If a level's cap makes its stage
   infeasible, the stage is solved uncapped (status ``degraded``); if any later stage fails, the
   previous stage's answer is kept (stage ``lexicographic_partial``, status ``degraded``, the
   failure in ``attempts``). If the first relaxed stage fails, the paper's weighted problem is
@@ -102,10 +106,16 @@ stage of every mode.
 Infeasible stages are recognised cheaply, without changing any outcome (a stage only ends early
 when no answer of it could pass its strict-row test, which accepts violations up to
 ``check_tolerance``): a strict row whose largest value over the box is below its bound by more
-than that tolerance skips the stage's QP (row-wise Farkas); and in the primary and secondary
-solves, a Farkas certificate built from ProxSuite's dual iterate and checked exactly here ends the
-stage (tried after ``polish_iter`` outer iterations, each doubling of it, and ``probe_iter``).
-Most fallbacks thus cost one or two QPs instead of two or three iteration-capped ones.
+than that tolerance skips the stage's QP (row-wise Farkas); before the stage's first ProxSuite
+solve, two strict rows that no velocity of the box satisfies together end it (pairwise Farkas,
+exact: ``services.safety.reach``; 41 of the bench's 60 infeasible strict stages); and in the
+primary, secondary and first relaxed lexicographic solves, a Farkas certificate built from
+ProxSuite's dual iterate and checked exactly here ends the stage (tried after ``polish_iter``
+outer iterations, each doubling of it, and ``probe_iter``). Most fallbacks thus cost one or two
+QPs instead of two or three iteration-capped ones. In lexicographic mode the weighted primary
+is not tried again when it is known to fail: without a relaxed level it is the strict stage
+already tried, and when the first relaxed stage's strict rows (environment, level 0: the
+weighted primary's) were proven infeasible, so are its (``primary:skipped``).
 
 Every solve is also cut short once its active set is known (``polish``): after ``polish_iter``
 outer iterations (then after each doubling) the exact optimum of the active set ProxSuite's
@@ -116,6 +126,20 @@ iterations on average, lexicographic cycles 108 -> 53), the answers are exact ra
 ``eps_abs`` (no excursion out of the box), and reproducible: without it, with ``primary_mu_in``
 1e-3, ``hcbf eval table3`` came out in one of two variants of its last digits from run to run,
 as ProxSuite's arithmetic does when its buffers' alignment changes.
+
+Most QPs need no ProxSuite call at all (``polish_guess``): the same KKT test is first applied to
+guessed active sets, the set the cycle's previous polished QP ended with (a re-centred pass, the
+next working-set round or stage) and the set the box-only optimum ``clip(qdot_perf)`` suggests
+(the rows it violates, the bounds it is clipped at), each corrected for up to 24 rounds. A point
+that passes *is* the QP's unique optimum, so a guess changes no answer ProxSuite would have
+found; it can also find the optimum of a QP ProxSuite does not solve within its cap (that stage
+then succeeds instead of falling back). On the bench's ``paper`` states 85-88 % of the QPs are
+answered this way; those left to ProxSuite are the hard ones (staged solves, ~10-17 outer
+iterations), where its polish points also try the set the primal iterate holds tight.
+
+First uses are paid before the loop (``warm_up``: every stage once on a point robot, so every
+kernel is loaded in the argument types the filter passes, and the QP objects of up to 4 groups x
+64 rows created): otherwise the first cycle to reach a staged or fallback stage was 4-10 ms late.
 
 Per cycle, the padded QP is filled and each working-set answer checked by compiled kernels
 (``services.safety.kernels``; the NumPy code beside them is the reference, ``HCBF_KERNELS=0``
