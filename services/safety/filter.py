@@ -353,8 +353,8 @@ class _Problem:
         # Read-only: a problem may be shared between cycles (layouts), and the kernels then see
         # one argument type whatever built it (one compiled signature, warmed up once).
         for arr in (self.group_of_row, self.group_weight, self.group_cap, self.active):
-            if arr is not None:
-                arr.flags.writeable = False
+            if arr is not None and arr.flags.writeable:
+                arr.setflags(write=False)
 
 
 class _Workspace:
