@@ -1181,6 +1181,17 @@ class HierarchicalCBFFilter:
         the KKT test. Tried in order: the set the cycle's previous polished QP ended with (a
         re-centred pass, the next working-set round or stage: often the same set), then the box-
         only optimum's (``polish.guess_multipliers``, ``previous_multipliers``)."""
+        if self.use_kernels:  # the same steps in one compiled call
+            if not self.config.polish:
+                return None
+            out = np.empty(ws.g.shape[0])
+            if not kernels.guessed(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, idx, self._prev_rows, self._prev_state,
+                                   self._prev_lam, self.n, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
+                                   polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.GUESS_ROUNDS, ws.z, out,
+                                   ws.act_rows, ws.act_state, ws.act_lam):
+                return None
+            self._last_polished = True
+            return out
         if self._prev_rows[0] >= 0:
             if self.use_kernels:
                 kernels.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k, ws.l_box,
@@ -1202,6 +1213,18 @@ class HierarchicalCBFFilter:
                           idx: np.ndarray) -> np.ndarray | None:
         """The optimum from a ProxSuite iterate: the active set of its multipliers ``z``, else the
         set its primal ``x`` holds tight (``polish.tight_multipliers``); None if neither passes."""
+        if self.use_kernels:  # the same steps in one compiled call
+            if not self.config.polish:
+                return None
+            out = np.empty(ws.g.shape[0])
+            if not kernels.polished_iterate(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, x, idx, self._prev_rows,
+                                            self._prev_state, self._prev_lam, self.n, polish.PRIMAL_TOLERANCE,
+                                            polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER,
+                                            polish.TIGHT_TOLERANCE, polish.ROUNDS, ws.z, out, ws.act_rows,
+                                            ws.act_state, ws.act_lam):
+                return None
+            self._last_polished = True
+            return out
         out = self._polished(ws, k, z, idx)
         if out is not None or not self.config.polish or x.shape[0] != ws.g.shape[0]:
             return out

@@ -26,7 +26,8 @@ round and the test of its answer (``services.safety.filter``: ``_solve_qp`` /
 accepted only if it passes the KKT test (``services.safety.polish`` is the reference);
 :func:`guess_multipliers` / :func:`previous_multipliers` / :func:`tight_multipliers` - the
 multipliers of a guessed active set (the box-only optimum's, the one the cycle's previous QP
-ended with, or the set an iterate holds tight), tried before / beside ProxSuite's own.
+ended with, or the set an iterate holds tight), tried before / beside ProxSuite's own;
+:func:`guessed` / :func:`polished_iterate` - those guesses and their polish in one call each.
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers", "keep_active",
-           "out_of_reach", "pair_out_of_reach", "polish", "previous_multipliers", "rows", "stage_lower_bound",
+__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active",
+           "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_lower_bound",
            "tight_multipliers", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
@@ -661,3 +662,43 @@ def keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_
         prev_lam[a] = act_lam[a]
     for j in range(n):
         prev_state[j] = act_state[j]
+
+
+@_jit
+def guessed(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol, pivot_tol,
+            active_tol, rounds, z, out, act_rows, act_state, act_lam):  # pragma: no cover - compiled
+    """``filter.HierarchicalCBFFilter._guessed`` in one call (its NumPy path is the reference): the
+    previous QP's active set (if ``prev_rows[0] >= 0``), then the box-only optimum's, each through
+    ``polish``; on success the set is kept (``keep_active``) and True returned, ``out`` the point."""
+    if prev_rows[0] >= 0:
+        previous_multipliers(idx, prev_rows, prev_state, n, C, lower, k, l_box, u_box, g, z)
+        if polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows,
+                  act_state, act_lam):
+            keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
+            return True
+    guess_multipliers(C, lower, k, l_box, u_box, g, z)
+    if polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows, act_state,
+              act_lam):
+        keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
+        return True
+    return False
+
+
+@_jit
+def polished_iterate(C, lower, k, l_box, u_box, g, zi, xi, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                     pivot_tol, active_tol, tight_tol, rounds, z, out, act_rows, act_state,
+                     act_lam):  # pragma: no cover - compiled
+    """``filter.HierarchicalCBFFilter._polished_iterate`` in one call: the active set of a
+    ProxSuite iterate's multipliers ``zi``, else the set its primal ``xi`` holds tight."""
+    if polish(C, lower, k, l_box, u_box, g, zi, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows, act_state,
+              act_lam):
+        keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
+        return True
+    if xi.shape[0] != g.shape[0]:
+        return False
+    tight_multipliers(C, lower, k, l_box, u_box, xi, tight_tol, z)
+    if polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows, act_state,
+              act_lam):
+        keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
+        return True
+    return False

@@ -19,7 +19,8 @@ from shared.robot.model import RobotModel
 
 #: The filter's internal kernels (their argument types do not depend on the caller's arrays).
 INTERNAL = ("check_answer", "farkas", "fill_qp", "guess_multipliers", "out_of_reach", "pair_out_of_reach", "polish",
-            "previous_multipliers", "stage_lower_bound", "tight_multipliers", "vectors_ok", "geometry_finite", "keep_active")
+            "previous_multipliers", "stage_lower_bound", "tight_multipliers", "vectors_ok", "geometry_finite", "keep_active",
+            "guessed", "polished_iterate")
 
 
 def _signatures() -> dict[str, set[str]]:
