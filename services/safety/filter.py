@@ -663,7 +663,18 @@ class HierarchicalCBFFilter:
         level (it is the strict stage already tried), or the first relaxed stage's strict rows
         (environment and level 0: the weighted primary's) were proven infeasible."""
         cfg = self.config
-        iterations, qp_ns = 0, 0
+        strict = self._strict_problems.get(level_of_row.shape[0])
+        if strict is None:  # every row strict (Eq. 14): one per row count, never written to
+            if len(self._strict_problems) > 64:
+                self._strict_problems.clear()
+            groups = np.full(level_of_row.shape, -1)
+            strict = self._strict_problems[level_of_row.shape[0]] = _Problem("primary", groups, np.zeros(0),
+                                                                             np.zeros(0))
+        # Stage 0 first (the common case: it solves, and nothing below is needed).
+        qdot, solved, iterations, qp_ns = self._solve_working_set(strict, rows, working, qdot_perf, lo, hi)
+        if solved:
+            attempts.append("primary:solved")
+            return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
         active_rows = rows.lower > -np.inf  # unactuated rows never constrain
 
         def violation(qdot: np.ndarray, level: int) -> float:
@@ -695,17 +706,6 @@ class HierarchicalCBFFilter:
                 v = violation(qdot, refine)
             return qdot, solved
 
-        strict = self._strict_problems.get(level_of_row.shape[0])
-        if strict is None:  # every row strict (Eq. 14): one per row count, never written to
-            if len(self._strict_problems) > 64:
-                self._strict_problems.clear()
-            groups = np.full(level_of_row.shape, -1)
-            strict = self._strict_problems[level_of_row.shape[0]] = _Problem("primary", groups, np.zeros(0),
-                                                                             np.zeros(0))
-        qdot, solved = run(strict)
-        if solved:
-            attempts.append("primary:solved")
-            return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
         attempts.append("primary:not-solved")
         relaxed_levels = sorted(int(lv) for lv in np.unique(level_of_row) if lv > 0)
         if not relaxed_levels:
@@ -905,7 +905,7 @@ class HierarchicalCBFFilter:
         iterations = 0
         qp_ns = 0
         group_of_row = problem.group_of_row
-        relaxed = group_of_row >= 0
+        relaxed = None if self.use_kernels else group_of_row >= 0  # the kernels test it themselves
         active = problem.active
         use_kernels = self.use_kernels
         self._proven_infeasible = False  # set when this stage's strict rows are proven infeasible
@@ -939,6 +939,7 @@ class HierarchicalCBFFilter:
                     qdot = np.clip(x[:n], lo, hi)
                     delta = np.clip(x[n:], 0.0, problem.group_cap)
                     slack = rows.C @ qdot - rows.lower
+                    relaxed = group_of_row >= 0
                     if delta.size:
                         slack[relaxed] += delta[group_of_row[relaxed]]
                     if active is not None:

@@ -17,10 +17,10 @@ from services.safety.filter import HierarchicalCBFFilter
 from services.safety.step import SafetyStep
 from shared.robot.model import RobotModel
 
-#: The filter's internal kernels (their argument types do not depend on the caller's arrays).
-INTERNAL = ("check_answer", "farkas", "fill_qp", "guess_multipliers", "out_of_reach", "pair_out_of_reach", "polish",
-            "previous_multipliers", "stage_lower_bound", "tight_multipliers", "vectors_ok", "geometry_finite", "keep_active",
-            "guessed", "polished_iterate")
+#: The filter's internal kernels (their argument types do not depend on the caller's arrays; the
+#: ones they call, e.g. ``polish``, are compiled inside them).
+INTERNAL = ("check_answer", "farkas", "fill_qp", "guessed", "out_of_reach", "pair_out_of_reach", "polished_iterate",
+            "stage_lower_bound", "vectors_ok", "geometry_finite")
 
 
 def _signatures() -> dict[str, set[str]]:
