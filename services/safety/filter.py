@@ -607,7 +607,7 @@ class HierarchicalCBFFilter:
         stages = self._stages(rows, levels, level_of_row, obstacles)
         skip_primary = False
         if self.config.mode == "lexicographic":
-            lex = self._lexicographic(rows, level_of_row, working, qdot_perf, lo, hi, attempts)
+            lex = self._lexicographic(rows, level_of_row, working, qdot_perf, lo, hi, attempts, levels)
             iterations, qp_ns = lex[3], lex[4]
             if lex[0] is not None:
                 qdot, stage, status = lex[0], lex[1], lex[2]
@@ -654,7 +654,8 @@ class HierarchicalCBFFilter:
 
     # -- lexicographic -----------------------------------------------------------------------
     def _lexicographic(self, rows: BarrierRows, level_of_row: np.ndarray, working: np.ndarray,
-                       qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str]):
+                       qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str],
+                       levels: np.ndarray):
         """The staged solves of ``lexicographic`` mode (module doc).
 
         Returns ``(qdot, stage, status, iterations, qp_ns, same_strict)``; ``qdot`` is None when
@@ -677,7 +678,11 @@ class HierarchicalCBFFilter:
             return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
         active_rows = rows.lower > -np.inf  # unactuated rows never constrain
 
+        use_kernels = self.use_kernels
+
         def violation(qdot: np.ndarray, level: int) -> float:
+            if use_kernels:
+                return float(kernels.level_violation(rows.C, rows.lower, level_of_row, level, qdot))
             sel = (level_of_row == level) & active_rows
             if not sel.any():
                 return 0.0
@@ -707,7 +712,7 @@ class HierarchicalCBFFilter:
             return qdot, solved
 
         attempts.append("primary:not-solved")
-        relaxed_levels = sorted(int(lv) for lv in np.unique(level_of_row) if lv > 0)
+        relaxed_levels = sorted({int(lv) for lv in levels.tolist() if lv > 0}) if rows.h.size else []
         if not relaxed_levels:
             return None, "", "", iterations, qp_ns, True
         fixed: dict[int, float] = {}  # level -> delta* (its optimum given the levels above)
@@ -726,13 +731,19 @@ class HierarchicalCBFFilter:
             # A level fixed at 0 (kept) stays strict; the others get their relaxation variable.
             kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
             relaxed = [lv for lv in levels_in if lv not in kept]
-            # Tables indexed by level + 1 (the environment, -1, at 0): strict and taking part.
-            lut = np.full(MAX_LEVEL + 2, -1)
-            lut[[lv + 1 for lv in relaxed]] = np.arange(len(relaxed))
-            groups = lut[shifted]  # level 0 and the environment: strict
-            takes_part = np.zeros(MAX_LEVEL + 2, dtype=bool)
-            takes_part[[0, 1, *(lv + 1 for lv in levels_in)]] = True
-            active = takes_part[shifted]
+            if use_kernels:
+                groups = np.empty(level_of_row.shape[0], dtype=np.int64)
+                active = np.empty(level_of_row.shape[0], dtype=bool)
+                kernels.stage_layout(level_of_row, np.array(relaxed, dtype=np.int64),
+                                     np.array(levels_in, dtype=np.int64), groups, active)
+            else:
+                # Tables indexed by level + 1 (the environment, -1, at 0): strict and taking part.
+                lut = np.full(MAX_LEVEL + 2, -1)
+                lut[[lv + 1 for lv in relaxed]] = np.arange(len(relaxed))
+                groups = lut[shifted]  # level 0 and the environment: strict
+                takes_part = np.zeros(MAX_LEVEL + 2, dtype=bool)
+                takes_part[[0, 1, *(lv + 1 for lv in levels_in)]] = True
+                active = takes_part[shifted]
             return _Problem(stage, groups, np.array([weights[lv] for lv in relaxed]),
                             np.array([caps[lv] for lv in relaxed]), active=active, performance_weight=perf,
                             staged=staged, farkas=farkas, stage_group=len(relaxed) - 1 if staged else -1)

@@ -36,8 +36,8 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active",
-           "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_lower_bound",
+__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active", "level_violation",
+           "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout", "stage_lower_bound",
            "tight_multipliers", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
@@ -702,3 +702,40 @@ def polished_iterate(C, lower, k, l_box, u_box, g, zi, xi, idx, prev_rows, prev_
         keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
         return True
     return False
+
+
+@_jit
+def level_violation(C, lower, level_of_row, level, qdot):  # pragma: no cover - compiled
+    """``max(0, max_i lower_i - C_i qdot)`` over the rows of ``level`` with a finite bound
+    (``filter._lexicographic``'s ``violation``; its NumPy code is the reference)."""
+    n = qdot.shape[0]
+    worst = 0.0
+    for i in range(C.shape[0]):
+        if level_of_row[i] != level or not np.isfinite(lower[i]):
+            continue
+        s = lower[i]
+        for j in range(n):
+            s -= C[i, j] * qdot[j]
+        if s > worst:
+            worst = s
+    return worst
+
+
+@_jit
+def stage_layout(level_of_row, relaxed, levels_in, groups, active):  # pragma: no cover - compiled
+    """A lexicographic stage's rows (``filter._lexicographic``'s ``problem_for``; its NumPy code is
+    the reference): ``groups`` the relaxation group of each row (the index of its level in
+    ``relaxed``; -1 strict: the environment, level 0 and kept levels), ``active`` the rows taking
+    part (the environment, level 0 and ``levels_in``)."""
+    for i in range(level_of_row.shape[0]):
+        lv = level_of_row[i]
+        g = -1
+        for a in range(relaxed.shape[0]):
+            if relaxed[a] == lv:
+                g = a
+        groups[i] = g
+        take = lv <= 0
+        for a in range(levels_in.shape[0]):
+            if levels_in[a] == lv:
+                take = True
+        active[i] = take
