@@ -583,18 +583,24 @@ class HierarchicalCBFFilter:
                 actuated=np.concatenate([rows.actuated, environment.actuated]),
             )
             level_of_row = np.concatenate([level_of_row, np.full(environment.lower.size, ENVIRONMENT_LEVEL)])
-        unactuated = 0
-        if not rows.actuated.all():
-            # No joint velocity changes these rows: they never enter the QP (a violated one
-            # would only make every stage infeasible); counted so the status can say so.
-            fixed = ~rows.actuated
-            unactuated = int((rows.lower[fixed] > 0).sum())
-            rows.lower = np.where(fixed, -np.inf, rows.lower)
-
-        # Fast path: the clipped performance command already satisfies every row.
-        q_clip = np.minimum(np.maximum(qdot_perf, lo), hi)  # np.clip, without its overhead
-        working = rows.C @ q_clip < rows.lower
-        if not working.any():
+        # Rows no joint velocity changes never enter the QP (a violated one would only make every
+        # stage infeasible); counted so the status can say so. Fast path: the clipped
+        # performance command already satisfies every row.
+        if self.use_kernels:  # one compiled pass
+            q_clip = np.empty(n)
+            working = np.empty(rows.lower.shape[0], dtype=bool)
+            unactuated, violated = kernels.fast_check(rows.C, rows.lower, rows.actuated, qdot_perf, lo, hi, q_clip,
+                                                      working)
+        else:
+            unactuated = 0
+            if not rows.actuated.all():
+                fixed = ~rows.actuated
+                unactuated = int((rows.lower[fixed] > 0).sum())
+                rows.lower = np.where(fixed, -np.inf, rows.lower)
+            q_clip = np.minimum(np.maximum(qdot_perf, lo), hi)  # np.clip, without its overhead
+            working = rows.C @ q_clip < rows.lower
+            violated = bool(working.any())
+        if not violated:
             # Every row holds (C q >= lower): no relaxation used at any level.
             return self._finish(self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"],
                                              all_hold=True),

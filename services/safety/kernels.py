@@ -36,7 +36,7 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active", "level_violation",
+__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fast_check", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active", "level_violation",
            "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout", "stage_lower_bound",
            "tight_multipliers", "vectors_ok"]
 
@@ -739,3 +739,27 @@ def stage_layout(level_of_row, relaxed, levels_in, groups, active):  # pragma: n
             if levels_in[a] == lv:
                 take = True
         active[i] = take
+
+
+@_jit
+def fast_check(C, lower, actuated, qdot_perf, lo, hi, q_clip, working):  # pragma: no cover - compiled
+    """The filter's first pass (``filter._solve``; its NumPy code is the reference): unactuated
+    rows' bounds set to -inf in place (counting the violated ones), ``q_clip = clip(qdot_perf,
+    lo, hi)``, ``working`` the rows it violates. Returns ``(violated unactuated rows, any row
+    violated)``."""
+    n = q_clip.shape[0]
+    for j in range(n):
+        q_clip[j] = min(max(qdot_perf[j], lo[j]), hi[j])
+    unactuated = 0
+    violated = False
+    for i in range(C.shape[0]):
+        if not actuated[i]:
+            if lower[i] > 0.0:
+                unactuated += 1
+            lower[i] = -np.inf
+        s = 0.0
+        for j in range(n):
+            s += C[i, j] * q_clip[j]
+        working[i] = s < lower[i]
+        violated = violated or working[i]
+    return unactuated, violated
