@@ -534,17 +534,17 @@ class HierarchicalCBFFilter:
         gamma = self._gamma_table[levels]
         rows = geometry_rows(geometry, obstacles, gamma, self.config.epsilon)
         level_of_row = levels[rows.obstacle_of_row]
-        aware = self._braking_table[level_of_row]
-        if aware.any():
-            if self.use_kernels:  # one compiled pass; braking_reduction is the reference
+        aware_obstacle = self._braking_table[levels]
+        if aware_obstacle.any():
+            if self.use_kernels:  # one compiled pass, in place; braking_reduction is the reference
                 n = rows.C.shape[1]
-                body = rows.h.size
-                rows.lower[:body] += kernels.braking(
-                    rows.C[:body], rows.normal, obstacles.velocities,
+                kernels.braking(
+                    rows.C, rows.lower, rows.normal, obstacles.velocities,
                     _per_joint(0.0, n) if dq is None else np.asarray(dq, dtype=float), _per_joint(a_max, n),
                     _per_joint(j_max, n), _per_joint(v_max, n), float(self.config.braking_fraction),
-                    rows.actuated[:body], aware[:body], gamma[rows.obstacle_of_row[:body]])
+                    rows.actuated, aware_obstacle, gamma)
             else:
+                aware = self._braking_table[level_of_row]
                 reduction = braking_reduction(rows, obstacles, dq, a_max, j_max, self.config.braking_fraction, v_max)
                 rows.lower = rows.lower + np.where(aware, gamma[rows.obstacle_of_row] * reduction, 0.0)
         return rows, level_of_row

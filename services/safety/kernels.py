@@ -275,20 +275,21 @@ def farkas(z, Crows, lower_rows, idx, group_of_row, lo, hi, tol):  # pragma: no 
 
 
 @_jit
-def braking(C, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, aware, scale):  # pragma: no cover - compiled
-    """``lower`` increments of the acceleration-aware barrier: ``scale_r * d_stop_r`` on the body
-    rows with ``aware_r`` (``services.safety.filter.braking_reduction`` times gamma is the
-    reference): ``v_c = min(A pdot, sum |C| v_max) - C dq``, ``a_r`` / ``j_r`` = ``fraction *
-    sum |C| a_max`` / ``j_max``, ``d_stop = v_c T / 2`` with ``T = v_c / a_r + a_r / j_r`` once
-    the peak reaches ``a_r`` (``v_c >= a_r^2 / j_r``), ``2 sqrt(v_c / j_r)`` before."""
+def braking(C, lower, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, aware, gamma):  # pragma: no cover - compiled
+    """Add the acceleration-aware barrier's increments to ``lower`` in place: ``gamma_i * d_stop_r``
+    on the body rows of the obstacles with ``aware_i`` (``services.safety.filter.braking_reduction``
+    times gamma is the reference): ``v_c = min(A pdot, sum |C| v_max) - C dq``, ``a_r`` / ``j_r`` =
+    ``fraction * sum |C| a_max`` / ``j_max``, ``d_stop = v_c T / 2`` with ``T = v_c / a_r + a_r /
+    j_r`` once the peak reaches ``a_r`` (``v_c >= a_r^2 / j_r``), ``2 sqrt(v_c / j_r)`` before."""
     k = normal.shape[0]
     m = normal.shape[1]
     n = C.shape[1]
-    out = np.zeros(k * m)
     for i in range(k):
+        if not aware[i]:
+            continue
         for j in range(m):
             r = i * m + j
-            if not (aware[r] and actuated[r]):
+            if not actuated[r]:
                 continue
             closing = normal[i, j, 0] * velocities[i, 0] + normal[i, j, 1] * velocities[i, 1] \
                 + normal[i, j, 2] * velocities[i, 2]
@@ -311,8 +312,7 @@ def braking(C, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, 
                 T = v / ar + ar / jr
             else:
                 T = 2.0 * np.sqrt(v / jr)
-            out[r] = scale[r] * v * T / 2.0
-    return out
+            lower[r] += gamma[i] * v * T / 2.0
 
 
 @_jit
