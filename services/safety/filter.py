@@ -1165,32 +1165,19 @@ class HierarchicalCBFFilter:
     def _polished(self, ws: _Workspace, k: int, z: np.ndarray, idx: np.ndarray,
                   rounds: int = polish.ROUNDS) -> np.ndarray | None:
         """The exact optimum of the QP in ``ws`` for the active set of the multipliers ``z``
-        (``services.safety.polish``), or None if it fails the KKT test or polishing is off. On
-        success the set is kept (as indices ``idx`` of the cycle's rows) for ``_guessed``."""
-        if not self.config.polish:
+        (``services.safety.polish``), or None if it fails the KKT test. On success the set is
+        kept (as indices ``idx`` of the cycle's rows) for the next QP's guess. The NumPy
+        reference of the compiled ``kernels.guessed`` / ``polished_iterate`` steps."""
+        out = polish.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, rounds=rounds, act_rows=ws.act_rows,
+                            act_state=ws.act_state, act_lam=ws.act_lam)
+        if out is None:
             return None
-        if self.use_kernels:
-            out = np.empty(ws.g.shape[0])
-            ok = kernels.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, polish.PRIMAL_TOLERANCE,
-                                polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, rounds,
-                                out, ws.act_rows, ws.act_state, ws.act_lam)
-            if not ok:
-                return None
-        else:
-            out = polish.polish(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, rounds=rounds, act_rows=ws.act_rows,
-                                act_state=ws.act_state, act_lam=ws.act_lam)
-            if out is None:
-                return None
-        if self.use_kernels:
-            kernels.keep_active(idx, ws.act_rows, ws.act_lam, ws.act_state, self.n, self._prev_rows, self._prev_lam,
-                                self._prev_state)
-        else:
-            count = int(ws.act_rows[0])
-            prev = self._prev_rows
-            prev[0] = count
-            prev[1:1 + count] = idx[ws.act_rows[1:1 + count]]
-            self._prev_lam[:count] = ws.act_lam[:count]
-            self._prev_state[:] = ws.act_state[:self.n]
+        count = int(ws.act_rows[0])
+        prev = self._prev_rows
+        prev[0] = count
+        prev[1:1 + count] = idx[ws.act_rows[1:1 + count]]
+        self._prev_lam[:count] = ws.act_lam[:count]
+        self._prev_state[:] = ws.act_state[:self.n]
         self._last_polished = True
         return out
 
@@ -1199,9 +1186,9 @@ class HierarchicalCBFFilter:
         the KKT test. Tried in order: the set the cycle's previous polished QP ended with (a
         re-centred pass, the next working-set round or stage: often the same set), then the box-
         only optimum's (``polish.guess_multipliers``, ``previous_multipliers``)."""
+        if not self.config.polish:
+            return None
         if self.use_kernels:  # the same steps in one compiled call
-            if not self.config.polish:
-                return None
             out = np.empty(ws.g.shape[0])
             if not kernels.guessed(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, idx, self._prev_rows, self._prev_state,
                                    self._prev_lam, self.n, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
@@ -1211,19 +1198,11 @@ class HierarchicalCBFFilter:
             self._last_polished = True
             return out
         if self._prev_rows[0] >= 0:
-            if self.use_kernels:
-                kernels.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k, ws.l_box,
-                                             ws.u_box, ws.g, ws.z)
-                z = ws.z
-            else:
-                z = polish.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k,
-                                                ws.l_box, ws.u_box, ws.g)
+            z = polish.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k,
+                                            ws.l_box, ws.u_box, ws.g)
             x = self._polished(ws, k, z, idx, polish.GUESS_ROUNDS)
             if x is not None:
                 return x
-        if self.use_kernels:
-            kernels.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, ws.z)
-            return self._polished(ws, k, ws.z, idx, polish.GUESS_ROUNDS)
         return self._polished(ws, k, polish.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g), idx,
                               polish.GUESS_ROUNDS)
 
@@ -1231,9 +1210,9 @@ class HierarchicalCBFFilter:
                           idx: np.ndarray) -> np.ndarray | None:
         """The optimum from a ProxSuite iterate: the active set of its multipliers ``z``, else the
         set its primal ``x`` holds tight (``polish.tight_multipliers``); None if neither passes."""
+        if not self.config.polish:
+            return None
         if self.use_kernels:  # the same steps in one compiled call
-            if not self.config.polish:
-                return None
             out = np.empty(ws.g.shape[0])
             if not kernels.polished_iterate(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, x, idx, self._prev_rows,
                                             self._prev_state, self._prev_lam, self.n, polish.PRIMAL_TOLERANCE,
@@ -1244,11 +1223,8 @@ class HierarchicalCBFFilter:
             self._last_polished = True
             return out
         out = self._polished(ws, k, z, idx)
-        if out is not None or not self.config.polish or x.shape[0] != ws.g.shape[0]:
+        if out is not None or x.shape[0] != ws.g.shape[0]:
             return out
-        if self.use_kernels:
-            kernels.tight_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, x, polish.TIGHT_TOLERANCE, ws.z)
-            return self._polished(ws, k, ws.z, idx)
         return self._polished(ws, k, polish.tight_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, x), idx)
 
     def _stage_lower_bound(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray, hi: np.ndarray) -> float:
