@@ -302,6 +302,9 @@ class StackMonitor:
     d_min: dict[str, float] = field(default_factory=dict)
     priorities: dict[str, int] = field(default_factory=dict)
     last_status: Any = None
+    #: Safety status messages seen, by status, and by stop reason (``status == "stop"``).
+    statuses: dict[str, int] = field(default_factory=dict)
+    stop_reasons: dict[str, int] = field(default_factory=dict)
     last_state: Any = None
     last_parts: Any = None
     last_distance: dict[str, float] = field(default_factory=dict)
@@ -407,7 +410,11 @@ class StackMonitor:
         self._count("safety_status")
         msg = self._decode(rec.payload, SafetyStatus)
         if msg is not None:
-            self.last_status = msg
+            with self._lock:
+                self.last_status = msg
+                self.statuses[msg.status] = self.statuses.get(msg.status, 0) + 1
+                if msg.status == "stop":
+                    self.stop_reasons[msg.stop_reason] = self.stop_reasons.get(msg.stop_reason, 0) + 1
 
     def rates(self, since: dict[str, int], dt: float) -> dict[str, float]:
         with self._lock:

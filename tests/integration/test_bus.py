@@ -148,10 +148,12 @@ def test_put_latest_round_trip(router):
         assert got is not None and got.payload == b"first" and got.key == key
         assert latest.age_s() < 5.0
 
-        # only the newest sample is kept; the counter counts every one
+        # only the newest sample is kept; the counter counts every one (sent by a publisher that
+        # never drops: a loaded machine may drop a best-effort burst, seen once in CI)
         before = latest.count
+        burst = a.publisher(key, drop=False)
         for i in range(20):
-            pub.put(f"m{i}".encode())
+            burst.put(f"m{i}".encode())
         assert wait_until(lambda: latest.count >= before + 20, 5), (latest.count - before, latest.payload)
         assert latest.payload == b"m19"
         assert latest.get().seq == latest.count

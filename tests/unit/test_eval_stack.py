@@ -38,12 +38,14 @@ def test_stack_and_in_process_agree_on_hard_seed0(tmp_path):
                 assert monitor.last_status is not None, "no safety status from the stack"
                 time.sleep(DURATION)
                 d_stack = dict(monitor.d_min)
+                seen = (dict(monitor.statuses), dict(monitor.stop_reasons))
             finally:
                 monitor.close()
     res = run_simulation(builtin_scenario("hard", 0), "hcbf", seed=0, duration=DURATION)
     d_sim = {o["name"]: o["d_min"] for o in res.obstacles}
     assert set(d_stack) == set(d_sim) == {"red", "blue", "green"}, (d_stack, d_sim)
     for d in (d_stack, d_sim):
-        assert d["red"] > -VIOLATION_TOLERANCE, d  # the strict level holds in both
+        # the strict level holds in both (the statuses and stop reasons say why if not)
+        assert d["red"] > -VIOLATION_TOLERANCE, (d, seen)
         assert min(d.values()) < 0.05, d  # and the spheres did reach the arm (not a vacuous check)
-    print(f"\nstack d_min {d_stack}\nsim   d_min {d_sim}")
+    print(f"\nstack d_min {d_stack}\nsim   d_min {d_sim}\nstack statuses {seen}")
