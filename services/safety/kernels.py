@@ -36,8 +36,9 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fast_check", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active", "level_violation",
-           "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout", "stage_lower_bound",
+__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fast_check", "fill_qp", "geometry_finite",
+           "guess_multipliers", "guessed", "keep_active", "level_violation", "out_of_reach", "pair_out_of_reach",
+           "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout", "stage_lower_bound",
            "tight_multipliers", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
@@ -275,7 +276,8 @@ def farkas(z, Crows, lower_rows, idx, group_of_row, lo, hi, tol):  # pragma: no 
 
 
 @_jit
-def braking(C, lower, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, aware, gamma):  # pragma: no cover - compiled
+def braking(C, lower, normal, velocities, dq, a_max, j_max, v_max, fraction, actuated, aware,
+            gamma):  # pragma: no cover - compiled
     """Add the acceleration-aware barrier's increments to ``lower`` in place: ``gamma_i * d_stop_r``
     on the body rows of the obstacles with ``aware_i`` (``services.safety.filter.braking_reduction``
     times gamma is the reference): ``v_c = min(A pdot, sum |C| v_max) - C dq``, ``a_r`` / ``j_r`` =

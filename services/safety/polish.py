@@ -38,12 +38,14 @@ entries it is clipped at; when that set, after the corrections, passes the test,
 the optimum and ProxSuite is not called (``FilterConfig.polish_guess``). Otherwise ProxSuite
 solves the QP as before; at each of its polish points the set its *primal* iterate holds
 tight (``tight_multipliers``) is tried after the multipliers' set (it is right more often early
-on: measured on the bench's staged solves, 40 % against 25 % after 3 iterations). A guess can
-only save iterations, never change an answer; it can also find the optimum of a QP ProxSuite
-does not solve within its cap (that stage then succeeds instead of falling back).
+on: on the bench's staged solves that no guess answered, after 3 outer iterations, 35 % against
+20 %). A guess can only save iterations, never change an answer; it can also find the optimum
+of a QP ProxSuite does not solve within its cap (that stage then succeeds instead of falling
+back).
 
-``polish`` and ``guess_multipliers`` here are the NumPy references; ``services.safety.kernels.polish`` is the compiled
-versions the filter runs (same arithmetic; tests/unit/test_polish.py compares them).
+The functions here are the NumPy references; ``services.safety.kernels`` has the compiled
+versions the filter runs (same arithmetic; tests/unit/test_polish.py compares them), and runs
+the guesses with their polish in one call (``kernels.guessed``, ``kernels.polished_iterate``).
 """
 
 from __future__ import annotations
