@@ -41,7 +41,8 @@ Modes:
   answer (the excess then shrinks by the same factor again) until a lower bound certifies it:
   weak duality with the polished answer's multipliers gives ``LB <= delta_k*`` exactly
   (``_stage_lower_bound``), and a pass whose violation ``v`` has ``v - LB <= tol_k`` needs no
-  other (at most ``lexicographic_passes``, 3; on the bench, 7 of 112 stages needed a second).
+  other (at most ``lexicographic_passes``, 3; on the bench's states 6-10 % of the stages need a
+  second pass and ~0.5 % all three, after which a stage may end uncertified).
   The tolerance ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage
   whose previous answer already keeps level ``k`` (violation 0) is skipped. Each pass is one
   iteration-capped working-set QP, so a cycle costs at most ``2 + 3 levels`` bounded solves.
