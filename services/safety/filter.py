@@ -42,10 +42,13 @@ Modes:
   weak duality with the polished answer's multipliers gives ``LB <= delta_k*`` exactly
   (``_stage_lower_bound``), and a pass whose violation ``v`` has ``v - LB <= tol_k`` needs no
   other (at most ``lexicographic_passes``, 3; on the bench's states 6-10 % of the stages need a
-  second pass and ~0.5 % all three, after which a stage may end uncertified).
+  second pass and ~0.5 % all three). A stage still uncertified after them (slow passes near
+  degenerate optima, where the regularised multipliers give no bound) is re-centred once more at
+  its exact LP optimum (``_stage_lp_point``: HiGHS through scipy, ~1.3 ms; attempt
+  ``lex<k>:lp``; 2 of 6000 bench cycles).
   The tolerance ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage
   whose previous answer already keeps level ``k`` (violation 0) is skipped. Each pass is one
-  iteration-capped working-set QP, so a cycle costs at most ``2 + 3 levels`` bounded solves.
+  iteration-capped working-set QP, so a cycle costs at most ``2 + 4 levels`` bounded solves.
   If a level's cap makes its stage
   infeasible, the stage is solved uncapped (status ``degraded``); if any later stage fails, the
   previous stage's answer is kept (stage ``lexicographic_partial``, status ``degraded``, the
@@ -506,6 +509,9 @@ class HierarchicalCBFFilter:
         ``max_groups`` relaxation groups and ``max_rows`` rows (larger ones are created when
         first needed)."""
         _exercise_kernels(self.config)
+        from scipy.optimize import linprog  # ``_stage_lp_point``'s solver: its import and first call
+
+        linprog([1.0], bounds=[(0.0, 1.0)], method="highs")
         for groups in range(max_groups + 1):
             nv = self.n + groups
             bucket = 4
@@ -706,8 +712,10 @@ class HierarchicalCBFFilter:
             # within tolerance. An answer that already keeps level ``refine`` fixes it at 0
             # (strict) whatever the excess, so it needs none.
             v = violation(qdot, refine)
+            certified = False
             for _ in range(cfg.lexicographic_passes - 1):
                 if v <= cfg.relaxed_tolerance or v - self._stage_lower_bound(problem, rows, lo, hi) <= tol(v):
+                    certified = True
                     break
                 again, ok, iters, ns = self._solve_working_set(problem, rows, working, qdot, lo, hi)
                 iterations += iters
@@ -716,6 +724,18 @@ class HierarchicalCBFFilter:
                     break
                 qdot = again
                 v = violation(qdot, refine)
+            if not certified and v > cfg.relaxed_tolerance and \
+                    v - self._stage_lower_bound(problem, rows, lo, hi) > tol(v):
+                # Still not certified (the passes converge slowly near degenerate optima): one
+                # more pass, centred at the stage's exact LP optimum (``_stage_lp_point``).
+                q_lp = self._stage_lp_point(problem, rows, lo, hi)
+                if q_lp is not None:
+                    again, ok, iters, ns = self._solve_working_set(problem, rows, working, q_lp, lo, hi)
+                    iterations += iters
+                    qp_ns += ns
+                    if ok and violation(again, refine) < v:
+                        qdot = again
+                        attempts.append(f"{problem.stage}:lp")
             return qdot, solved
 
         attempts.append("primary:not-solved")
@@ -1227,6 +1247,37 @@ class HierarchicalCBFFilter:
         if out is not None or x.shape[0] != ws.g.shape[0]:
             return out
         return self._polished(ws, k, polish.tight_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, x), idx)
+
+    def _stage_lp_point(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray,
+                        hi: np.ndarray) -> np.ndarray | None:
+        """The joint velocity of the stage's exact LP optimum, or None if the LP fails.
+
+        ``min delta_k`` over ``[qdot; delta]`` s.t. the stage's rows (``C_i qdot + delta_g(i) >=
+        l_i``, strict rows without ``delta``), the fixed levels' ``0 <= delta_g <= cap_g``, the
+        box. HiGHS through scipy (~1.3 ms here): only for a stage its re-centred passes did not
+        certify (~0.5 % of the bench's stages); a pass centred at this point then leaves an
+        excess of order ``mu`` over the optimum."""
+        from scipy.optimize import linprog  # imported by ``warm_up`` before the loop
+
+        n = self.n
+        use = np.isfinite(rows.lower) if problem.active is None else problem.active & np.isfinite(rows.lower)
+        groups = problem.group_of_row[use]
+        ng = problem.group_weight.size
+        A = np.zeros((groups.size, n + ng))
+        A[:, :n] = -rows.C[use]
+        relaxed = np.flatnonzero(groups >= 0)
+        A[relaxed, n + groups[relaxed]] = -1.0
+        cost = np.zeros(n + ng)
+        cost[n + problem.stage_group] = 1.0
+        bounds = [(float(a), float(b)) for a, b in zip(lo, hi)]
+        bounds += [(0.0, float(cap) if np.isfinite(cap) else None) for cap in problem.group_cap]
+        try:
+            res = linprog(cost, A_ub=A, b_ub=-rows.lower[use], bounds=bounds, method="highs")
+        except ValueError:
+            return None
+        if res.status != 0 or res.x is None or not np.isfinite(res.x).all():
+            return None
+        return np.minimum(np.maximum(res.x[:n], lo), hi)
 
     def _stage_lower_bound(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray, hi: np.ndarray) -> float:
         """A lower bound on the stage's ``delta*`` (the LP ``min t`` s.t. its level's rows

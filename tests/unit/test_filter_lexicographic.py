@@ -135,9 +135,19 @@ def test_stage_lower_bound_never_exceeds_the_stage_lp_optimum(scenario):
         assert len(target) == 1
         strict = use & (groups < 0)
         lv = np.where(strict, 0, level)  # the LP's strict class: environment, level 0, kept levels
-        d = min_violation(rows.C[use], rows.lower[use], lv[use], lo, hi, target.pop(), caps)
+        k = target.pop()
+        d = min_violation(rows.C[use], rows.lower[use], lv[use], lo, hi, k, caps)
         event("bound > 0" if bound > 0 else "bound 0")
         assert bound <= d + 1e-7, (bound, d)
+        # The exact LP point a stage the passes do not certify is re-centred at: in the box, the
+        # strict rows hold, the fixed levels within their caps, its own level at the optimum.
+        q_lp = filt._stage_lp_point(problem, rows, lo, hi)
+        assert q_lp is not None and np.all(q_lp >= lo) and np.all(q_lp <= hi)
+        short = rows.lower[use] - rows.C[use] @ q_lp
+        assert (short[lv[use] == 0] <= 1e-7).all()
+        for level_j, cap in caps.items():
+            assert (short[lv[use] == level_j] <= cap + 1e-7).all()
+        assert max(0.0, short[lv[use] == k].max()) == pytest.approx(d, abs=1e-7)
 
 
 @settings(max_examples=120, **SETTINGS)
@@ -184,10 +194,13 @@ def test_lexicographic_levels_match_the_lp_optimum_level_by_level(scenario):
     assert not strict.any() or (C[strict] @ res.qdot - lower[strict]).min() >= -TOL
     v1 = violation(C, lower, level, res.qdot, 1)
     assert v1 <= d1 + 3 * LEX_TOL + 5e-3 * d1 + 1e-6, (v1, d1, res.attempts)
-    # Level 2 given level 1 within the tolerance of its optimum.
-    # (the stages reach each optimum within the tolerance plus the O(mu) left by the regulariser
-    # after its second, re-centred pass: services/safety/filter.py)
-    d2 = min_violation(C, lower, level, lo, hi, 2, {1: d1 + LEX_TOL + 1e-3 * d1})
+    # Level 2 given level 1 within the tolerance of its optimum (the stages reach each optimum
+    # within the tolerance plus the O(mu) left by the regulariser after their certified passes:
+    # services/safety/filter.py). A level 1 the answer keeps exactly was kept strict (the filter
+    # does not spend the tolerance on a level it can keep): level 2 is then compared with the LP
+    # that keeps it too.
+    cap1 = 0.0 if v1 <= 1e-6 else d1 + LEX_TOL + 1e-3 * d1
+    d2 = min_violation(C, lower, level, lo, hi, 2, {1: cap1})
     v2 = violation(C, lower, level, res.qdot, 2)
     assert v2 <= d2 + 3 * LEX_TOL + 5e-3 * d2 + 1e-6, (v2, d2, v1, d1, res.attempts)
     # Never gives up level 1 by more than the weighted filter does.
