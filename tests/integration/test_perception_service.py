@@ -167,7 +167,9 @@ def test_sim_person_chases_the_published_end_effector(router):
     assert len(statuses) >= 3
     last = statuses[-1][2]
     assert last.source == "sim" and not last.stale and last.people == 1 and last.bad_frames == 0
-    assert 55.0 <= last.fps <= 65.0
+    # The status's rate is measured over a short window: a late frame and its catch-up move it
+    # by 10 % and more on a loaded machine (66.8 seen in CI); the whole run's rate is checked above.
+    assert 45.0 <= last.fps <= 75.0
     assert "scenario hard" in last.detail
     assert elapsed < 3.0
 
