@@ -689,9 +689,10 @@ class HierarchicalCBFFilter:
         if solved:
             attempts.append("primary:solved")
             return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
-        active_rows = rows.lower > -np.inf  # unactuated rows never constrain
-
         use_kernels = self.use_kernels
+        if not use_kernels:  # the NumPy reference's masks (the kernels test these themselves)
+            active_rows = rows.lower > -np.inf  # unactuated rows never constrain
+            shifted = level_of_row + 1  # table index of each row's level (problem_for)
 
         def violation(qdot: np.ndarray, level: int) -> float:
             if use_kernels:
@@ -747,8 +748,6 @@ class HierarchicalCBFFilter:
         partial = degraded = False
         reg = 1.0
         top = reg * cfg.lexicographic_ratio
-
-        shifted = level_of_row + 1  # table index of each row's level (problem_for)
 
         def tol(delta: float) -> float:
             return cfg.lexicographic_tolerance + 1e-3 * delta

@@ -498,12 +498,20 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
 
 
 @_jit
-def guess_multipliers(C, lower, k, l_box, u_box, g, z):  # pragma: no cover - compiled
-    """``services.safety.polish.guess_multipliers`` (its NumPy code is the reference), into ``z``."""
-    nv = g.shape[0]
-    bucket = C.shape[0]
-    x = np.empty(nv)
-    for j in range(nv):
+def _shortfall(C, lower, i, x):  # pragma: no cover - compiled
+    """``lower_i - C_i x`` (how far row ``i`` is from holding at ``x``)."""
+    s = lower[i]
+    for j in range(x.shape[0]):
+        s -= C[i, j] * x[j]
+    return s
+
+
+@_jit
+def _box_guess(g, l_box, u_box, bucket, x, z):  # pragma: no cover - compiled
+    """``x = clip(-g / 2, l_box, u_box)`` (the box-only optimum) and its box entries' guessed
+    multipliers into ``z[bucket:]`` (-1 clipped at the lower bound, +1 at the upper); the row
+    entries ``z[:bucket]`` zeroed."""
+    for j in range(g.shape[0]):
         v = -0.5 * g[j]
         zb = 0.0
         if v < l_box[j]:
@@ -514,11 +522,16 @@ def guess_multipliers(C, lower, k, l_box, u_box, g, z):  # pragma: no cover - co
         z[bucket + j] = zb
     for i in range(bucket):
         z[i] = 0.0
+
+
+@_jit
+def guess_multipliers(C, lower, k, l_box, u_box, g, z):  # pragma: no cover - compiled
+    """``services.safety.polish.guess_multipliers`` (its NumPy code is the reference), into ``z``."""
+    x = np.empty(g.shape[0])
+    _box_guess(g, l_box, u_box, C.shape[0], x, z)
     for i in range(k):
         if np.isfinite(lower[i]):
-            s = lower[i]
-            for j in range(nv):
-                s -= C[i, j] * x[j]
+            s = _shortfall(C, lower, i, x)
             if s > 0.0:
                 z[i] = -s
 
@@ -526,10 +539,8 @@ def guess_multipliers(C, lower, k, l_box, u_box, g, z):  # pragma: no cover - co
 @_jit
 def previous_multipliers(idx, prev_rows, prev_state, n, C, lower, k, l_box, u_box, g, z):  # pragma: no cover
     """``services.safety.polish.previous_multipliers`` (its NumPy code is the reference), into ``z``."""
-    guess_multipliers(C, lower, k, l_box, u_box, g, z)
     bucket = C.shape[0]
-    for i in range(k):
-        z[i] = 0.0
+    _box_guess(g, l_box, u_box, bucket, np.empty(g.shape[0]), z)  # the relaxation entries' guess
     count = prev_rows[0]
     for i in range(k):
         for a in range(count):
@@ -556,9 +567,7 @@ def tight_multipliers(C, lower, k, l_box, u_box, x, tol, z):  # pragma: no cover
         z[i] = 0.0
     for i in range(k):
         if np.isfinite(lower[i]):
-            s = lower[i]
-            for j in range(nv):
-                s -= C[i, j] * x[j]
+            s = _shortfall(C, lower, i, x)
             if s > -tol:
                 z[i] = -1.0 - max(s, 0.0)
 

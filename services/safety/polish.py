@@ -178,17 +178,22 @@ def polish(
     return None
 
 
+def _box_guess(g: np.ndarray, l_box: np.ndarray, u_box: np.ndarray, bucket: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(x0, z)``: the box-only optimum ``x0 = clip(-g / 2, l_box, u_box)`` and multipliers (layout
+    of ``guess_multipliers``) marking only its clipped box entries (-1 lower, +1 upper)."""
+    v = -0.5 * g
+    z = np.zeros(bucket + g.shape[0])
+    z[bucket:] = np.where(v < l_box, -1.0, np.where(v > u_box, 1.0, 0.0))
+    return np.minimum(np.maximum(v, l_box), u_box), z
+
+
 def guess_multipliers(C: np.ndarray, lower: np.ndarray, k: int, l_box: np.ndarray, u_box: np.ndarray,
                       g: np.ndarray) -> np.ndarray:
     """Multipliers in ProxSuite's layout (``[rows of C; box]``, its sign convention) of a guessed
     active set: the rows ``0..k-1`` that ``x0 = clip(-g / 2, l_box, u_box)`` (the box-only
     optimum) violates, each weighted by its violation (the factorisation order of ``polish``),
     and the box entries ``x0`` is clipped at (``-1`` lower, ``+1`` upper)."""
-    nv, bucket = g.shape[0], C.shape[0]
-    v = -0.5 * g
-    x0 = np.minimum(np.maximum(v, l_box), u_box)
-    z = np.zeros(bucket + nv)
-    z[bucket:] = np.where(v < l_box, -1.0, np.where(v > u_box, 1.0, 0.0))
+    x0, z = _box_guess(g, l_box, u_box, C.shape[0])
     with np.errstate(invalid="ignore"):
         viol = np.where(np.isfinite(lower[:k]), lower[:k] - C[:k] @ x0, 0.0)
     z[:k] = np.where(viol > 0.0, -viol, 0.0)
@@ -203,8 +208,8 @@ def previous_multipliers(idx: np.ndarray, prev_rows: np.ndarray, prev_state: np.
     cycle's rows: ``idx`` maps this QP's rows to them) and ``prev_state`` (box state of the first
     ``n`` entries, the joints). Other entries (relaxation variables) get
     ``guess_multipliers``'s."""
-    z = guess_multipliers(C, lower, k, l_box, u_box, g)
     bucket = C.shape[0]
+    z = _box_guess(g, l_box, u_box, bucket)[1]  # the relaxation entries' guess
     count = int(prev_rows[0])
     order = {int(r): count - a for a, r in enumerate(prev_rows[1:1 + count])}
     z[:k] = [-float(order.get(int(r), 0)) for r in idx[:k]]
