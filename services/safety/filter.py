@@ -49,6 +49,18 @@ Modes:
   The tolerance ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage
   whose previous answer already keeps level ``k`` (violation 0) is skipped. Each pass is one
   iteration-capped working-set QP, so a cycle costs at most ``2 + 4 levels`` bounded solves.
+
+  Stage 0's ProxSuite solve is *deferred* (``lexicographic_defer``): most strict stages that no
+  guessed active set answers (``polish_guess``) are infeasible, and ProxSuite then spends ~100 us
+  on its Farkas proof (on the bench's 2000 ``paper`` states: 37 such stages, 3 feasible; 29 are
+  proven infeasible as below and never solved). So stage 0 first gets only the guesses and
+  the pairwise test; if neither decides, the relaxed stages run, and a solved stage ``k`` whose
+  lower bound is ``LB > relaxed_tolerance`` proves stage 0 infeasible (every velocity of the
+  box that keeps the strict rows breaks a level-``k`` row by ``LB``; stage 0 keeps all of them).
+  Without such a proof, stage 0 is solved after the relaxed stages (when every level was kept,
+  or a stage failed) and its answer, if any, is the cycle's (stage ``primary``): the same
+  answer as solving it first, as a test over random states checks; only the order differs
+  (attempt ``primary:deferred``, then ``primary:solved`` / ``primary:not-solved`` if it ran).
   If a level's cap makes its stage
   infeasible, the stage is solved uncapped (status ``degraded``); if any later stage fails, the
   previous stage's answer is kept (stage ``lexicographic_partial``, status ``degraded``, the
@@ -153,7 +165,7 @@ or ``use_kernels = False`` selects it), into buffers preallocated per QP shape.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -280,6 +292,9 @@ class FilterConfig:
     #: Lexicographic mode: most solves of one stage (the first, then re-centred passes, each
     #: taken only while the stage's delta is not certified within tolerance of its optimum).
     lexicographic_passes: int = bounded(3, ge=1)
+    #: Lexicographic mode, with ``polish_guess``: when no guess answers the strict stage, its
+    #: ProxSuite solve waits until the relaxed stages have shown it might succeed (module doc).
+    lexicographic_defer: bool = True
 
     def validate(self) -> None:
         check_bounds(self, "safety.")
@@ -352,6 +367,10 @@ class _Problem:
     farkas: bool = False
     #: A lexicographic stage's own level: its relaxation group (the one it minimises).
     stage_group: int = -1
+    #: Answer only from a guessed active set: when no guess passes the KKT test (and the pairwise
+    #: test proves nothing), the QP is "not solved" without a ProxSuite call. The lexicographic
+    #: strict stage's first try (``_lexicographic``: its ProxSuite solve is deferred).
+    guess_only: bool = False
 
     def __post_init__(self) -> None:
         # Read-only: a problem may be shared between cycles (layouts), and the kernels then see
@@ -400,7 +419,8 @@ class HierarchicalCBFFilter:
         self._ws: dict[tuple[int, int], _Workspace] = {}
         self._ones: dict[int, np.ndarray] = {}
         self._layouts: dict = {}  # (levels, rows) -> primary / last-resort problems (``_stages``)
-        self._strict_problems: dict[int, _Problem] = {}  # rows -> the lexicographic strict stage
+        # rows -> the lexicographic strict stage: (its guess-only first try, its full solve)
+        self._strict_problems: dict[int, tuple[_Problem, _Problem]] = {}
         self._viol_of: tuple = (None, None)  # (qdot, lower - C qdot) of the last ``_status``
         self._initial_guess = (
             proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
@@ -677,18 +697,35 @@ class HierarchicalCBFFilter:
         level (it is the strict stage already tried), or the first relaxed stage's strict rows
         (environment and level 0: the weighted primary's) were proven infeasible."""
         cfg = self.config
-        strict = self._strict_problems.get(level_of_row.shape[0])
-        if strict is None:  # every row strict (Eq. 14): one per row count, never written to
+        pair = self._strict_problems.get(level_of_row.shape[0])
+        if pair is None:  # every row strict (Eq. 14): one per row count, never written to
             if len(self._strict_problems) > 64:
                 self._strict_problems.clear()
             groups = np.full(level_of_row.shape, -1)
-            strict = self._strict_problems[level_of_row.shape[0]] = _Problem("primary", groups, np.zeros(0),
-                                                                             np.zeros(0))
-        # Stage 0 first (the common case: it solves, and nothing below is needed).
-        qdot, solved, iterations, qp_ns = self._solve_working_set(strict, rows, working, qdot_perf, lo, hi)
+            full = _Problem("primary", groups, np.zeros(0), np.zeros(0))
+            pair = self._strict_problems[level_of_row.shape[0]] = (replace(full, guess_only=True), full)
+        first_try, strict = pair
+        # Stage 0 first (the common case: it solves, and nothing below is needed). Its ProxSuite
+        # solve is deferred (module doc): most strict stages the guesses do not answer are
+        # infeasible, which the first relaxed stage usually proves on its way.
+        defer = cfg.lexicographic_defer and cfg.polish and cfg.polish_guess
+        qdot, solved, iterations, qp_ns = self._solve_working_set(first_try if defer else strict, rows, working,
+                                                                  qdot_perf, lo, hi)
         if solved:
             attempts.append("primary:solved")
             return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
+        deferred = defer and not self._proven_infeasible
+
+        def strict_solve() -> np.ndarray | None:
+            """The deferred ProxSuite solve of the strict stage: its answer, or None."""
+            nonlocal iterations, qp_ns, deferred
+            deferred = False
+            answer, ok, iters, ns = self._solve_working_set(strict, rows, working, qdot_perf, lo, hi)
+            iterations += iters
+            qp_ns += ns
+            attempts.append("primary:solved" if ok else "primary:not-solved")
+            return answer if ok else None
+
         use_kernels = self.use_kernels
         if not use_kernels:  # the NumPy reference's masks (the kernels test these themselves)
             active_rows = rows.lower > -np.inf  # unactuated rows never constrain
@@ -739,9 +776,11 @@ class HierarchicalCBFFilter:
                         attempts.append(f"{problem.stage}:lp")
             return qdot, solved
 
-        attempts.append("primary:not-solved")
+        attempts.append("primary:deferred" if deferred else "primary:not-solved")
         relaxed_levels = sorted({int(lv) for lv in levels.tolist() if lv > 0}) if rows.h.size else []
         if not relaxed_levels:
+            if deferred and (qdot := strict_solve()) is not None:
+                return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
             return None, "", "", iterations, qp_ns, True
         fixed: dict[int, float] = {}  # level -> delta* (its optimum given the levels above)
         best: np.ndarray | None = None
@@ -786,24 +825,35 @@ class HierarchicalCBFFilter:
             cap_k = float(self._cap_table[k])
             caps[k] = cap_k
             first = best is None  # the first relaxed stage: its strict rows are the weighted primary's
-            qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True, farkas=first),
-                               refine=k)
+            problem = problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True, farkas=first)
+            qdot, solved = run(problem, refine=k)
             if not solved and np.isfinite(cap_k):
                 attempts.append(f"lex{k}:cap-infeasible")
                 caps[k] = np.inf
-                qdot, solved = run(problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True, farkas=first),
-                                   refine=k)
+                problem = problem_for(f"lex{k}", levels_in, caps, weights, reg, staged=True, farkas=first)
+                qdot, solved = run(problem, refine=k)
                 degraded = degraded or solved
             if not solved:
                 attempts.append(f"lex{k}:not-solved")
+                proven = self._proven_infeasible  # this stage's strict rows: the strict stage's too
+                if deferred and not proven and (answer := strict_solve()) is not None:
+                    return answer, "primary", self._status("primary", rows, answer), iterations, qp_ns, False
                 if best is None:
-                    return None, "", "", iterations, qp_ns, self._proven_infeasible
+                    return None, "", "", iterations, qp_ns, proven
                 partial = True
                 break
             attempts.append(f"lex{k}:solved")
             best = qdot
             v = violation(qdot, k)
             fixed[k] = v if v > cfg.relaxed_tolerance else 0.0
+            if deferred and v > cfg.relaxed_tolerance and \
+                    self._stage_lower_bound(problem, rows, lo, hi) > cfg.relaxed_tolerance:
+                # Every velocity of the box that keeps the stage's strict rows breaks a row of
+                # level k (weak duality): the strict stage is infeasible, its solve not needed.
+                deferred = False
+        if deferred and (answer := strict_solve()) is not None:
+            # Every level kept or none proven broken: the strict stage may succeed after all.
+            return answer, "primary", self._status("primary", rows, answer), iterations, qp_ns, False
         if not partial:
             levels_in = list(fixed)
             caps = {lv: d + tol(d) for lv, d in fixed.items()}
@@ -1099,6 +1149,8 @@ class HierarchicalCBFFilter:
                                             cfg.check_tolerance)):
                 self._proven_infeasible = True
                 return np.full(nv, np.nan), False, 0, 0
+        if problem.guess_only:
+            return np.full(nv, np.nan), False, 0, 0
 
         # The last resort is feasible by construction, so a larger cap there only costs time
         # on the rare problems that converge slowly (seen: 72 outer iterations), instead of

@@ -479,11 +479,15 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
                 s += C[i, j] * x[j]
             if s < worst:
                 worst, at = s, i
-        if at >= 0:  # add the most violated row
+        if at >= 0:  # add the most violated row, factorised first (the reference's rule)
             if na >= cap:
                 return False
+            top = 0.0
+            for a in range(na):
+                if weight[a] > top:
+                    top = weight[a]
             rows[na] = at
-            weight[na] = 0.0
+            weight[na] = top + 1.0
             na += 1
             continue
         for j in range(nv):

@@ -130,7 +130,7 @@ def polish(
     Each round solves the KKT system of the current set and, if the point fails the test,
     changes the set by one entry, in this order: drop the active row with the most negative
     multiplier; free the bound entry with the most wrongly signed multiplier; hold the free entry
-    furthest outside the box at that bound; add the most violated row.
+    furthest outside the box at that bound; add the most violated row (factorised first).
 
     On success, the final active set goes to ``act_rows`` (its count, then the rows strongest
     first), their multipliers to ``act_lam`` and the box state to ``act_state`` (0 free, 1 / 2 at
@@ -142,7 +142,7 @@ def polish(
     zr, zb = z[:k], z[bucket:]
     finite = np.isfinite(lower[:k])
     rows = [int(i) for i in np.flatnonzero((zr < -ACTIVE_MULTIPLIER) & finite)]
-    weight = {i: -float(zr[i]) for i in rows}  # factorisation order; rows added later weigh 0
+    weight = {i: -float(zr[i]) for i in rows}  # factorisation order (strongest first)
     pinned = l_box >= u_box
     state = np.where(pinned | (zb < -ACTIVE_MULTIPLIER), 1, np.where(zb > ACTIVE_MULTIPLIER, 2, 0))
     if not np.isfinite(np.where(state == 1, l_box, np.where(state == 2, u_box, 0.0))).all():
@@ -166,7 +166,11 @@ def polish(
         x = np.minimum(np.maximum(x, l_box), u_box)
         slack = np.where(finite, C[:k] @ x - lower[:k], np.inf)
         if k and slack.min() < -ptol:
-            rows.append(int(np.argmin(slack)))
+            # Factorised first: a row added last would be the one left out as dependent when the
+            # set already has as many rows as free entries, and be added again, round after round.
+            add = int(np.argmin(slack))
+            weight[add] = max((weight.get(i, 0.0) for i in rows), default=0.0) + 1.0
+            rows.append(add)
             continue
         if act_rows is not None and act_state is not None:
             act_rows[0] = len(rows)

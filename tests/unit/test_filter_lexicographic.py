@@ -355,3 +355,76 @@ def test_mode_is_accepted_by_the_one_config_builder():
         filter_config({"mode": "lexicographical"})
     with pytest.raises(ValueError, match="acceleration_aware"):
         filter_config({"acceleration_aware": {0: 1.5}})
+
+
+# -- the strict stage's deferred solve (FilterConfig.lexicographic_defer) ------------------------
+
+def _triangle():
+    """Two heads (level 0) demanding qx >= 0.3 and qy >= 0.3, a hand (level 1) demanding
+    qx + qy <= 0.2: every pair of rows holds together in the box, all three do not."""
+    u = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
+    away = 0.2 / np.sqrt(2.0) - 0.1  # the hand's row: u . q <= 0.1 + away = 0.2 / sqrt(2)
+    return point_obstacles([[-0.2, 0, 0], [0, -0.2, 0], 0.2 * u], [[0.4, 0, 0], [0, 0.4, 0], away * u], [0, 0, 1])
+
+
+def test_infeasible_strict_stage_is_proven_by_the_first_relaxed_stage():
+    # No pair of rows is out of reach, so only a solve can show the strict stage infeasible: the
+    # first relaxed stage does (its lower bound, delta_1* = 0.4 / sqrt(2) > 0), and the strict
+    # stage's ProxSuite solve never runs.
+    box = np.ones(3)
+    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL))
+    res = f.solve(np.zeros(3), P, J, R, _triangle(), -box, box)
+    assert res.attempts == ["primary:deferred", "lex1:solved", "tracking:solved"]
+    assert res.stage == "lexicographic" and res.status == "relaxed"
+    np.testing.assert_allclose(res.qdot, [0.3, 0.3, 0.0], atol=1e-4)
+    assert res.deltas[1] == pytest.approx(0.4 / np.sqrt(2.0), abs=1e-3)
+    off = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", lexicographic_defer=False, **VELOCITY_LEVEL))
+    ref = off.solve(np.zeros(3), P, J, R, _triangle(), -box, box)
+    assert ref.attempts == ["primary:not-solved", "lex1:solved", "tracking:solved"]
+    np.testing.assert_allclose(res.qdot, ref.qdot, atol=1e-9)
+
+
+def test_feasible_strict_stage_the_guesses_miss_is_still_solved_as_the_primary(monkeypatch):
+    # The hand is keepable (qx = -0.2): with every guess failing, the strict stage is deferred,
+    # lex1 keeps level 1, and the deferred solve then answers: the primary, as without deferral.
+    obs = point_obstacles([[0.2, 0, 0]], [[-0.3, 0, 0]], [1])
+    perf, box = np.array([0.5, 0.0, 0.0]), np.ones(3)
+    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL))
+    monkeypatch.setattr(f, "_guessed", lambda *args: None)
+    res = f.solve(perf, P, J, R, obs, -box, box)
+    assert res.attempts[0] == "primary:deferred" and res.attempts[-1] == "primary:solved", res.attempts
+    assert (res.stage, res.status) == ("primary", "ok")
+    assert res.qdot[0] == pytest.approx(-0.2, abs=1e-4) and res.deltas[1] <= 1e-6
+
+
+def test_feasible_strict_stage_without_relaxed_levels_is_solved_when_deferred(monkeypatch):
+    obs = point_obstacles([[-0.2, 0, 0]], [[0.5, 0, 0]], [0])  # head only: qx >= 0.4
+    box = np.ones(3)
+    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL))
+    monkeypatch.setattr(f, "_guessed", lambda *args: None)
+    res = f.solve(np.zeros(3), P, J, R, obs, -box, box)
+    assert res.attempts == ["primary:deferred", "primary:solved"]
+    assert (res.stage, res.status) == ("primary", "ok") and res.qdot[0] == pytest.approx(0.4, abs=1e-4)
+
+
+def test_deferring_the_strict_stage_changes_no_answer():
+    # Over random arm states: the same stage, status and point with and without the deferral; it
+    # happens, and some deferred strict stages are never solved (proven infeasible on the way).
+    from hcbf.bench.filter import _random_state
+
+    model = RobotModel()
+    on = SafetyStep(model, FilterConfig(mode="lexicographic"))
+    off = SafetyStep(model, FilterConfig(mode="lexicographic", lexicographic_defer=False))
+    rng = np.random.default_rng(7)
+    deferred = spared = 0
+    for _ in range(600):
+        q, kin, qdot_perf, obstacles = _random_state(rng, model, 3)
+        a, b = on(q, qdot_perf, obstacles, kin=kin), off(q, qdot_perf, obstacles, kin=kin)
+        assert (a.stage, a.status) == (b.stage, b.status), (a.attempts, b.attempts)
+        np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-6)
+        if "primary:deferred" in a.attempts:
+            deferred += 1
+            spared += a.attempts.count("primary:not-solved") < b.attempts.count("primary:not-solved")
+        else:
+            assert a.attempts == b.attempts
+    assert deferred >= 3 and spared >= 2, (deferred, spared)

@@ -218,7 +218,9 @@ def test_guessed_active_sets_change_no_answer(mode):
     from hcbf.bench.filter import _random_state
 
     model = RobotModel()
-    on = SafetyStep(model, FilterConfig(mode=mode))
+    # Without the strict stage's deferral, which needs the guesses (its own test is in
+    # test_filter_lexicographic.py): the same stages are tried in the same order.
+    on = SafetyStep(model, FilterConfig(mode=mode, lexicographic_defer=False))
     off = SafetyStep(model, FilterConfig(mode=mode, polish_guess=False))
     rng = np.random.default_rng(4)
     spared = rescued = 0
