@@ -1012,7 +1012,7 @@ class HierarchicalCBFFilter:
                 self._proven_infeasible = True
                 return np.clip(np.zeros(n), lo, hi), False, 0, 0
         for _ in range(cfg.working_set_rounds):
-            idx = np.flatnonzero(working if active is None else working & active)
+            idx = (working if active is None else working & active).nonzero()[0]  # 1-D: flatnonzero's ravel not needed
             x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns

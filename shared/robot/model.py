@@ -13,6 +13,7 @@ at once, vectorised over the spheres (this sits on the 1 kHz safety path).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Sequence
@@ -249,7 +250,7 @@ class RobotModel:
     def velocity_bounds(self, q: np.ndarray, gamma_q: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
         """Admissible joint-velocity box at ``q`` (see ``shared.robot.limits``)."""
         if self.use_kernels and type(q) is np.ndarray and q.shape == (self.n,) and q.dtype == np.float64:
-            if not np.isfinite(q).all():
+            if not math.isfinite(q @ q) and not np.isfinite(q).all():  # as in ``compute``
                 raise ValueError("q contains non-finite values")
             return kernels.velocity_bounds(
                 q, self.q_min, self.q_max, self.v_max, float(gamma_q), bool(self.fr3_rate_limits),
@@ -269,7 +270,8 @@ class RobotModel:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n,):
             raise ValueError(f"q must have shape ({self.n},), got {q.shape}")
-        if not np.isfinite(q).all():
+        # q . q is finite for every finite q below 1e154 (the common case, 2x cheaper to test).
+        if not math.isfinite(q @ q) and not np.isfinite(q).all():
             raise ValueError("q contains non-finite values")
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
@@ -326,10 +328,10 @@ class RobotModel:
             sphere_only=self._sphere_only,
             has_box=self._has_box,
         )
-        return Kinematics(
+        return Kinematics(  # p and Jp are this call's own arrays: views of them need no copy
             q=q.copy(),
-            ee_position=p[-1].copy(),
-            ee_jacobian=Jp[-1].copy(),
+            ee_position=p[-1],
+            ee_jacobian=Jp[-1],
             sphere_positions=p[:m],
             sphere_jacobians=Jp[:m],
             sphere_radii=self.sphere_radii.copy(),
