@@ -151,12 +151,16 @@ def shaping_bounds(position, velocity, acceleration, a_max, j_max, v_max, margin
 
 @_jit
 def chain(q, parents, placements, axes, idx_v, out_ids):  # pragma: no cover - compiled
-    """World poses ``oMi`` (4x4) of the joints ``out_ids`` of a chain of revolute joints.
+    """``(H, J)``: the world poses ``oMi`` (4x4) of the joints ``out_ids`` of a tree of revolute
+    joints, and the joints' spatial Jacobian in the world frame (6 x nv, ``[J_v; J_w]``).
 
     ``oMi = oMi[parent] placement_i Rot(axis_i, q[idx_v_i])`` (Rodrigues), joint 0 the
     universe: what Pinocchio's forward kinematics gives, without exporting its SE3 objects one
-    by one (``RobotModel.compute``)."""
+    by one (``RobotModel.compute``). Joint ``i``'s column of ``J`` is ``w_i = R_i axis_i`` (its
+    world axis) and ``J_v = o_i x w_i`` (the velocity, at the world origin, of a rotation about
+    that axis through the joint's origin ``o_i``): Pinocchio's ``computeJointJacobians``."""
     nj = parents.shape[0]
+    J = np.zeros((6, q.shape[0]))
     H = np.empty((nj, 4, 4))
     for r in range(4):
         for c in range(4):
@@ -182,7 +186,14 @@ def chain(q, parents, placements, axes, idx_v, out_ids):  # pragma: no cover - c
                 v = H[p, r, 0] * M[0, col] + H[p, r, 1] * M[1, col] + H[p, r, 2] * M[2, col]
                 H[i, r, col] = v + H[p, r, 3] if col == 3 else v
         H[i, 3, 0], H[i, 3, 1], H[i, 3, 2], H[i, 3, 3] = 0.0, 0.0, 0.0, 1.0
+        v = idx_v[i]
+        wx = H[i, 0, 0] * ux + H[i, 0, 1] * uy + H[i, 0, 2] * uz
+        wy = H[i, 1, 0] * ux + H[i, 1, 1] * uy + H[i, 1, 2] * uz
+        wz = H[i, 2, 0] * ux + H[i, 2, 1] * uy + H[i, 2, 2] * uz
+        ox, oy, oz = H[i, 0, 3], H[i, 1, 3], H[i, 2, 3]
+        J[0, v], J[1, v], J[2, v] = oy * wz - oz * wy, oz * wx - ox * wz, ox * wy - oy * wx
+        J[3, v], J[4, v], J[5, v] = wx, wy, wz
     out = np.empty((out_ids.shape[0], 4, 4))
     for k in range(out_ids.shape[0]):
         out[k] = H[out_ids[k]]
-    return out
+    return out, J

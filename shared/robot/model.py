@@ -274,18 +274,20 @@ class RobotModel:
         if not math.isfinite(q @ q) and not np.isfinite(q).all():
             raise ValueError("q contains non-finite values")
         model, data = self.model, self.data
-        pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
-        J = data.J  # (6, n): spatial Jacobian in the world frame, [J_v; J_w]
-        oMi = data.oMi
         m = self._m
+        if self.use_kernels and self._chain is not None:
+            # The joint poses and the Jacobian from the kernel (the same products as Pinocchio's,
+            # compared in tests/unit/test_kernels.py): reading Pinocchio's SE3 objects one by one
+            # costs more than computing them. Pinocchio's ``data`` is then not updated.
+            Hb, J = kernels.chain(q, *self._chain)
+        else:
+            pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
+            J = data.J  # (6, n): spatial Jacobian in the world frame, [J_v; J_w]
+        oMi = data.oMi
         if self.use_kernels:
-            # The joint poses from the kernel (the same product as Pinocchio's): reading
-            # Pinocchio's SE3 objects one by one costs more than computing them.
-            if self._chain is not None:
-                Hb = kernels.chain(q, *self._chain)
-            else:
+            if self._chain is None:
                 Hb = np.array([oMi[j].np for j in self._joint_ids])
-            J = np.ascontiguousarray(J)
+                J = np.ascontiguousarray(J)
             p, Jp = kernels.points(Hb, self._point_body, self._point_offset, J, self._point_mask)
             Jw = self._zero_jw if self._sphere_only else kernels.angular(J, self._point_mask[:m])
             axes = None if self._sphere_only else self._axes_body @ Hb[self._point_body[:m], :3, :3].transpose(0, 2, 1)

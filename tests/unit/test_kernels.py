@@ -87,7 +87,7 @@ def test_compiled_input_check_rejects_what_the_reference_rejects(field, index, v
         assert info.value.field.startswith(bad)
 
 
-def test_chain_kernel_gives_pinocchios_joint_poses_for_any_revolute_axis() -> None:
+def test_chain_kernel_gives_pinocchios_joint_poses_and_jacobian_for_any_revolute_axis() -> None:
     import pinocchio as pin
 
     model = pin.Model()
@@ -104,10 +104,11 @@ def test_chain_kernel_gives_pinocchios_joint_poses_for_any_revolute_axis() -> No
     assert chain is not None
     for _ in range(20):
         q = rng.uniform(-3, 3, model.nq)
-        pin.forwardKinematics(model, data, q)
-        H = kernels.chain(q, *chain)
+        pin.computeJointJacobians(model, data, q)  # and the forward kinematics
+        H, J = kernels.chain(q, *chain)
         for j in range(model.njoints):
             np.testing.assert_allclose(H[j], data.oMi[j].homogeneous, atol=1e-12)
+        np.testing.assert_allclose(J, data.J, atol=1e-12)
 
 
 @pytest.mark.parametrize("geometry", ["paper", "fr3_hand"])

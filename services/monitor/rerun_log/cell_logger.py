@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import pinocchio as pin
 import rerun as rr
 from rerun.urdf import UrdfTree
 
@@ -287,6 +288,8 @@ class CellLogger:
         self._tf_times.append(int(t_ns))
         self._tf_q.append(q.copy())
         ee_pos = kin.ee_position if ee is None else np.asarray(ee, dtype=float)
+        # compute() takes the joint poses from a kernel and leaves Pinocchio's data alone.
+        pin.forwardKinematics(self.model.model, self.model.data, q)
         oMi = self.model.data.oMi
         chain = [np.zeros(3)] + [np.array(oMi[i].translation) for i in range(1, self.model.model.njoints)] + [ee_pos]
         h = self.sphere_h()
