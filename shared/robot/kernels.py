@@ -8,6 +8,8 @@ compiles for a few seconds, later imports load the cache).
 * :func:`points` - positions ``p = R_b c + t_b`` and positional Jacobians
   ``J_p = (J_v - [p]_x J_w) * mask`` of points rigidly attached to joint bodies
   (``shared.robot.model``);
+* :func:`chain` - the joints' world poses and their world-frame Jacobian ``J = [J_v; J_w]``
+  (what Pinocchio's ``computeJointJacobians`` gives) for a tree of revolute joints;
 * :func:`velocity_bounds` - the joint-velocity box of ``shared.robot.limits.velocity_bounds``.
 
 ``ENABLED`` is False when numba is missing or ``HCBF_KERNELS=0``: callers then use the NumPy

@@ -8,7 +8,10 @@ so one formula serves all of them. With Pinocchio's world-frame joint Jacobian `
 body moves with ``pdot = (J_v - [p]_x J_w) qdot`` for the columns that support that body.
 
 ``compute(q)`` runs one forward-kinematics + Jacobian pass and returns every point and Jacobian
-at once, vectorised over the spheres (this sits on the 1 kHz safety path).
+at once, vectorised over the spheres (this sits on the 1 kHz safety path). For a tree of revolute
+joints the compiled path computes the joint poses and ``J`` itself (``kernels.chain``, compared
+with Pinocchio in tests/unit/test_kernels.py) and leaves Pinocchio's ``data`` untouched; code
+that reads ``data`` runs Pinocchio's own kinematics first.
 """
 
 from __future__ import annotations
