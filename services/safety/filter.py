@@ -716,15 +716,18 @@ class HierarchicalCBFFilter:
             return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
         deferred = defer and not self._proven_infeasible
 
-        def strict_solve() -> np.ndarray | None:
-            """The deferred ProxSuite solve of the strict stage: its answer, or None."""
+        def strict_solve():
+            """The deferred ProxSuite solve of the strict stage: the cycle's result if it solves,
+            else None."""
             nonlocal iterations, qp_ns, deferred
             deferred = False
             answer, ok, iters, ns = self._solve_working_set(strict, rows, working, qdot_perf, lo, hi)
             iterations += iters
             qp_ns += ns
             attempts.append("primary:solved" if ok else "primary:not-solved")
-            return answer if ok else None
+            if not ok:
+                return None
+            return answer, "primary", self._status("primary", rows, answer), iterations, qp_ns, False
 
         use_kernels = self.use_kernels
         if not use_kernels:  # the NumPy reference's masks (the kernels test these themselves)
@@ -779,8 +782,8 @@ class HierarchicalCBFFilter:
         attempts.append("primary:deferred" if deferred else "primary:not-solved")
         relaxed_levels = sorted({int(lv) for lv in levels.tolist() if lv > 0}) if rows.h.size else []
         if not relaxed_levels:
-            if deferred and (qdot := strict_solve()) is not None:
-                return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
+            if deferred and (result := strict_solve()) is not None:
+                return result
             return None, "", "", iterations, qp_ns, True
         fixed: dict[int, float] = {}  # level -> delta* (its optimum given the levels above)
         best: np.ndarray | None = None
@@ -836,8 +839,8 @@ class HierarchicalCBFFilter:
             if not solved:
                 attempts.append(f"lex{k}:not-solved")
                 proven = self._proven_infeasible  # this stage's strict rows: the strict stage's too
-                if deferred and not proven and (answer := strict_solve()) is not None:
-                    return answer, "primary", self._status("primary", rows, answer), iterations, qp_ns, False
+                if deferred and not proven and (result := strict_solve()) is not None:
+                    return result
                 if best is None:
                     return None, "", "", iterations, qp_ns, proven
                 partial = True
@@ -851,9 +854,9 @@ class HierarchicalCBFFilter:
                 # Every velocity of the box that keeps the stage's strict rows breaks a row of
                 # level k (weak duality): the strict stage is infeasible, its solve not needed.
                 deferred = False
-        if deferred and (answer := strict_solve()) is not None:
+        if deferred and (result := strict_solve()) is not None:
             # Every level kept or none proven broken: the strict stage may succeed after all.
-            return answer, "primary", self._status("primary", rows, answer), iterations, qp_ns, False
+            return result
         if not partial:
             levels_in = list(fixed)
             caps = {lv: d + tol(d) for lv, d in fixed.items()}

@@ -680,18 +680,9 @@ def keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_
 
 
 @_jit
-def guessed(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol, pivot_tol,
-            active_tol, rounds, z, out, act_rows, act_state, act_lam):  # pragma: no cover - compiled
-    """``filter.HierarchicalCBFFilter._guessed`` in one call (its NumPy path is the reference): the
-    previous QP's active set (if ``prev_rows[0] >= 0``), then the box-only optimum's, each through
-    ``polish``; on success the set is kept (``keep_active``) and True returned, ``out`` the point."""
-    if prev_rows[0] >= 0:
-        previous_multipliers(idx, prev_rows, prev_state, n, C, lower, k, l_box, u_box, g, z)
-        if polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows,
-                  act_state, act_lam):
-            keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
-            return True
-    guess_multipliers(C, lower, k, l_box, u_box, g, z)
+def _polish_kept(C, lower, k, l_box, u_box, g, z, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol, pivot_tol,
+                 active_tol, rounds, out, act_rows, act_state, act_lam):  # pragma: no cover - compiled
+    """``polish`` of the multipliers ``z``; on success its active set is kept (``keep_active``)."""
     if polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows, act_state,
               act_lam):
         keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
@@ -700,23 +691,35 @@ def guessed(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, 
 
 
 @_jit
+def guessed(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol, pivot_tol,
+            active_tol, rounds, z, out, act_rows, act_state, act_lam):  # pragma: no cover - compiled
+    """``filter.HierarchicalCBFFilter._guessed`` in one call (its NumPy path is the reference): the
+    previous QP's active set (if ``prev_rows[0] >= 0``), then the box-only optimum's, each through
+    ``polish``; on success the set is kept (``keep_active``) and True returned, ``out`` the point."""
+    if prev_rows[0] >= 0:
+        previous_multipliers(idx, prev_rows, prev_state, n, C, lower, k, l_box, u_box, g, z)
+        if _polish_kept(C, lower, k, l_box, u_box, g, z, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                        pivot_tol, active_tol, rounds, out, act_rows, act_state, act_lam):
+            return True
+    guess_multipliers(C, lower, k, l_box, u_box, g, z)
+    return _polish_kept(C, lower, k, l_box, u_box, g, z, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                        pivot_tol, active_tol, rounds, out, act_rows, act_state, act_lam)
+
+
+@_jit
 def polished_iterate(C, lower, k, l_box, u_box, g, zi, xi, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
                      pivot_tol, active_tol, tight_tol, rounds, z, out, act_rows, act_state,
                      act_lam):  # pragma: no cover - compiled
     """``filter.HierarchicalCBFFilter._polished_iterate`` in one call: the active set of a
     ProxSuite iterate's multipliers ``zi``, else the set its primal ``xi`` holds tight."""
-    if polish(C, lower, k, l_box, u_box, g, zi, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows, act_state,
-              act_lam):
-        keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
+    if _polish_kept(C, lower, k, l_box, u_box, g, zi, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                    pivot_tol, active_tol, rounds, out, act_rows, act_state, act_lam):
         return True
     if xi.shape[0] != g.shape[0]:
         return False
     tight_multipliers(C, lower, k, l_box, u_box, xi, tight_tol, z)
-    if polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, rounds, out, act_rows, act_state,
-              act_lam):
-        keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state)
-        return True
-    return False
+    return _polish_kept(C, lower, k, l_box, u_box, g, z, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                        pivot_tol, active_tol, rounds, out, act_rows, act_state, act_lam)
 
 
 @_jit
