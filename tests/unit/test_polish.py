@@ -175,6 +175,28 @@ def test_an_infeasible_problem_is_never_polished():
             assert _kernel(C, lower, k, lo, hi, g, guess) is None
 
 
+@pytest.mark.parametrize("shape, seed", [((8, 6, 8), 74), ((8, 6, 8), 126), ((8, 8, 8), 32), ((7, 10, 16), 16),
+                                         ((7, 10, 16), 23), ((9, 12, 16), 54)])
+def test_an_added_row_is_factorised_first(shape, seed):
+    # QPs on which the box guess's corrections cycled while an added row went last in the
+    # factorisation order: with a full set it was the row left out as dependent, then added
+    # again, round after round. Factorised first, the corrections reach the optimum.
+    nv, k, bucket = shape
+    C, lower, k, lo, hi, g = _qp(np.random.default_rng(seed), nv, k, bucket)
+    solved, x_ref, _ = _proxsuite(C, lower, lo, hi, g)
+    assert solved
+    z = polish.guess_multipliers(C, lower, k, lo, hi, g)
+    out = np.empty(nv)
+    act_rows, act_state, act_lam = np.zeros(nv + 1, dtype=np.int64), np.zeros(nv, dtype=np.int64), np.zeros(nv)
+    assert kernels.polish(C, lower, k, lo, hi, g, z.copy(), polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
+                          polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.GUESS_ROUNDS, out, act_rows,
+                          act_state, act_lam)
+    x = polish.polish(C, lower, k, lo, hi, g, z, rounds=polish.GUESS_ROUNDS)
+    assert x is not None
+    np.testing.assert_allclose(x, x_ref, atol=1e-7)
+    np.testing.assert_allclose(out, x_ref, atol=1e-7)
+
+
 def test_dependent_rows_are_left_out_of_the_system():
     rng = np.random.default_rng(7)
     C, lower, k, lo, hi, g = _qp(rng, nv=8, k=4, bucket=8)
