@@ -16,7 +16,6 @@ that reads ``data`` runs Pinocchio's own kinematics first.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Sequence
@@ -253,7 +252,7 @@ class RobotModel:
     def velocity_bounds(self, q: np.ndarray, gamma_q: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
         """Admissible joint-velocity box at ``q`` (see ``shared.robot.limits``)."""
         if self.use_kernels and type(q) is np.ndarray and q.shape == (self.n,) and q.dtype == np.float64:
-            if not math.isfinite(q @ q) and not np.isfinite(q).all():  # as in ``compute``
+            if not np.isfinite(q).all():
                 raise ValueError("q contains non-finite values")
             return kernels.velocity_bounds(
                 q, self.q_min, self.q_max, self.v_max, float(gamma_q), bool(self.fr3_rate_limits),
@@ -273,8 +272,7 @@ class RobotModel:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n,):
             raise ValueError(f"q must have shape ({self.n},), got {q.shape}")
-        # q . q is finite for every finite q below 1e154 (the common case, 2x cheaper to test).
-        if not math.isfinite(q @ q) and not np.isfinite(q).all():
+        if not np.isfinite(q).all():
             raise ValueError("q contains non-finite values")
         model, data = self.model, self.data
         m = self._m

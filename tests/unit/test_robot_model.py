@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pinocchio as pin
@@ -326,6 +327,17 @@ def test_velocity_bounds_rejects_wrong_shape(model: RobotModel) -> None:
 def test_velocity_bounds_rejects_nan_q(model: RobotModel) -> None:
     with pytest.raises(ValueError):
         model.velocity_bounds(np.r_[np.zeros(6), np.nan])
+
+
+def test_a_huge_finite_q_is_not_rejected_and_warns_nothing(model: RobotModel) -> None:
+    # Finiteness is tested entry by entry: nothing on the way overflows (q . q would, here).
+    q = np.r_[np.zeros(6), 1e200]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.compute(q)
+        model.velocity_bounds(q)
+    with pytest.raises(ValueError, match="non-finite"):
+        model.compute(np.r_[np.zeros(6), -np.inf])
 
 
 def test_velocity_bounds_never_exceed_the_datasheet_speed_outside_the_limits(model: RobotModel) -> None:
