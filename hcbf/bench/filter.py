@@ -185,6 +185,7 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
     iterations = np.empty(samples)
     qps = np.empty(samples)
     guessed = np.empty(samples)
+    dual = np.empty(samples)
     stages: dict[str, int] = {}
     by_stage: dict[str, list[int]] = {}
     for i, (q, qdot_perf, obstacles) in enumerate(states):
@@ -193,7 +194,7 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
         times[i] = (time.perf_counter_ns() - t0) / 1e3
         overhead[i] = times[i] - result.qp_us
         iterations[i] = result.iterations
-        qps[i], guessed[i] = result.qps, result.guessed
+        qps[i], guessed[i], dual[i] = result.qps, result.guessed, result.dual
         stages[result.stage] = stages.get(result.stage, 0) + 1
         by_stage.setdefault(result.stage, []).append(i)
     alloc_net, alloc_peak = _allocations(step, states)
@@ -216,11 +217,13 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
             "median": float(np.median(iterations)),
             "p99": float(np.percentile(iterations, 99)),
         },
-        # QPs posed per call, and the share a guessed active set answered (no ProxSuite call).
+        # QPs posed per call, the share a guessed active set answered and the share the dual
+        # active-set method answered or proved infeasible (neither calls ProxSuite).
         "qps": {
             "mean": float(qps.mean()),
             "p99": float(np.percentile(qps, 99)),
             "guessed_fraction": float(guessed.sum() / qps.sum()) if qps.sum() else 0.0,
+            "dual_fraction": float(dual.sum() / qps.sum()) if qps.sum() else 0.0,
         },
         "alloc_bytes_per_call": float(alloc_net),
         "alloc_peak_bytes": alloc_peak,

@@ -149,9 +149,17 @@ next working-set round or stage) and the set the box-only optimum ``clip(qdot_pe
 (the rows it violates, the bounds it is clipped at), each corrected for up to 24 rounds. A point
 that passes *is* the QP's unique optimum, so a guess changes no answer ProxSuite would have
 found; it can also find the optimum of a QP ProxSuite does not solve within its cap (that stage
-then succeeds instead of falling back). On the bench's ``paper`` states 85-88 % of the QPs are
-answered this way; those left to ProxSuite are the hard ones (staged solves, ~10-17 outer
-iterations), where its polish points also try the set the primal iterate holds tight.
+then succeeds instead of falling back). On the bench's ``paper`` states 85-89 % of the QPs are
+answered this way. Those left are the hard ones (staged solves: ProxSuite took 10-25 outer
+iterations on them, ~5.4 us each), and they go to the dual active-set method next
+(``dual_active_set``: Goldfarb-Idnani's, ``services.safety.dual_active_set``), which adds the
+most violated constraint at each step and ends in finitely many: at the optimum, whose active set
+then goes through the same KKT test, or at a Farkas certificate, which the exact test of
+``_certified_infeasible`` must accept (strict rows only: the stage's strict rows are infeasible,
+as a ProxSuite-dual certificate would show; strict and capped relaxed rows: this QP is). On the
+bench's states it answered every QP the guesses left, in 9-15 steps (median), so ProxSuite runs
+only when it decides nothing (past ``dual_active_set.STEPS``, or an answer a test refuses);
+ProxSuite remains the solver of those, with everything below (probe, polish points, caps).
 
 First uses are paid before the loop (``warm_up``: every stage once on a point robot, so every
 kernel is loaded in the argument types the filter passes, and the QP objects of up to 4 groups x
@@ -171,7 +179,7 @@ from typing import Literal
 import numpy as np
 import proxsuite
 
-from services.safety import kernels, polish, reach
+from services.safety import dual_active_set, kernels, polish, reach
 from services.safety.barrier import (
     MAX_LEVEL,
     BarrierRows,
@@ -202,6 +210,9 @@ _J_MAX = float(limits.J_MAX.max())
 _V_MAX = float(limits.V_MAX.max())
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+#: No relaxation groups (``_certified_infeasible``: strict rows only).
+_NO_GROUPS = np.zeros(0)
+_NO_GROUPS.setflags(write=False)
 #: ProxSuite's default initial inequality penalty (``settings.default_mu_in``).
 _PROXSUITE_MU_IN = 0.1
 
@@ -295,6 +306,11 @@ class FilterConfig:
     #: Lexicographic mode, with ``polish_guess``: when no guess answers the strict stage, its
     #: ProxSuite solve waits until the relaxed stages have shown it might succeed (module doc).
     lexicographic_defer: bool = True
+    #: With ``polish``: a QP no guessed active set answers goes to the dual active-set method
+    #: (``services.safety.dual_active_set``) before ProxSuite. Its optimum counts only if it
+    #: passes the polish's KKT test, its proof of infeasibility only if the exact Farkas test
+    #: (``_certified_infeasible``) accepts it; otherwise ProxSuite solves the QP as before.
+    dual_active_set: bool = True
 
     def validate(self) -> None:
         check_bounds(self, "safety.")
@@ -334,6 +350,9 @@ class FilterResult:
     #: them a guessed active set answered without ProxSuite (``FilterConfig.polish_guess``).
     qps: int = 0
     guessed: int = 0
+    #: Of the others, how many the dual active-set method answered or proved infeasible without
+    #: ProxSuite (``FilterConfig.dual_active_set``).
+    dual: int = 0
     imminent: int = -1  # obstacle index raised in the secondary stage, if any
     #: Smallest barrier value per static obstacle (name -> h), empty without an environment.
     environment_h: dict[str, float] = field(default_factory=dict)
@@ -443,7 +462,7 @@ class HierarchicalCBFFilter:
         self._last_polished = False  # the last QP's answer is that polished point
         self._proven_infeasible = False  # the last working-set solve's strict rows: proven infeasible
         self._pairs_tested = False
-        self._qp_count = [0, 0]  # this cycle's QPs posed, and answered by a guess
+        self._qp_count = [0, 0, 0]  # this cycle's QPs posed, answered by a guess, by the dual method
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -595,7 +614,7 @@ class HierarchicalCBFFilter:
 
         levels = obstacles.priorities
         self._prev_rows[0] = -1  # no QP solved yet in this cycle
-        self._qp_count[0] = self._qp_count[1] = 0
+        self._qp_count[0] = self._qp_count[1] = self._qp_count[2] = 0
         rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max, v_max)
         env_h: dict[str, float] = {}
         if environment is not None and environment.lower.size:
@@ -1141,6 +1160,17 @@ class HierarchicalCBFFilter:
                 if n_groups:
                     x[n:] *= c[:n_groups]
                 return x, True, 0, 0
+        if cfg.polish and cfg.dual_active_set:
+            code, x = self._dual(ws, k, idx, problem, rows, lo, hi, c)
+            if code:  # answered without ProxSuite: the exact optimum, or a proof of infeasibility
+                counts[2] += 1
+                if code == 1:
+                    if n_groups:
+                        x[n:] *= c[:n_groups]
+                    return x, True, 0, 0
+                if code == 2:  # the proof uses strict rows only
+                    self._proven_infeasible = True
+                return np.full(nv, np.nan), False, 0, 0
         if not self._pairs_tested:
             # Before the stage's first ProxSuite solve (the guesses failed): two strict rows no
             # velocity of the box satisfies together end the stage (``services.safety.reach``).
@@ -1281,6 +1311,40 @@ class HierarchicalCBFFilter:
         return self._polished(ws, k, polish.guess_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g), idx,
                               polish.GUESS_ROUNDS)
 
+    def _dual(self, ws: _Workspace, k: int, idx: np.ndarray, problem: _Problem, rows: BarrierRows,
+              lo: np.ndarray, hi: np.ndarray, c: np.ndarray) -> tuple[int, np.ndarray | None]:
+        """The QP in ``ws`` by the dual active-set method (``services.safety.dual_active_set``),
+        nothing taken on trust: ``(1, x)`` when its optimum's active set passes the polish's KKT
+        test (``x`` that point, the set kept as a guess's is), ``(2, None)`` when its certificate
+        proves the strict rows infeasible in the box (``_certified_infeasible``), ``(3, None)``
+        when it proves the QP's strict and capped relaxed rows infeasible, ``(0, None)`` when it
+        decides nothing (ProxSuite then solves the QP)."""
+        if self.use_kernels:  # the same steps in one compiled call
+            out = np.empty(ws.g.shape[0])
+            code = kernels.dual_solved(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, idx, self._prev_rows,
+                                       self._prev_state, self._prev_lam, self.n, polish.PRIMAL_TOLERANCE,
+                                       polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER,
+                                       polish.ROUNDS, dual_active_set.STEPS, dual_active_set.VIOLATION_TOLERANCE,
+                                       dual_active_set.DEPENDENT_TOLERANCE, dual_active_set.RATE_TOLERANCE,
+                                       rows.C, rows.lower, problem.group_of_row, c, problem.group_cap, lo, hi,
+                                       self.config.check_tolerance, _NO_GROUPS, ws.z, out, ws.act_rows,
+                                       ws.act_state, ws.act_lam)
+            if code == 1:
+                self._last_polished = True
+                return 1, out
+            return code, None
+        z = ws.z
+        status = dual_active_set.solve(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z)
+        if status == dual_active_set.OPTIMAL:
+            x = self._polished(ws, k, z, idx)
+            return (0, None) if x is None else (1, x)
+        if status == dual_active_set.INFEASIBLE:
+            if self._certified_infeasible(z, problem, rows, idx, lo, hi):
+                return 2, None
+            if problem.group_cap.size and self._certified_infeasible(z, problem, rows, idx, lo, hi, c):
+                return 3, None
+        return 0, None
+
     def _polished_iterate(self, ws: _Workspace, k: int, z: np.ndarray, x: np.ndarray,
                           idx: np.ndarray) -> np.ndarray | None:
         """The optimum from a ProxSuite iterate: the active set of its multipliers ``z``, else the
@@ -1378,31 +1442,41 @@ class HierarchicalCBFFilter:
         return bound if bound > 0.0 else 0.0
 
     def _certified_infeasible(self, z: np.ndarray, problem: _Problem, rows: BarrierRows, idx: np.ndarray,
-                              lo: np.ndarray, hi: np.ndarray) -> bool:
-        """True if the dual iterate ``z`` of an unsolved QP proves its strict rows infeasible.
+                              lo: np.ndarray, hi: np.ndarray, c: np.ndarray | None = None) -> bool:
+        """True if the multipliers ``z`` of an unsolved QP prove its strict rows infeasible (with
+        ``c``, the relaxation groups' scales ``c_g``: its strict and relaxed rows together).
 
-        Farkas: with multipliers ``w >= 0`` on the (unnormalised) strict rows ``C_i qdot >=
-        lower_i`` of the QP, every ``qdot`` of the box has ``w^T C qdot <= reach(C^T w)`` (the
-        largest value of that linear function over the box). If ``reach < w^T lower -
-        check_tolerance * sum(w)``, no velocity of the box satisfies these rows even within the
-        check tolerance, so no answer of this stage could pass its strict-row test: the stage
-        fails exactly as the rest of the iteration cap would have ended. ``w`` comes from
-        ProxSuite's multipliers of the rows' lower bounds (``-z``, scaled back by the row
-        norms), but the test itself is exact and independent of the solver's accuracy."""
+        Farkas: with multipliers ``w >= 0`` on the (unnormalised) rows ``C_i qdot + delta_g(i) >=
+        lower_i`` of the QP (``delta_g`` only on relaxed rows, ``0 <= delta_g <= cap_g``), every
+        point of the box has ``w^T (C qdot + delta) <= reach`` (the largest value of that linear
+        function over the box and the caps; an uncapped group in it proves nothing). If ``reach <
+        w^T lower - check_tolerance * sum(w)``, no point of the box satisfies these rows even
+        within the check tolerance, so no answer of this QP could pass the tests of
+        ``_solve_working_set``: the QP fails exactly as the rest of the iteration cap would have
+        ended. ``w`` comes from the multipliers of the rows' lower bounds (``-z``, scaled back by
+        the row norms ``fill_qp`` divided by), ProxSuite's dual iterate or a certificate of
+        ``services.safety.dual_active_set``, but the test itself is exact and independent of
+        the solver's accuracy."""
         k = len(idx)
         if z.shape[0] < k:
             return False
+        caps = problem.group_cap if c is not None else _NO_GROUPS
         if self.use_kernels:
-            return bool(kernels.farkas(z, rows.C, rows.lower, idx, problem.group_of_row, lo, hi,
-                                       self.config.check_tolerance))
+            return bool(kernels.farkas(z, rows.C, rows.lower, idx, problem.group_of_row,
+                                       _NO_GROUPS if c is None else c, caps, lo, hi, self.config.check_tolerance))
         lower = rows.lower[idx]
-        strict = (problem.group_of_row[idx] < 0) & np.isfinite(lower)
-        y = np.where(strict, -z[:k], 0.0)
+        groups = problem.group_of_row[idx]
+        used = (groups < caps.shape[0]) & np.isfinite(lower)
+        y = np.where(used, -z[:k], 0.0)
         y[~(y > 0)] = 0.0  # also drops NaN
         if not y.any():
             return False
         Ck = rows.C[idx]
-        norms = np.sqrt((Ck * Ck).sum(axis=1))
+        sq = (Ck * Ck).sum(axis=1)
+        relaxed = used & (groups >= 0)
+        if relaxed.any():
+            sq[relaxed] += c[groups[relaxed]] ** 2
+        norms = np.sqrt(sq)
         norms[norms < 1e-12] = 1.0
         w = y / norms
         w /= w.sum()
@@ -1410,7 +1484,12 @@ class HierarchicalCBFFilter:
             return False
         s = Ck.T @ w
         top = s @ (0.5 * (lo + hi)) + np.abs(s) @ (0.5 * (hi - lo))  # reach(s)
-        return bool(top < w[strict] @ lower[strict] - self.config.check_tolerance)
+        if relaxed.any():
+            sd = np.bincount(groups[relaxed], weights=w[relaxed], minlength=caps.shape[0])
+            if not np.isfinite(caps[sd > 0]).all():
+                return False
+            top += sd[sd > 0] @ caps[sd > 0]
+        return bool(top < w[used] @ lower[used] - self.config.check_tolerance)
 
     def _new_qp(self, nv: int, bucket: int):
         cfg = self.config
@@ -1493,6 +1572,7 @@ class HierarchicalCBFFilter:
             attempts=attempts,
             qps=self._qp_count[0],
             guessed=self._qp_count[1],
+            dual=self._qp_count[2],
         )
 
 
@@ -1529,7 +1609,7 @@ def _exercise_kernels(config: FilterConfig) -> None:
             for perf in (0.5 * x, np.array([0.4, -0.3, 0.2])):
                 filt.solve_geometry(perf, geometry, obstacles, -box, box, dq=np.zeros(3))
     # A QP solved by ProxSuite (no guess), its polish and probe.
-    strict = replace(plain, mode="hcbf", polish_guess=False)
+    strict = replace(plain, mode="hcbf", polish_guess=False, dual_active_set=False)
     obstacles = SphereObstacles(np.array([0.3 * x, 0.25 * y]), np.array([-0.5 * x, -0.4 * y]), np.full(2, 0.05),
                                 np.array([0, 1]))
     HierarchicalCBFFilter(3, strict).solve_geometry(0.5 * (x + y), geometry, obstacles, -box, box, dq=np.zeros(3))

@@ -240,24 +240,32 @@ def out_of_reach(Crows, lower_rows, group_of_row, active, lo, hi, tol):  # pragm
 
 
 @_jit
-def farkas(z, Crows, lower_rows, idx, group_of_row, lo, hi, tol):  # pragma: no cover - compiled
+def farkas(z, Crows, lower_rows, idx, group_of_row, c, caps, lo, hi, tol):  # pragma: no cover - compiled
     """``filter._certified_infeasible`` (its NumPy code is the reference): True if the
-    multipliers ``-z`` of the QP rows ``idx`` (normalised rows, so ``w_i = -z_i / |C_i|`` on the
-    unnormalised ones), kept on strict rows only, prove that no velocity of the box satisfies
-    those rows within ``tol``."""
+    multipliers ``-z`` of the QP rows ``idx`` (normalised rows, so ``w_i = -z_i / |row_i|`` on the
+    unnormalised ones) prove that no velocity of the box satisfies those rows within ``tol``.
+
+    Only strict rows count, and relaxed rows of the groups ``g < caps.shape[0]`` (an empty
+    ``caps``: strict rows only): such a row is ``C_i qdot + delta_g >= lower_i`` with ``0 <=
+    delta_g <= caps_g`` (its scaled row's norm includes ``c_g``, as ``fill_qp`` builds it)."""
     k = idx.shape[0]
     n = lo.shape[0]
+    groups = caps.shape[0]
     s = np.zeros(n)
+    sd = np.zeros(groups)
     total = 0.0
     rhs = 0.0
     for r in range(k):
         i = idx[r]
         y = -z[r]
-        if not (y > 0.0) or group_of_row[i] >= 0 or not np.isfinite(lower_rows[i]):
+        grp = group_of_row[i]
+        if not (y > 0.0) or grp >= groups or not np.isfinite(lower_rows[i]):
             continue
         norm = 0.0
         for j in range(n):
             norm += Crows[i, j] * Crows[i, j]
+        if grp >= 0:
+            norm += c[grp] * c[grp]
         norm = np.sqrt(norm)
         if norm < 1e-12:
             norm = 1.0
@@ -266,12 +274,19 @@ def farkas(z, Crows, lower_rows, idx, group_of_row, lo, hi, tol):  # pragma: no 
         rhs += w * lower_rows[i]
         for j in range(n):
             s[j] += w * Crows[i, j]
+        if grp >= 0:
+            sd[grp] += w
     if not (total > 0.0) or not np.isfinite(total):
         return False
     reach = 0.0
     for j in range(n):
         v = s[j] / total
         reach += v * hi[j] if v > 0.0 else v * lo[j]
+    for q in range(groups):
+        if sd[q] > 0.0:
+            if not np.isfinite(caps[q]):
+                return False
+            reach += sd[q] / total * caps[q]
     return reach < rhs / total - tol
 
 
@@ -720,6 +735,186 @@ def polished_iterate(C, lower, k, l_box, u_box, g, zi, xi, idx, prev_rows, prev_
     tight_multipliers(C, lower, k, l_box, u_box, xi, tight_tol, z)
     return _polish_kept(C, lower, k, l_box, u_box, g, z, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
                         pivot_tol, active_tol, rounds, out, act_rows, act_state, act_lam)
+
+
+@_jit
+def _orthogonalise(Q, R, a, N, c):  # pragma: no cover - compiled
+    """``dual_active_set._orthogonalise``: column ``a`` of ``N_A = Q R`` from normal ``N[c]``."""
+    nv = Q.shape[0]
+    v = np.empty(nv)
+    for j in range(nv):
+        v[j] = N[c, j]
+    for b in range(nv):
+        R[b, a] = 0.0
+    for _ in range(2):
+        for b in range(a):
+            t = 0.0
+            for j in range(nv):
+                t += Q[j, b] * v[j]
+            R[b, a] += t
+            for j in range(nv):
+                v[j] -= Q[j, b] * t
+    norm = 0.0
+    for j in range(nv):
+        norm += v[j] * v[j]
+    norm = np.sqrt(norm)
+    R[a, a] = norm
+    for j in range(nv):
+        Q[j, a] = v[j] / norm
+
+
+@_jit
+def dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol, z):  # pragma: no cover
+    """``services.safety.dual_active_set.solve`` (its NumPy code is the reference): 1 optimal
+    (``z`` its multipliers), 2 infeasible (``z``'s rows: ``-y`` of the certificate), 0 undecided."""
+    nv = g.shape[0]
+    bucket = C.shape[0]
+    m_max = k + 2 * nv
+    N = np.zeros((m_max, nv))
+    b = np.empty(m_max)
+    slot = np.empty(m_max, dtype=np.int64)
+    sign = np.empty(m_max)
+    m = 0
+    for i in range(k):
+        if np.isfinite(lower[i]):
+            for j in range(nv):
+                N[m, j] = C[i, j]
+            b[m], slot[m], sign[m] = lower[i], i, -1.0
+            m += 1
+    for j in range(nv):
+        if np.isfinite(l_box[j]):
+            N[m, j] = 1.0
+            b[m], slot[m], sign[m] = l_box[j], bucket + j, -1.0
+            m += 1
+    for j in range(nv):
+        if np.isfinite(u_box[j]):
+            N[m, j] = -1.0
+            b[m], slot[m], sign[m] = -u_box[j], bucket + j, 1.0
+            m += 1
+    x = np.empty(nv)
+    for j in range(nv):
+        x[j] = -0.5 * g[j]
+    act = np.empty(nv, dtype=np.int64)
+    is_act = np.zeros(m, dtype=np.bool_)
+    u = np.zeros(nv)
+    Q = np.zeros((nv, nv))
+    R = np.zeros((nv, nv))
+    d = np.zeros(nv)
+    r = np.zeros(nv)
+    direction = np.empty(nv)
+    q = 0
+    taken = 0
+    while True:
+        p, s_p = -1, -vtol
+        for cc in range(m):
+            if is_act[cc]:
+                continue
+            sc = -b[cc]
+            for j in range(nv):
+                sc += N[cc, j] * x[j]
+            if sc < s_p:
+                p, s_p = cc, sc
+        if p < 0:
+            for i in range(bucket + nv):
+                z[i] = 0.0
+            for a in range(q):
+                z[slot[act[a]]] = sign[act[a]] * u[a]
+            return 1
+        u_p = 0.0
+        while True:
+            taken += 1
+            if taken > steps:
+                return 0
+            for a in range(q):  # d = Q^T n_p
+                t = 0.0
+                for j in range(nv):
+                    t += Q[j, a] * N[p, j]
+                d[a] = t
+            for j in range(nv):  # direction = n_p - Q d, projected once more
+                t = N[p, j]
+                for a in range(q):
+                    t -= Q[j, a] * d[a]
+                direction[j] = t
+            for a in range(q):
+                t = 0.0
+                for j in range(nv):
+                    t += Q[j, a] * direction[j]
+                for j in range(nv):
+                    direction[j] -= Q[j, a] * t
+            for a in range(q - 1, -1, -1):  # R r = d
+                t = d[a]
+                for e in range(a + 1, q):
+                    t -= R[a, e] * r[e]
+                r[a] = t / R[a, a]
+            t1, drop = np.inf, -1
+            for a in range(q):
+                if r[a] > rate_tol and u[a] / r[a] < t1:
+                    t1, drop = u[a] / r[a], a
+            zz, nn = 0.0, 0.0
+            for j in range(nv):
+                zz += direction[j] * direction[j]
+                nn += N[p, j] * N[p, j]
+            if zz <= dep_tol * nn or q >= nv:
+                if drop < 0:  # the Farkas certificate: 1 on p, -r on the active set
+                    for i in range(bucket + nv):
+                        z[i] = 0.0
+                    if slot[p] < bucket:
+                        z[slot[p]] = -1.0
+                    for a in range(q):
+                        if slot[act[a]] < bucket:
+                            z[slot[act[a]]] = r[a]
+                    return 2
+                t = t1
+            else:
+                t2 = -s_p / (0.5 * zz)
+                t = t1 if t1 < t2 else t2
+                h = 0.5 * t
+                for j in range(nv):
+                    x[j] += h * direction[j]
+                if t2 <= t1:  # p joins the active set
+                    for a in range(q):
+                        u[a] -= t * r[a]
+                    u[q] = u_p + t
+                    act[q] = p
+                    is_act[p] = True
+                    _orthogonalise(Q, R, q, N, p)
+                    q += 1
+                    break
+            for a in range(q):
+                u[a] -= t * r[a]
+            u_p += t
+            is_act[act[drop]] = False
+            for a in range(drop, q - 1):
+                act[a] = act[a + 1]
+                u[a] = u[a + 1]
+            q -= 1
+            for a in range(drop, q):
+                _orthogonalise(Q, R, a, N, act[a])
+            s_p = -b[p]
+            for j in range(nv):
+                s_p += N[p, j] * x[j]
+
+
+@_jit
+def dual_solved(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol, pivot_tol,
+                active_tol, rounds, steps, vtol, dep_tol, rate_tol, Crows, lower_rows, group_of_row, c, caps, lo,
+                hi, check_tol, no_groups, z, out, act_rows, act_state, act_lam):  # pragma: no cover - compiled
+    """``filter.HierarchicalCBFFilter._dual`` in one call (its NumPy path is the reference): 1 if
+    the dual active-set method's optimum passes the polish's KKT test (``out`` the point, its set
+    kept as by ``guessed``), 2 if its certificate proves the strict rows infeasible, 3 if it
+    proves the QP's rows (strict and capped relaxed) infeasible, 0 otherwise."""
+    status = dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol, z)
+    if status == 1:
+        if _polish_kept(C, lower, k, l_box, u_box, g, z, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                        pivot_tol, active_tol, rounds, out, act_rows, act_state, act_lam):
+            return 1
+        return 0
+    if status == 2:
+        if farkas(z, Crows, lower_rows, idx, group_of_row, no_groups, no_groups, lo, hi, check_tol):
+            return 2
+        if caps.shape[0] and farkas(z, Crows, lower_rows, idx, group_of_row, c, caps, lo, hi, check_tol):
+            return 3
+    return 0
 
 
 @_jit

@@ -43,6 +43,7 @@ def test_case_reports_overhead_allocations_and_stage_times():
         its = case["proxsuite_iterations"]
         assert its["p99"] >= its["median"] >= 0 and its["mean"] >= 0
         qps = case["qps"]
-        assert qps["p99"] >= 0 and 0.0 <= qps["guessed_fraction"] <= 1.0
+        assert qps["p99"] >= 0 and 0.0 <= qps["guessed_fraction"] <= 1.0 and 0.0 <= qps["dual_fraction"] <= 1.0
+        assert qps["guessed_fraction"] + qps["dual_fraction"] <= 1.0 + 1e-12
         if case["name"] == "paper_active":  # a QP every call: ProxSuite's or a guessed set's
-            assert qps["mean"] >= 1 and (its["mean"] > 0 or qps["guessed_fraction"] > 0)
+            assert qps["mean"] >= 1 and (its["mean"] > 0 or qps["guessed_fraction"] + qps["dual_fraction"] > 0)

@@ -626,7 +626,7 @@ def test_config_validate_rejects_solver_settings(kwargs):
 
 def test_qp_object_reused_across_cycles_point_robot():
     robot = PointRobot()
-    filt = HierarchicalCBFFilter(3, FilterConfig(polish_guess=False))  # every QP through ProxSuite
+    filt = HierarchicalCBFFilter(3, FilterConfig(polish_guess=False, dual_active_set=False))  # every QP through ProxSuite
     rng = np.random.default_rng(7)
     statuses = set()
     for _ in range(60):
@@ -643,7 +643,7 @@ def test_qp_object_reused_across_cycles_point_robot():
 def test_qp_objects_reused_across_cycles_fr3(fr3, pose):
     q, kin, lo, hi = pose
     ee = kin.sphere_positions[-1]
-    step = SafetyStep(fr3, FilterConfig(polish_guess=False))  # every QP through ProxSuite
+    step = SafetyStep(fr3, FilterConfig(polish_guess=False, dual_active_set=False))  # every QP through ProxSuite
     obs = obstacles([ee - 0.25 * Y, ee + 0.25 * Y], vel=[0.5 * Y, -0.5 * Y], prio=[0, 1])
     first = step(q, np.zeros(7), obs)
     qps = dict(step.filter._qps)

@@ -71,8 +71,9 @@ def _point_robot_cases(seed: int, count: int):
 
 
 def test_probe_gives_the_outcome_of_the_full_cap():
-    probed = HierarchicalCBFFilter(3, FilterConfig(acceleration_aware={}))
-    full = HierarchicalCBFFilter(3, FilterConfig(acceleration_aware={}, probe_iter=25))
+    # ProxSuite's probe: without the dual active-set method, which answers these QPs first.
+    probed = HierarchicalCBFFilter(3, FilterConfig(acceleration_aware={}, dual_active_set=False))
+    full = HierarchicalCBFFilter(3, FilterConfig(acceleration_aware={}, probe_iter=25, dual_active_set=False))
     fewer = 0
     stages = set()
     for args in _point_robot_cases(5, 300):
@@ -98,19 +99,30 @@ def test_numpy_reference_gives_the_kernels_results(mode):
 
 
 def test_compiled_certificate_equals_the_reference():
+    # Strict rows only, and (with the groups' scales c) strict and capped relaxed rows together:
+    # the kernel and the NumPy reference agree, and the relaxed rows' caps can prove more.
     fast, ref = HierarchicalCBFFilter(4), HierarchicalCBFFilter(4)
     ref.use_kernels = False
     rng = np.random.default_rng(8)
-    seen = set()
-    for _ in range(500):
+    seen, seen_relaxed = set(), set()
+    more = 0
+    for _ in range(800):
         k = int(rng.integers(1, 8))
         rows = _rows(rng.normal(size=(k, 4)), rng.normal(scale=2.0, size=k))
         groups = rng.integers(-1, 2, k)
-        problem = _Problem("primary", groups, np.array([500.0, 250.0]), np.array([np.inf, np.inf]))
+        caps = np.where(rng.random(2) < 0.7, rng.uniform(0.0, 0.5, 2), np.inf)
+        problem = _Problem("primary", groups, np.array([500.0, 250.0]), caps)
+        c = np.sqrt(200.0 / problem.group_weight)
         z = rng.normal(size=k + 6)
         lo, hi = -rng.uniform(0.1, 1, 4), rng.uniform(0.1, 1, 4)
         idx = np.arange(k)
         got = fast._certified_infeasible(z, problem, rows, idx, lo, hi)
         assert got == ref._certified_infeasible(z, problem, rows, idx, lo, hi)
         seen.add(got)
-    assert seen == {True, False}
+        wide = np.concatenate([c, np.zeros(4)])  # the kernel path's scales: ws.c, nv entries
+        got_relaxed = fast._certified_infeasible(z, problem, rows, idx, lo, hi, wide)
+        assert got_relaxed == ref._certified_infeasible(z, problem, rows, idx, lo, hi, c)
+        seen_relaxed.add(got_relaxed)
+        more += got_relaxed and not got
+    assert seen == {True, False} and seen_relaxed == {True, False}
+    assert more > 0

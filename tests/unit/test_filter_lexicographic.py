@@ -358,6 +358,9 @@ def test_mode_is_accepted_by_the_one_config_builder():
 
 
 # -- the strict stage's deferred solve (FilterConfig.lexicographic_defer) ------------------------
+# The deferral spares ProxSuite solves: these tests switch off the dual active-set method, which
+# otherwise answers (or proves infeasible) the strict stage before any deferral.
+NO_DUAL = {**VELOCITY_LEVEL, "dual_active_set": False}
 
 def _triangle():
     """Two heads (level 0) demanding qx >= 0.3 and qy >= 0.3, a hand (level 1) demanding
@@ -372,13 +375,13 @@ def test_infeasible_strict_stage_is_proven_by_the_first_relaxed_stage():
     # first relaxed stage does (its lower bound, delta_1* = 0.4 / sqrt(2) > 0), and the strict
     # stage's ProxSuite solve never runs.
     box = np.ones(3)
-    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL))
+    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **NO_DUAL))
     res = f.solve(np.zeros(3), P, J, R, _triangle(), -box, box)
     assert res.attempts == ["primary:deferred", "lex1:solved", "tracking:solved"]
     assert res.stage == "lexicographic" and res.status == "relaxed"
     np.testing.assert_allclose(res.qdot, [0.3, 0.3, 0.0], atol=1e-4)
     assert res.deltas[1] == pytest.approx(0.4 / np.sqrt(2.0), abs=1e-3)
-    off = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", lexicographic_defer=False, **VELOCITY_LEVEL))
+    off = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", lexicographic_defer=False, **NO_DUAL))
     ref = off.solve(np.zeros(3), P, J, R, _triangle(), -box, box)
     assert ref.attempts == ["primary:not-solved", "lex1:solved", "tracking:solved"]
     np.testing.assert_allclose(res.qdot, ref.qdot, atol=1e-9)
@@ -389,7 +392,7 @@ def test_feasible_strict_stage_the_guesses_miss_is_still_solved_as_the_primary(m
     # lex1 keeps level 1, and the deferred solve then answers: the primary, as without deferral.
     obs = point_obstacles([[0.2, 0, 0]], [[-0.3, 0, 0]], [1])
     perf, box = np.array([0.5, 0.0, 0.0]), np.ones(3)
-    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL))
+    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **NO_DUAL))
     monkeypatch.setattr(f, "_guessed", lambda *args: None)
     res = f.solve(perf, P, J, R, obs, -box, box)
     assert res.attempts[0] == "primary:deferred" and res.attempts[-1] == "primary:solved", res.attempts
@@ -400,7 +403,7 @@ def test_feasible_strict_stage_the_guesses_miss_is_still_solved_as_the_primary(m
 def test_feasible_strict_stage_without_relaxed_levels_is_solved_when_deferred(monkeypatch):
     obs = point_obstacles([[-0.2, 0, 0]], [[0.5, 0, 0]], [0])  # head only: qx >= 0.4
     box = np.ones(3)
-    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL))
+    f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **NO_DUAL))
     monkeypatch.setattr(f, "_guessed", lambda *args: None)
     res = f.solve(np.zeros(3), P, J, R, obs, -box, box)
     assert res.attempts == ["primary:deferred", "primary:solved"]
@@ -413,8 +416,8 @@ def test_deferring_the_strict_stage_changes_no_answer():
     from hcbf.bench.filter import _random_state
 
     model = RobotModel()
-    on = SafetyStep(model, FilterConfig(mode="lexicographic"))
-    off = SafetyStep(model, FilterConfig(mode="lexicographic", lexicographic_defer=False))
+    on = SafetyStep(model, FilterConfig(mode="lexicographic", dual_active_set=False))
+    off = SafetyStep(model, FilterConfig(mode="lexicographic", lexicographic_defer=False, dual_active_set=False))
     rng = np.random.default_rng(7)
     deferred = spared = 0
     for _ in range(600):

@@ -242,8 +242,9 @@ def test_guessed_active_sets_change_no_answer(mode):
     model = RobotModel()
     # Without the strict stage's deferral, which needs the guesses (its own test is in
     # test_filter_lexicographic.py): the same stages are tried in the same order.
-    on = SafetyStep(model, FilterConfig(mode=mode, lexicographic_defer=False))
-    off = SafetyStep(model, FilterConfig(mode=mode, polish_guess=False))
+    # The dual active-set method off in both: it would answer what the guesses leave.
+    on = SafetyStep(model, FilterConfig(mode=mode, lexicographic_defer=False, dual_active_set=False))
+    off = SafetyStep(model, FilterConfig(mode=mode, polish_guess=False, dual_active_set=False))
     rng = np.random.default_rng(4)
     spared = rescued = 0
     for _ in range(300):

@@ -1,0 +1,237 @@
+"""The dual active-set method (services/safety/dual_active_set.py) on the filter's scaled QPs.
+
+* on random QPs (rows, box, relaxation entries without an upper bound, a pinned entry), its
+  optimum is ProxSuite's high-accuracy one and passes the polish's KKT test; the compiled kernel
+  takes the same steps (same status, same multipliers);
+* on infeasible QPs it returns a Farkas certificate that is one (``y >= 0``, ``sum y_i C_i``
+  over the box stays below ``sum y_i l_i``), and the filter's exact test accepts it;
+* degenerate sets (every row twice) and the step cap (undecided, never a wrong answer);
+* through the filter: the same stages and points as with ProxSuite alone, with ProxSuite left
+  only what the method does not decide, and every result finite and in the box.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import proxsuite
+import pytest
+
+from services.safety import dual_active_set as das
+from services.safety import kernels, polish
+from services.safety.filter import FilterConfig, HierarchicalCBFFilter
+from services.safety.step import SafetyStep
+from shared.robot.model import RobotModel
+
+
+def _qp(rng: np.random.Generator, nv: int = 9, k: int = 10, bucket: int = 16, feasible: bool = True,
+        open_entries: int = 2):
+    """A QP as ``filter._solve_qp`` hands it over (H = 2 I, unit rows, padding rows); the last
+    ``open_entries`` entries are relaxation variables (``0 <= x``, no upper bound) that some rows
+    use, and entry 0 is pinned (``lo = hi``) in one case out of four."""
+    C = np.zeros((bucket, nv))
+    C[:k] = rng.normal(size=(k, nv))
+    C[:k, nv - open_entries:] = np.abs(C[:k, nv - open_entries:]) * (rng.random((k, open_entries)) < 0.4)
+    C[:k] /= np.linalg.norm(C[:k], axis=1, keepdims=True)
+    lo, hi = -rng.uniform(0.2, 2.0, nv), rng.uniform(0.2, 2.0, nv)
+    lo[nv - open_entries:], hi[nv - open_entries:] = 0.0, np.inf
+    if rng.random() < 0.25:
+        lo[0] = hi[0] = rng.uniform(-0.1, 0.1)
+    x0 = np.clip(rng.uniform(0.5 * np.maximum(lo, -2.0), 0.5 * np.minimum(hi, 2.0)), lo, hi)
+    lower = np.full(bucket, -np.inf)
+    lower[:k] = C[:k] @ x0 + rng.uniform(-0.3, 0.3, k)
+    if not feasible:
+        C[:k, nv - open_entries:] = 0.0  # the strict rows only: no relaxation can help
+        C[:k] /= np.linalg.norm(C[:k], axis=1, keepdims=True)
+        lower[:k] = C[:k] @ x0 + 5.0
+    g = rng.normal(scale=3.0, size=nv)
+    return C, lower, k, lo, hi, g
+
+
+def _both(C, lower, k, lo, hi, g, steps=das.STEPS):
+    nv = g.shape[0]
+    z_ref, z_fast = np.zeros(C.shape[0] + nv), np.full(C.shape[0] + nv, np.nan)
+    status = das.solve(C, lower, k, lo, hi, g, z_ref, steps)
+    fast = kernels.dual_active_set(C, lower, k, lo, hi, g, steps, das.VIOLATION_TOLERANCE,
+                                   das.DEPENDENT_TOLERANCE, das.RATE_TOLERANCE, z_fast)
+    assert fast == status
+    if status != das.UNDECIDED:
+        np.testing.assert_allclose(z_fast, z_ref, rtol=1e-9, atol=1e-12)
+    return status, z_ref
+
+
+def _feasible(C, lower, k, lo, hi) -> bool:
+    """An LP (HiGHS) decides whether the rows and the box have a common point."""
+    from scipy.optimize import linprog
+
+    nv = C.shape[1]
+    res = linprog(np.zeros(nv), A_ub=-C[:k], b_ub=-lower[:k], bounds=list(zip(lo, np.where(np.isinf(hi), None, hi))),
+                  method="highs")
+    return res.status == 0
+
+
+def _proxsuite(C, lower, lo, hi, g):
+    bucket, nv = C.shape
+    qp = proxsuite.proxqp.dense.QP(nv, 0, bucket, True)
+    s = qp.settings
+    s.eps_abs, s.eps_rel, s.max_iter, s.verbose = 1e-11, 0.0, 5_000, False
+    qp.init(2.0 * np.eye(nv), g, None, None, C, lower, np.full(bucket, np.inf), lo, hi, compute_preconditioner=False)
+    qp.solve()
+    return qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED, np.array(qp.results.x)
+
+
+@pytest.mark.parametrize("seed", range(60))
+def test_the_optimum_is_proxsuites_and_passes_the_kkt_test(seed):
+    rng = np.random.default_rng(seed)
+    C, lower, k, lo, hi, g = _qp(rng, nv=int(rng.integers(4, 12)), k=int(rng.integers(1, 17)))
+    status, z = _both(C, lower, k, lo, hi, g)
+    if not _feasible(C, lower, k, lo, hi):  # a random draw may be infeasible: then the method must say so
+        assert status == das.INFEASIBLE
+        return
+    solved, x_ref = _proxsuite(C, lower, lo, hi, g)
+    assert solved and status == das.OPTIMAL
+    x = polish.polish(C, lower, k, lo, hi, g, z)
+    assert x is not None
+    # The same point (ProxSuite's to its accuracy near degenerate optima), feasible, no worse.
+    np.testing.assert_allclose(x, x_ref, atol=1e-5)
+    assert (C[:k] @ x >= lower[:k] - 1e-9).all() and (x >= lo).all() and (x <= hi).all()
+    assert x @ x + g @ x <= x_ref @ x_ref + g @ x_ref + 1e-9
+    # Its multipliers have ProxSuite's signs: rows and lower bounds negative, upper bounds positive.
+    assert (z[:k] <= 0).all()
+
+
+def _certificate_holds(C, lower, k, lo, hi, z) -> bool:
+    y = -z[:k]
+    s = C[:k].T @ y
+    reach = sum(v * (hi[j] if v > 0 else lo[j]) for j, v in enumerate(s) if v != 0.0)
+    return bool((y >= 0).all() and y.any() and reach < y @ lower[:k] - 1e-9)
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_an_infeasible_qp_gets_a_farkas_certificate(seed):
+    rng = np.random.default_rng(1000 + seed)
+    C, lower, k, lo, hi, g = _qp(rng, nv=7, k=int(rng.integers(3, 13)), feasible=False)
+    status, z = _both(C, lower, k, lo, hi, g)
+    assert status == das.INFEASIBLE
+    assert _certificate_holds(C, lower, k, lo, hi, z)
+    assert polish.polish(C, lower, k, lo, hi, g, z) is None
+
+
+def test_three_rows_infeasible_together_only():
+    # Any two hold in the box, the three do not: a three-row certificate.
+    d = np.array([[np.cos(a), np.sin(a), 0.0] for a in (0.0, 2 * np.pi / 3, 4 * np.pi / 3)])
+    C = np.zeros((4, 3))
+    C[:3] = d
+    lower = np.array([0.3, 0.3, 0.3, -np.inf])
+    lo, hi, g = -np.ones(3), np.ones(3), np.zeros(3)
+    status, z = _both(C, lower, 3, lo, hi, g)
+    assert status == das.INFEASIBLE
+    assert _certificate_holds(C, lower, 3, lo, hi, z) and (z[:3] < 0).all()
+
+
+def test_every_row_twice_still_gives_the_optimum():
+    rng = np.random.default_rng(7)
+    C, lower, k, lo, hi, g = _qp(rng, nv=8, k=6, bucket=16)
+    C[6:12], lower[6:12] = C[:6], lower[:6]
+    solved, x_ref = _proxsuite(C, lower, lo, hi, g)
+    assert solved
+    status, z = _both(C, lower, 12, lo, hi, g)
+    assert status == das.OPTIMAL
+    np.testing.assert_allclose(polish.polish(C, lower, 12, lo, hi, g, z), x_ref, atol=1e-7)
+
+
+def test_past_the_step_cap_it_decides_nothing():
+    rng = np.random.default_rng(3)
+    C, lower, k, lo, hi, g = _qp(rng, nv=9, k=14)
+    status, z = _both(C, lower, k, lo, hi, g)
+    assert status == das.OPTIMAL
+    assert _both(C, lower, k, lo, hi, g, steps=1)[0] == das.UNDECIDED
+
+
+def test_no_constraint_violated_at_the_start_is_the_unconstrained_optimum():
+    C, lower = np.zeros((4, 3)), np.full(4, -np.inf)
+    C[0] = [1.0, 0.0, 0.0]
+    lower[0] = -5.0
+    g = np.array([0.2, -0.4, 0.1])
+    status, z = _both(C, lower, 1, -np.ones(3), np.ones(3), g)
+    assert status == das.OPTIMAL and not z.any()
+    np.testing.assert_array_equal(polish.polish(C, lower, 1, -np.ones(3), np.ones(3), g, z), -g / 2)
+
+
+# -- through the filter ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("mode", ["hcbf", "lexicographic"])
+def test_the_filter_gives_proxsuites_answers_without_its_solves(mode):
+    # Random arm states, without the guesses (so that every QP reaches the method): with the
+    # method and without it (ProxSuite solves every QP), the same stages and points, except where
+    # ProxSuite does not solve a QP within its cap that the method answers: that stage then
+    # succeeds (as with the guesses).
+    from hcbf.bench.filter import _random_state
+
+    model = RobotModel()
+    on = SafetyStep(model, FilterConfig(mode=mode, polish_guess=False))
+    off = SafetyStep(model, FilterConfig(mode=mode, polish_guess=False, dual_active_set=False))
+    rng = np.random.default_rng(21)
+    answered = spared = rescued = 0
+    for _ in range(300):
+        q, kin, qdot_perf, obstacles = _random_state(rng, model, 3)
+        a, b = on(q, qdot_perf, obstacles, kin=kin), off(q, qdot_perf, obstacles, kin=kin)
+        assert np.isfinite(a.qdot).all() and a.guessed == 0 and a.dual <= a.qps
+        answered += a.dual
+        spared += a.iterations < b.iterations
+        if a.attempts != b.attempts:
+            at = next(i for i, (x, y) in enumerate(zip(a.attempts, b.attempts)) if x != y)
+            stage = a.attempts[at].split(":")[0]
+            assert (a.attempts[at], b.attempts[at]) == (f"{stage}:solved", f"{stage}:not-solved"), (a.attempts,
+                                                                                                  b.attempts)
+            rescued += 1
+            continue
+        assert (a.stage, a.status) == (b.stage, b.status)
+        # (ProxSuite's answers are polished too; one that ends at an unconverged feasible iterate,
+        # within the stage's tests but off its optimum, would differ: not in these states.)
+        np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-6)
+    assert answered > 30 and spared > 20 and rescued < 10, (answered, spared, rescued)
+
+
+def test_an_undecided_qp_goes_to_proxsuite(monkeypatch):
+    # Past its step cap the method decides nothing: ProxSuite solves the QP, same answer.
+    from hcbf.bench.filter import _random_state
+
+    model = RobotModel()
+    capped = SafetyStep(model, FilterConfig(mode="lexicographic"))
+    free = SafetyStep(model, FilterConfig(mode="lexicographic"))
+    rng = np.random.default_rng(5)
+    states = [_random_state(rng, model, 3) for _ in range(120)]
+    reference = [free(q, qdot_perf, obs, kin=kin) for q, kin, qdot_perf, obs in states]
+    monkeypatch.setattr(das, "STEPS", 0)
+    iterations = 0
+    for (q, kin, qdot_perf, obs), ref in zip(states, reference):
+        res = capped(q, qdot_perf, obs, kin=kin)
+        assert res.dual == 0
+        iterations += res.iterations
+        if res.attempts == ref.attempts:
+            np.testing.assert_allclose(res.qdot, ref.qdot, atol=1e-6)
+    assert iterations > 0
+
+
+def test_the_numpy_reference_takes_the_kernels_path():
+    # The NumPy reference of the filter (HCBF_KERNELS=0) reaches the same answers with the method.
+    from hcbf.bench.filter import _random_state
+
+    model = RobotModel()
+    fast = SafetyStep(model, FilterConfig(mode="lexicographic"))
+    ref = SafetyStep(model, FilterConfig(mode="lexicographic"))
+    ref.filter.use_kernels = False
+    rng = np.random.default_rng(9)
+    answered = 0
+    for _ in range(150):
+        q, kin, qdot_perf, obstacles = _random_state(rng, model, 3)
+        a, b = fast(q, qdot_perf, obstacles, kin=kin), ref(q, qdot_perf, obstacles, kin=kin)
+        assert (a.stage, a.status, a.attempts, a.dual) == (b.stage, b.status, b.attempts, b.dual)
+        np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-8)
+        answered += a.dual
+    assert answered > 10
+
+
+def test_the_setting_is_validated_and_off_leaves_proxsuite():
+    filt = HierarchicalCBFFilter(3, FilterConfig(dual_active_set=False))
+    assert filt.config.dual_active_set is False
