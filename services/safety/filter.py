@@ -210,6 +210,9 @@ _J_MAX = float(limits.J_MAX.max())
 _V_MAX = float(limits.V_MAX.max())
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+#: ``kernels.answer_qp``'s outcomes: a guessed set's optimum, the dual active-set method's, its
+#: proof that the strict rows are infeasible, or that the QP's rows are (0: ProxSuite's turn).
+_GUESSED, _DUAL_SOLVED, _DUAL_STRICT_INFEASIBLE, _DUAL_INFEASIBLE = 1, 2, 3, 4
 #: No relaxation groups (``_certified_infeasible``: strict rows only).
 _NO_GROUPS = np.zeros(0)
 _NO_GROUPS.setflags(write=False)
@@ -916,7 +919,8 @@ class HierarchicalCBFFilter:
         # are relaxed (one shared delta, heavy weight); lower levels lose their caps.
         top = np.flatnonzero(levels == 0)
         if len(top) > 1 or (len(top) >= 1 and has_caps):
-            imminent = self._most_imminent(rows, obstacles, top)
+            imminent = (int(kernels.most_imminent(rows.h, rows.normal, obstacles.velocities, top))
+                        if self.use_kernels else self._most_imminent(rows, obstacles, top))
             sec_groups = groups.copy()
             others = (level_of_row == 0) & (rows.obstacle_of_row != imminent)
             sec_groups[others] = n_relaxed
@@ -972,7 +976,8 @@ class HierarchicalCBFFilter:
     @staticmethod
     def _most_imminent(rows: BarrierRows, obstacles: SphereObstacles, candidates: np.ndarray) -> int:
         """Index of the candidate obstacle with the smallest time to contact (robot at rest);
-        ties by the smallest h, then the lowest index."""
+        ties by the smallest h, then the lowest index. (``kernels.most_imminent`` with
+        ``use_kernels``: this is its reference.)"""
         h = rows.h[candidates]  # (c, m)
         closing = np.matmul(rows.normal[candidates], obstacles.velocities[candidates][:, :, None])[:, :, 0]
         ttc = np.full(h.shape, np.inf)
@@ -1120,11 +1125,25 @@ class HierarchicalCBFFilter:
             ws = self._ws[key] = _Workspace(nv, bucket)
         C, lower, g, l_box, u_box = ws.C, ws.lower, ws.g, ws.l_box, ws.u_box
         perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
-        # Fill the preallocated padded problem in place; rows past k are padding (0, -inf).
-        if self.use_kernels:
+        counts = self._qp_count
+        counts[0] += 1
+        self._last_polished = False
+        guess = cfg.polish and cfg.polish_guess
+        dual = cfg.polish and cfg.dual_active_set
+        # Fill the preallocated padded problem in place (rows past k are padding: 0, -inf), then
+        # the guesses, then the dual active-set method; ProxSuite below only if none answers.
+        if self.use_kernels:  # the fill, the guesses and the dual method in one compiled call
             c = ws.c
-            kernels.fill_qp(rows.C, rows.lower, idx, problem.group_of_row, weights, problem.group_cap, perf,
-                            qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k)
+            x = np.empty(nv)
+            code = kernels.answer_qp(rows.C, rows.lower, idx, problem.group_of_row, weights, problem.group_cap, perf,
+                                     qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k, guess, dual,
+                                     self._prev_rows, self._prev_state, self._prev_lam, polish.PRIMAL_TOLERANCE,
+                                     polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER,
+                                     polish.GUESS_ROUNDS, polish.ROUNDS, dual_active_set.STEPS,
+                                     dual_active_set.VIOLATION_TOLERANCE, dual_active_set.DEPENDENT_TOLERANCE,
+                                     dual_active_set.RATE_TOLERANCE, cfg.check_tolerance, _NO_GROUPS, ws.z, x,
+                                     ws.act_rows, ws.act_state, ws.act_lam)
+            ws.k = k
         else:
             c = np.sqrt(perf / weights)
             np.divide(problem.group_cap, c, out=u_box[n:])
@@ -1149,28 +1168,27 @@ class HierarchicalCBFFilter:
             np.multiply(qdot_perf, -2.0, out=g[:n])
             l_box[:n] = lo
             u_box[:n] = hi
-        ws.k = k
-        counts = self._qp_count
-        counts[0] += 1
-        self._last_polished = False
-        if cfg.polish and cfg.polish_guess:
-            x = self._guessed(ws, k, idx)
-            if x is not None:  # the exact optimum, without a ProxSuite call
+            ws.k = k
+            code, x = 0, None
+            if guess:
+                x = self._guessed(ws, k, idx)
+                code = 0 if x is None else _GUESSED
+            if not code and dual:
+                code, x = self._dual(ws, k, idx, problem, rows, lo, hi, c)
+                code = code + 1 if code else 0  # the kernel's codes
+            if code in (_GUESSED, _DUAL_SOLVED) and n_groups:
+                x[n:] *= c[:n_groups]
+        if code:  # answered without ProxSuite: the exact optimum, or a proof of infeasibility
+            if code == _GUESSED:
                 counts[1] += 1
-                if n_groups:
-                    x[n:] *= c[:n_groups]
-                return x, True, 0, 0
-        if cfg.polish and cfg.dual_active_set:
-            code, x = self._dual(ws, k, idx, problem, rows, lo, hi, c)
-            if code:  # answered without ProxSuite: the exact optimum, or a proof of infeasibility
+            else:
                 counts[2] += 1
-                if code == 1:
-                    if n_groups:
-                        x[n:] *= c[:n_groups]
-                    return x, True, 0, 0
-                if code == 2:  # the proof uses strict rows only
-                    self._proven_infeasible = True
-                return np.full(nv, np.nan), False, 0, 0
+            if code <= _DUAL_SOLVED:
+                self._last_polished = True
+                return x, True, 0, 0
+            if code == _DUAL_STRICT_INFEASIBLE:  # the proof uses strict rows only
+                self._proven_infeasible = True
+            return np.full(nv, np.nan), False, 0, 0
         if not self._pairs_tested:
             # Before the stage's first ProxSuite solve (the guesses failed): two strict rows no
             # velocity of the box satisfies together end the stage (``services.safety.reach``).
@@ -1290,18 +1308,10 @@ class HierarchicalCBFFilter:
         """The optimum of the QP in ``ws`` from a guessed active set, or None if no guess passes
         the KKT test. Tried in order: the set the cycle's previous polished QP ended with (a
         re-centred pass, the next working-set round or stage: often the same set), then the box-
-        only optimum's (``polish.guess_multipliers``, ``previous_multipliers``)."""
+        only optimum's (``polish.guess_multipliers``, ``previous_multipliers``). The NumPy
+        reference of ``kernels.guessed`` (which ``kernels.answer_qp`` runs)."""
         if not self.config.polish:
             return None
-        if self.use_kernels:  # the same steps in one compiled call
-            out = np.empty(ws.g.shape[0])
-            if not kernels.guessed(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, idx, self._prev_rows, self._prev_state,
-                                   self._prev_lam, self.n, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
-                                   polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.GUESS_ROUNDS, ws.z, out,
-                                   ws.act_rows, ws.act_state, ws.act_lam):
-                return None
-            self._last_polished = True
-            return out
         if self._prev_rows[0] >= 0:
             z = polish.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k,
                                             ws.l_box, ws.u_box, ws.g)
@@ -1318,21 +1328,8 @@ class HierarchicalCBFFilter:
         test (``x`` that point, the set kept as a guess's is), ``(2, None)`` when its certificate
         proves the strict rows infeasible in the box (``_certified_infeasible``), ``(3, None)``
         when it proves the QP's strict and capped relaxed rows infeasible, ``(0, None)`` when it
-        decides nothing (ProxSuite then solves the QP)."""
-        if self.use_kernels:  # the same steps in one compiled call
-            out = np.empty(ws.g.shape[0])
-            code = kernels.dual_solved(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, idx, self._prev_rows,
-                                       self._prev_state, self._prev_lam, self.n, polish.PRIMAL_TOLERANCE,
-                                       polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER,
-                                       polish.ROUNDS, dual_active_set.STEPS, dual_active_set.VIOLATION_TOLERANCE,
-                                       dual_active_set.DEPENDENT_TOLERANCE, dual_active_set.RATE_TOLERANCE,
-                                       rows.C, rows.lower, problem.group_of_row, c, problem.group_cap, lo, hi,
-                                       self.config.check_tolerance, _NO_GROUPS, ws.z, out, ws.act_rows,
-                                       ws.act_state, ws.act_lam)
-            if code == 1:
-                self._last_polished = True
-                return 1, out
-            return code, None
+        decides nothing (ProxSuite then solves the QP). The NumPy reference of
+        ``kernels.dual_solved`` (which ``kernels.answer_qp`` runs)."""
         z = ws.z
         status = dual_active_set.solve(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z)
         if status == dual_active_set.OPTIMAL:
@@ -1608,11 +1605,15 @@ def _exercise_kernels(config: FilterConfig) -> None:
         for filt in filters:
             for perf in (0.5 * x, np.array([0.4, -0.3, 0.2])):
                 filt.solve_geometry(perf, geometry, obstacles, -box, box, dq=np.zeros(3))
-    # A QP solved by ProxSuite (no guess), its polish and probe.
-    strict = replace(plain, mode="hcbf", polish_guess=False, dual_active_set=False)
+    # A QP solved by ProxSuite (no guess, no dual active-set method), its polish and probe; and
+    # the three heads through ProxSuite, whose dual iterate gives the Farkas certificate.
+    strict = HierarchicalCBFFilter(3, replace(plain, mode="hcbf", polish_guess=False, dual_active_set=False))
     obstacles = SphereObstacles(np.array([0.3 * x, 0.25 * y]), np.array([-0.5 * x, -0.4 * y]), np.full(2, 0.05),
                                 np.array([0, 1]))
-    HierarchicalCBFFilter(3, strict).solve_geometry(0.5 * (x + y), geometry, obstacles, -box, box, dq=np.zeros(3))
+    strict.solve_geometry(0.5 * (x + y), geometry, obstacles, -box, box, dq=np.zeros(3))
+    pos, vel, levels = cases[4]
+    obstacles = SphereObstacles(np.array(pos, float), np.array(vel, float), np.full(len(pos), 0.05), np.array(levels))
+    strict.solve_geometry(0.5 * x, geometry, obstacles, -box, box, dq=np.zeros(3))
 
 
 def _per_joint(value: np.ndarray | float, n: int) -> np.ndarray:

@@ -28,6 +28,14 @@ accepted only if it passes the KKT test (``services.safety.polish`` is the refer
 multipliers of a guessed active set (the box-only optimum's, the one the cycle's previous QP
 ended with, or the set an iterate holds tight), tried before / beside ProxSuite's own;
 :func:`guessed` / :func:`polished_iterate` - those guesses and their polish in one call each.
+
+:func:`dual_active_set` - Goldfarb-Idnani's dual active-set method on the same QPs
+(``services.safety.dual_active_set`` is the reference); :func:`dual_solved` - it, then the
+polish's KKT test of its optimum or the Farkas test of its certificate, in one call;
+:func:`answer_qp` - a QP's fill, guesses and dual method in one call (``filter._solve_qp``).
+
+:func:`most_imminent` - the secondary stage's most imminent obstacle
+(``filter.HierarchicalCBFFilter._most_imminent`` is the reference).
 """
 
 from __future__ import annotations
@@ -36,10 +44,10 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "braking", "check_answer", "farkas", "fast_check", "fill_qp", "geometry_finite",
-           "guess_multipliers", "guessed", "keep_active", "level_violation", "out_of_reach", "pair_out_of_reach",
-           "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout", "stage_lower_bound",
-           "tight_multipliers", "vectors_ok"]
+__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved", "farkas", "fast_check",
+           "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active", "level_violation",
+           "most_imminent", "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate",
+           "previous_multipliers", "rows", "stage_layout", "stage_lower_bound", "tight_multipliers", "vectors_ok"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -915,6 +923,60 @@ def dual_solved(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_l
         if caps.shape[0] and farkas(z, Crows, lower_rows, idx, group_of_row, c, caps, lo, hi, check_tol):
             return 3
     return 0
+
+
+@_jit
+def answer_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_perf, lo, hi, C, lower, g, l_box,
+              u_box, c, k_prev, guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol,
+              guess_rounds, rounds, steps, vtol, dep_tol, rate_tol, check_tol, no_groups, z, out, act_rows,
+              act_state, act_lam):  # pragma: no cover - compiled
+    """``filter._solve_qp`` up to its ProxSuite call, in one call (its NumPy path is the
+    reference): ``fill_qp``, then (``guess``) ``guessed``, then (``dual``) ``dual_solved``.
+    Returns 1 (a guessed set's optimum) or 2 (the dual method's), ``out`` the point with the
+    relaxation entries scaled back (``delta = c delta'``); 3 / 4 (the dual method's proof that the
+    strict rows / the QP's rows are infeasible); 0 (none: the QP is filled for ProxSuite)."""
+    fill_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_perf, lo, hi, C, lower, g, l_box, u_box,
+            c, k_prev)
+    k = idx.shape[0]
+    n = Crows.shape[1]
+    nv = C.shape[1]
+    code = 0
+    if guess and guessed(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                         pivot_tol, active_tol, guess_rounds, z, out, act_rows, act_state, act_lam):
+        code = 1
+    elif dual:
+        d = dual_solved(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol, pivot_tol,
+                        active_tol, rounds, steps, vtol, dep_tol, rate_tol, Crows, lower_rows, group_of_row, c, caps,
+                        lo, hi, check_tol, no_groups, z, out, act_rows, act_state, act_lam)
+        if d:
+            code = d + 1
+    if code == 1 or code == 2:
+        for q in range(nv - n):
+            out[n + q] *= c[q]
+    return code
+
+
+@_jit
+def most_imminent(h, normal, velocities, candidates):  # pragma: no cover - compiled
+    """``filter.HierarchicalCBFFilter._most_imminent`` (its NumPy code is the reference): the
+    candidate obstacle with the smallest time to contact, then the smallest h, then the lowest
+    position in ``candidates``."""
+    best, best_t, best_h = -1, np.inf, np.inf
+    for a in range(candidates.shape[0]):
+        o = candidates[a]
+        t_min, h_min = np.inf, np.inf
+        for j in range(h.shape[1]):
+            hv = h[o, j]
+            closing = normal[o, j, 0] * velocities[o, 0] + normal[o, j, 1] * velocities[o, 1] + \
+                normal[o, j, 2] * velocities[o, 2]
+            t = 0.0 if hv <= 0.0 else (hv / closing if closing > 1e-9 else np.inf)
+            if t < t_min:
+                t_min = t
+            if hv < h_min:
+                h_min = hv
+        if best < 0 or t_min < best_t or (t_min == best_t and h_min < best_h):
+            best, best_t, best_h = o, t_min, h_min
+    return best
 
 
 @_jit

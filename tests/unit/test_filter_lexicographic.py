@@ -393,6 +393,7 @@ def test_feasible_strict_stage_the_guesses_miss_is_still_solved_as_the_primary(m
     obs = point_obstacles([[0.2, 0, 0]], [[-0.3, 0, 0]], [1])
     perf, box = np.array([0.5, 0.0, 0.0]), np.ones(3)
     f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **NO_DUAL))
+    f.use_kernels = False  # the NumPy path: its guesses are one method (the kernels run them in answer_qp)
     monkeypatch.setattr(f, "_guessed", lambda *args: None)
     res = f.solve(perf, P, J, R, obs, -box, box)
     assert res.attempts[0] == "primary:deferred" and res.attempts[-1] == "primary:solved", res.attempts
@@ -404,6 +405,7 @@ def test_feasible_strict_stage_without_relaxed_levels_is_solved_when_deferred(mo
     obs = point_obstacles([[-0.2, 0, 0]], [[0.5, 0, 0]], [0])  # head only: qx >= 0.4
     box = np.ones(3)
     f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **NO_DUAL))
+    f.use_kernels = False  # the NumPy path: its guesses are one method (the kernels run them in answer_qp)
     monkeypatch.setattr(f, "_guessed", lambda *args: None)
     res = f.solve(np.zeros(3), P, J, R, obs, -box, box)
     assert res.attempts == ["primary:deferred", "primary:solved"]

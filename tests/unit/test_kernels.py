@@ -138,3 +138,32 @@ def test_braking_kernel_equals_the_reference_reduction(geometry) -> None:
         plain, _ = HierarchicalCBFFilter(7, FilterConfig(acceleration_aware={})).cycle_rows(g, obs, dq)
         moved += int(np.any(a.lower > plain.lower + 1e-9))
     assert moved > 20  # the cases reduce rows, not only opening ones
+
+
+def test_most_imminent_equals_the_reference():
+    # Random rows, with ties (several obstacles already touching: time to contact 0, decided by
+    # the smallest h) and obstacles moving away (no contact: infinite time).
+    from services.safety import kernels as filter_kernels
+    from services.safety.barrier import BarrierRows
+    from services.safety.filter import HierarchicalCBFFilter
+
+    rng = np.random.default_rng(3)
+    seen = set()
+    for _ in range(300):
+        k, m = int(rng.integers(1, 5)), int(rng.integers(1, 7))
+        h = rng.normal(0.1, 0.1, (k, m))
+        if rng.random() < 0.3:
+            h[rng.random((k, m)) < 0.5] = -0.01 * rng.integers(1, 3)
+        normal = rng.normal(size=(k, m, 3))
+        normal /= np.linalg.norm(normal, axis=2, keepdims=True)
+        velocities = rng.normal(size=(k, 3)) * (rng.random((k, 1)) < 0.8)
+        rows = BarrierRows.__new__(BarrierRows)
+        rows.h, rows.normal = h, normal
+        obstacles = type("Obstacles", (), {"velocities": velocities})()
+        candidates = np.flatnonzero(rng.random(k) < 0.7)
+        if not candidates.size:
+            continue
+        ref = HierarchicalCBFFilter._most_imminent(rows, obstacles, candidates)
+        assert filter_kernels.most_imminent(h, normal, velocities, candidates) == ref
+        seen.add(ref)
+    assert len(seen) == 4
