@@ -61,9 +61,12 @@ PIVOT_TOLERANCE = 1e-10
 #: A multiplier this far from 0 marks its row / box entry active.
 ACTIVE_MULTIPLIER = 1e-12
 #: Corrections of the active set tried before giving up (each: one small linear solve): from
-#: ProxSuite's multipliers (near the answer), and from a guess made before any iteration.
+#: ProxSuite's multipliers (near the answer), and from a guess made before any iteration. The
+#: guesses had 24 until the dual active-set method followed them: the rounds past 8 rescued few
+#: QPs, which that method decides anyway, and made a miss cost 2-3 times more (bench fallback
+#: states, fastest of 5: p90 paper 185 -> 176 us, large 361 -> 334).
 ROUNDS = 8
-GUESS_ROUNDS = 24
+GUESS_ROUNDS = 8
 #: A row within this of its bound (scaled units) at a ProxSuite iterate is guessed active.
 TIGHT_TOLERANCE = 1e-6
 
