@@ -147,8 +147,8 @@ Most QPs need no ProxSuite call at all (``polish_guess``): the same KKT test is 
 guessed active sets, the set the cycle's previous polished QP ended with (a re-centred pass, the
 next working-set round or stage) and the set the box-only optimum ``clip(qdot_perf)`` suggests
 (the rows it violates, the bounds it is clipped at), each corrected for up to 8 rounds
-(``polish.GUESS_ROUNDS``). A point that passes *is* the QP's unique optimum, so a guess changes no answer ProxSuite would have
-found; it can also find the optimum of a QP ProxSuite does not solve within its cap (that stage
+(``polish.GUESS_ROUNDS``). A point that passes *is* the QP's unique optimum, so a guess changes
+no answer ProxSuite would have found; it can also find the optimum of a QP ProxSuite does not solve within its cap (that stage
 then succeeds instead of falling back). On the bench's ``paper`` states 78-86 % of the QPs are
 answered this way. Those left are the hard ones (staged solves: ProxSuite took 10-25 outer
 iterations on them, ~5.4 us each), and they go to the dual active-set method next
