@@ -213,6 +213,8 @@ _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 #: ``kernels.answer_qp``'s outcomes: a guessed set's optimum, the dual active-set method's, its
 #: proof that the strict rows are infeasible, or that the QP's rows are (0: ProxSuite's turn).
 _GUESSED, _DUAL_SOLVED, _DUAL_STRICT_INFEASIBLE, _DUAL_INFEASIBLE = 1, 2, 3, 4
+#: ``kernels.working_set``'s outcomes (``_solve_working_set``).
+_WS_PROXSUITE, _WS_SOLVED, _WS_STRICT_BROKEN, _WS_OUT_OF_REACH, _WS_STRICT_INFEASIBLE, _WS_INFEASIBLE, _WS_ROUNDS = range(7)
 #: No relaxation groups (``_certified_infeasible``: strict rows only).
 _NO_GROUPS = np.zeros(0)
 _NO_GROUPS.setflags(write=False)
@@ -466,6 +468,7 @@ class HierarchicalCBFFilter:
         self._proven_infeasible = False  # the last working-set solve's strict rows: proven infeasible
         self._pairs_tested = False
         self._qp_count = [0, 0, 0]  # this cycle's QPs posed, answered by a guess, by the dual method
+        self._tally = np.zeros(3, dtype=np.int64)  # the same, of one kernels.working_set call
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -1026,19 +1029,47 @@ class HierarchicalCBFFilter:
         self._pairs_tested = False  # the pairwise test runs before the stage's first ProxSuite call
         # A strict row that no velocity in the box satisfies (by more than the check tolerance)
         # fails every answer of this stage: no QP is tried (row-wise Farkas).
+        rounds = cfg.working_set_rounds
         if use_kernels:
+            # The reach test and every round the guesses or the dual method answer, in one call;
+            # the loop below takes over (from the same round and working set) only for ProxSuite.
             active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
-            if kernels.out_of_reach(rows.C, rows.lower, group_of_row, active_mask, lo, hi, cfg.check_tolerance):
+            qdot = np.empty(n)
+            tally = self._tally
+            tally[:] = 0
+            perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
+            code, done = kernels.working_set(
+                rows.C, rows.lower, group_of_row, active_mask, working, problem.group_weight, problem.group_cap, perf,
+                qdot_perf, lo, hi, rounds, cfg.polish and cfg.polish_guess, cfg.polish and cfg.dual_active_set,
+                self._prev_rows, self._prev_state, self._prev_lam, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
+                polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.GUESS_ROUNDS, polish.ROUNDS,
+                dual_active_set.STEPS, dual_active_set.VIOLATION_TOLERANCE, dual_active_set.DEPENDENT_TOLERANCE,
+                dual_active_set.RATE_TOLERANCE, tol, cfg.check_tolerance, _NO_GROUPS, tally, qdot)
+            if tally[0]:
+                counts = self._qp_count
+                counts[0] += int(tally[0])
+                counts[1] += int(tally[1])
+                counts[2] += int(tally[2])
+            if code == _WS_OUT_OF_REACH:
                 self._proven_infeasible = True
                 return np.minimum(np.maximum(np.zeros(n), lo), hi), False, 0, 0
-            qdot = np.empty(n)
+            if code != _WS_PROXSUITE:
+                self._last_polished = code not in (_WS_STRICT_INFEASIBLE, _WS_INFEASIBLE)
+                if code == _WS_SOLVED or code == _WS_STRICT_BROKEN:
+                    return qdot, code == _WS_SOLVED, 0, 0
+                if code == _WS_STRICT_INFEASIBLE:
+                    self._proven_infeasible = True
+                if code == _WS_ROUNDS:
+                    return np.zeros(n), False, 0, 0
+                return np.full(n, np.nan), False, 0, 0
+            rounds -= done
         else:
             reach_rows = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
             strict = ~relaxed if active is None else ~relaxed & active
             if (strict & (reach_rows < rows.lower - cfg.check_tolerance)).any():
                 self._proven_infeasible = True
                 return np.clip(np.zeros(n), lo, hi), False, 0, 0
-        for _ in range(cfg.working_set_rounds):
+        for _ in range(rounds):
             idx = (working if active is None else working & active).nonzero()[0]  # 1-D: flatnonzero's ravel not needed
             x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi)
             iterations += iters

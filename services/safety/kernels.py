@@ -32,7 +32,9 @@ ended with, or the set an iterate holds tight), tried before / beside ProxSuite'
 :func:`dual_active_set` - Goldfarb-Idnani's dual active-set method on the same QPs
 (``services.safety.dual_active_set`` is the reference); :func:`dual_solved` - it, then the
 polish's KKT test of its optimum or the Farkas test of its certificate, in one call;
-:func:`answer_qp` - a QP's fill, guesses and dual method in one call (``filter._solve_qp``).
+:func:`answer_qp` - a QP's fill, guesses and dual method in one call (``filter._solve_qp``);
+:func:`working_set` - a stage's working-set rounds in one call while they need no ProxSuite
+solve (``filter._solve_working_set``).
 
 :func:`most_imminent` - the secondary stage's most imminent obstacle
 (``filter.HierarchicalCBFFilter._most_imminent`` is the reference).
@@ -44,10 +46,11 @@ import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
 
-__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved", "farkas", "fast_check",
-           "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active", "level_violation",
-           "most_imminent", "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate",
-           "previous_multipliers", "rows", "stage_layout", "stage_lower_bound", "tight_multipliers", "vectors_ok"]
+__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved", "farkas",
+           "fast_check", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active",
+           "level_violation", "most_imminent", "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate",
+           "previous_multipliers", "rows", "stage_layout", "stage_lower_bound", "tight_multipliers", "vectors_ok",
+           "working_set"]
 
 _MIN_DISTANCE = 1e-9
 _UNACTUATED = 1e-9
@@ -954,6 +957,67 @@ def answer_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_pe
         for q in range(nv - n):
             out[n + q] *= c[q]
     return code
+
+
+@_jit
+def working_set(Crows, lower_rows, group_of_row, active, working, weights, caps, perf, qdot_perf, lo, hi, rounds,
+                guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds,
+                polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally,
+                qdot):  # pragma: no cover - compiled
+    """``filter._solve_working_set`` while no QP needs ProxSuite, in one call (its NumPy path is
+    the reference): the row-wise reach test, then rounds of ``answer_qp`` (on fresh padded
+    buffers) and ``check_answer``. Returns ``(code, round)``: 1 solved (``qdot`` the answer), 2 an
+    answer that breaks a strict row by more than ``check_tol``, 3 a strict row out of reach, 4 / 5
+    a QP proven infeasible by the dual method (strict rows / its rows), 6 out of rounds, 0 a QP
+    neither the guesses nor the dual method decide (round ``round``: ProxSuite's turn, with
+    ``working`` as it stands). ``tally`` counts the QPs answered (posed, guessed, dual)."""
+    if out_of_reach(Crows, lower_rows, group_of_row, active, lo, hi, check_tol):
+        return 3, 0
+    n = Crows.shape[1]
+    nv = n + weights.shape[0]
+    rows_total = Crows.shape[0]
+    for r in range(rounds):
+        k = 0
+        for i in range(rows_total):
+            if working[i] and active[i]:
+                k += 1
+        idx = np.empty(k, dtype=np.int64)
+        k = 0
+        for i in range(rows_total):
+            if working[i] and active[i]:
+                idx[k] = i
+                k += 1
+        bucket = 4
+        while bucket < k:
+            bucket *= 2
+        C = np.zeros((bucket, nv))
+        lower = np.full(bucket, -np.inf)
+        g = np.zeros(nv)
+        l_box = np.zeros(nv)
+        u_box = np.zeros(nv)
+        c = np.zeros(nv)
+        z = np.zeros(bucket + nv)
+        x = np.empty(nv)
+        act_rows = np.zeros(nv + 1, dtype=np.int64)
+        act_state = np.zeros(nv, dtype=np.int64)
+        act_lam = np.zeros(nv)
+        code = answer_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_perf, lo, hi, C, lower, g,
+                         l_box, u_box, c, 0, guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol,
+                         active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol, check_tol, no_groups,
+                         z, x, act_rows, act_state, act_lam)
+        if code == 0:
+            return 0, r
+        tally[0] += 1
+        if code == 1:
+            tally[1] += 1
+        else:
+            tally[2] += 1
+        if code >= 3:
+            return code + 1, r
+        grew, strict_min = check_answer(x, Crows, lower_rows, group_of_row, active, working, lo, hi, grow_tol, qdot)
+        if not grew:
+            return (1 if strict_min >= -check_tol else 2), r
+    return 6, rounds
 
 
 @_jit

@@ -655,9 +655,9 @@ def test_qp_objects_reused_across_cycles_fr3(fr3, pose):
     assert all(step.filter._qps[key] is qp for key, qp in qps.items())
 
 
-def _point_robot_problem():
+def _point_robot_problem(config: FilterConfig | None = None):
     """A point robot (identity Jacobian) with one head ahead: the QP has to act."""
-    filt = HierarchicalCBFFilter(3, FilterConfig())
+    filt = HierarchicalCBFFilter(3, config or FilterConfig())
     args = dict(
         qdot_perf=np.array([0.5, 0.0, 0.0]),
         sphere_positions=np.zeros((1, 3)),
@@ -670,8 +670,12 @@ def _point_robot_problem():
     return filt, args
 
 
+#: Every QP to ProxSuite (no guess, no dual active-set method): the tests below replace its solve.
+PROXSUITE_ONLY = FilterConfig(polish_guess=False, dual_active_set=False)
+
+
 def test_unconverged_but_feasible_iterate_is_used(monkeypatch):
-    filt, args = _point_robot_problem()
+    filt, args = _point_robot_problem(PROXSUITE_ONLY)
     reference = filt.solve(**args)
     assert reference.stage == "primary"
     # The solver gives up (e.g. the iteration cap) but its iterate satisfies every row.
@@ -682,7 +686,7 @@ def test_unconverged_but_feasible_iterate_is_used(monkeypatch):
 
 
 def test_unconverged_infeasible_iterate_falls_back(monkeypatch):
-    filt, args = _point_robot_problem()
+    filt, args = _point_robot_problem(PROXSUITE_ONLY)
     # An iterate that drives straight into the head must not be accepted.
     monkeypatch.setattr(filt, "_solve_qp", lambda *a, **k: (np.array([1.0, 0.0, 0.0]), False, 25, 1000))
     result = filt.solve(**args)

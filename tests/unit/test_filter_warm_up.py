@@ -19,7 +19,7 @@ from shared.robot.model import RobotModel
 
 #: The filter's internal kernels (their argument types do not depend on the caller's arrays; the
 #: ones they call, e.g. ``polish``, are compiled inside them).
-INTERNAL = ("answer_qp", "check_answer", "farkas", "out_of_reach", "pair_out_of_reach",
+INTERNAL = ("answer_qp", "check_answer", "farkas", "working_set", "pair_out_of_reach",
             "polished_iterate", "stage_layout", "stage_lower_bound", "level_violation", "most_imminent", "vectors_ok",
             "geometry_finite", "fast_check")
 
