@@ -148,8 +148,8 @@ guessed active sets, the set the cycle's previous polished QP ended with (a re-c
 next working-set round or stage) and the set the box-only optimum ``clip(qdot_perf)`` suggests
 (the rows it violates, the bounds it is clipped at), each corrected for up to 8 rounds
 (``polish.GUESS_ROUNDS``). A point that passes *is* the QP's unique optimum, so a guess changes
-no answer ProxSuite would have found; it can also find the optimum of a QP ProxSuite does not solve within its cap (that stage
-then succeeds instead of falling back). On the bench's ``paper`` states 78-86 % of the QPs are
+no answer ProxSuite would have found; it can also find the optimum of a QP ProxSuite does not
+solve within its cap (that stage then succeeds instead of falling back). On the bench's ``paper`` states 78-86 % of the QPs are
 answered this way. Those left are the hard ones (staged solves: ProxSuite took 10-25 outer
 iterations on them, ~5.4 us each), and they go to the dual active-set method next
 (``dual_active_set``: Goldfarb-Idnani's, ``services.safety.dual_active_set``), which adds the
@@ -167,7 +167,10 @@ kernel is loaded in the argument types the filter passes, and the QP objects of 
 
 Per cycle, the padded QP is filled and each working-set answer checked by compiled kernels
 (``services.safety.kernels``; the NumPy code beside them is the reference, ``HCBF_KERNELS=0``
-or ``use_kernels = False`` selects it), into buffers preallocated per QP shape.
+or ``use_kernels = False`` selects it). A stage's working-set rounds run in one compiled call
+(``kernels.working_set``: fill, guesses, dual method, check) as long as no QP needs ProxSuite;
+only then does the Python loop take over, from that round, into buffers preallocated per QP
+shape (ProxSuite's objects are updated in place).
 """
 
 from __future__ import annotations
@@ -214,7 +217,8 @@ _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 #: proof that the strict rows are infeasible, or that the QP's rows are (0: ProxSuite's turn).
 _GUESSED, _DUAL_SOLVED, _DUAL_STRICT_INFEASIBLE, _DUAL_INFEASIBLE = 1, 2, 3, 4
 #: ``kernels.working_set``'s outcomes (``_solve_working_set``).
-_WS_PROXSUITE, _WS_SOLVED, _WS_STRICT_BROKEN, _WS_OUT_OF_REACH, _WS_STRICT_INFEASIBLE, _WS_INFEASIBLE, _WS_ROUNDS = range(7)
+(_WS_PROXSUITE, _WS_SOLVED, _WS_STRICT_BROKEN, _WS_OUT_OF_REACH, _WS_STRICT_INFEASIBLE, _WS_INFEASIBLE,
+ _WS_ROUNDS) = range(7)
 #: No relaxation groups (``_certified_infeasible``: strict rows only).
 _NO_GROUPS = np.zeros(0)
 _NO_GROUPS.setflags(write=False)
