@@ -447,6 +447,10 @@ class HierarchicalCBFFilter:
         self._ws: dict[tuple[int, int], _Workspace] = {}
         self._ones: dict[int, np.ndarray] = {}
         self._layouts: dict = {}  # (levels, rows) -> primary / last-resort problems (``_stages``)
+        #: (levels, rows, spheres, imminent) -> the secondary problem; (levels, rows, spheres, stage,
+        #: its levels, the relaxed ones) -> a lexicographic stage's groups, rows taking part, weights.
+        self._secondaries: dict = {}
+        self._stage_layouts: dict = {}
         # rows -> the lexicographic strict stage: (its guess-only first try, its full solve)
         self._strict_problems: dict[int, tuple[_Problem, _Problem]] = {}
         self._viol_of: tuple = (None, None)  # (qdot, lower - C qdot) of the last ``_status``
@@ -814,6 +818,7 @@ class HierarchicalCBFFilter:
             if deferred and (result := strict_solve()) is not None:
                 return result
             return None, "", "", iterations, qp_ns, True
+        layout_key = (levels.tobytes(), level_of_row.shape[0], rows.h.shape[1])
         fixed: dict[int, float] = {}  # level -> delta* (its optimum given the levels above)
         best: np.ndarray | None = None
         partial = degraded = False
@@ -828,22 +833,35 @@ class HierarchicalCBFFilter:
             # A level fixed at 0 (kept) stays strict; the others get their relaxation variable.
             kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
             relaxed = [lv for lv in levels_in if lv not in kept]
-            if use_kernels:
-                groups = np.empty(level_of_row.shape[0], dtype=np.int64)
-                active = np.empty(level_of_row.shape[0], dtype=bool)
-                kernels.stage_layout(level_of_row, np.array(relaxed, dtype=np.int64),
-                                     np.array(levels_in, dtype=np.int64), groups, active)
-            else:
-                # Tables indexed by level + 1 (the environment, -1, at 0): strict and taking part.
-                lut = np.full(MAX_LEVEL + 2, -1)
-                lut[[lv + 1 for lv in relaxed]] = np.arange(len(relaxed))
-                groups = lut[shifted]  # level 0 and the environment: strict
-                takes_part = np.zeros(MAX_LEVEL + 2, dtype=bool)
-                takes_part[[0, 1, *(lv + 1 for lv in levels_in)]] = True
-                active = takes_part[shifted]
-            return _Problem(stage, groups, np.array([weights[lv] for lv in relaxed]),
-                            np.array([caps[lv] for lv in relaxed]), active=active, performance_weight=perf,
-                            staged=staged, farkas=farkas, stage_group=len(relaxed) - 1 if staged else -1)
+            # The groups, the rows taking part and the weights depend on the cycle's layout and
+            # the stage's levels only: cached (read-only); the caps (fixed levels' optima) do not.
+            wkey = tuple(weights[lv] for lv in relaxed)
+            skey = (layout_key, tuple(levels_in), tuple(relaxed), wkey)
+            cached = self._stage_layouts.get(skey)
+            if cached is None:
+                if use_kernels:
+                    groups = np.empty(level_of_row.shape[0], dtype=np.int64)
+                    active = np.empty(level_of_row.shape[0], dtype=bool)
+                    kernels.stage_layout(level_of_row, np.array(relaxed, dtype=np.int64),
+                                         np.array(levels_in, dtype=np.int64), groups, active)
+                else:
+                    # Tables indexed by level + 1 (the environment, -1, at 0): strict, taking part.
+                    lut = np.full(MAX_LEVEL + 2, -1)
+                    lut[[lv + 1 for lv in relaxed]] = np.arange(len(relaxed))
+                    groups = lut[shifted]  # level 0 and the environment: strict
+                    takes_part = np.zeros(MAX_LEVEL + 2, dtype=bool)
+                    takes_part[[0, 1, *(lv + 1 for lv in levels_in)]] = True
+                    active = takes_part[shifted]
+                cached = (groups, active, np.array(wkey, dtype=float))
+                for arr in cached:
+                    arr.setflags(write=False)
+                if len(self._stage_layouts) > 256:
+                    self._stage_layouts.clear()
+                self._stage_layouts[skey] = cached
+            groups, active, weight_array = cached
+            return _Problem(stage, groups, weight_array, np.array([caps[lv] for lv in relaxed]), active=active,
+                            performance_weight=perf, staged=staged, farkas=farkas,
+                            stage_group=len(relaxed) - 1 if staged else -1)
 
         for k in relaxed_levels:
             if best is not None and violation(best, k) <= cfg.relaxed_tolerance:
@@ -916,7 +934,7 @@ class HierarchicalCBFFilter:
             if len(self._layouts) > 256:
                 self._layouts.clear()
             layout = self._layouts[key] = self._layout(levels, level_of_row)
-        primary, last_resort, groups, weights, n_relaxed, has_caps = layout
+        primary, last_resort, groups, weights, n_relaxed, has_caps = layout[:6]
         yield primary
         if cfg.mode == "cbf":
             yield last_resort
@@ -924,25 +942,33 @@ class HierarchicalCBFFilter:
 
         # Secondary: the most imminent level-0 obstacle stays strict; other level-0 obstacles
         # are relaxed (one shared delta, heavy weight); lower levels lose their caps.
-        top = np.flatnonzero(levels == 0)
+        top = layout[6]
         if len(top) > 1 or (len(top) >= 1 and has_caps):
             imminent = (int(kernels.most_imminent(rows.h, rows.normal, obstacles.velocities, top))
                         if self.use_kernels else self._most_imminent(rows, obstacles, top))
-            sec_groups = groups.copy()
-            others = (level_of_row == 0) & (rows.obstacle_of_row != imminent)
-            sec_groups[others] = n_relaxed
-            yield _Problem(
-                "secondary",
-                sec_groups,
-                np.append(weights, cfg.fallback_top_weight),
-                np.full(n_relaxed + 1, np.inf),
-                imminent,
-            )
+            # The problem depends on the layout and the imminent obstacle only: cached (read-only).
+            skey = (key, rows.h.shape[1], imminent)
+            secondary = self._secondaries.get(skey)
+            if secondary is None:
+                if len(self._secondaries) > 256:
+                    self._secondaries.clear()
+                sec_groups = groups.copy()
+                others = (level_of_row == 0) & (rows.obstacle_of_row != imminent)
+                sec_groups[others] = n_relaxed
+                secondary = self._secondaries[skey] = _Problem(
+                    "secondary",
+                    sec_groups,
+                    np.append(weights, cfg.fallback_top_weight),
+                    np.full(n_relaxed + 1, np.inf),
+                    imminent,
+                )
+            yield secondary
         yield last_resort
 
     def _layout(self, levels: np.ndarray, level_of_row: np.ndarray):
         """The primary and last-resort problems of a layout (see ``_stages``), and what the
-        secondary needs: ``(primary, last_resort, its groups, its weights, #groups, any cap)``."""
+        secondary needs: ``(primary, last_resort, its groups, its weights, #groups, any cap,
+        the level-0 obstacles)``."""
         cfg = self.config
         present = sorted(set(levels.tolist()))
         inf = np.inf
@@ -954,7 +980,7 @@ class HierarchicalCBFFilter:
             last_resort = _Problem(
                 "last_resort", np.where(env, -1, 0), np.array([cfg.fallback_top_weight]), np.array([inf])
             )
-            return primary, last_resort, primary.group_of_row, primary.group_weight, 0, False
+            return primary, last_resort, primary.group_of_row, primary.group_weight, 0, False, np.zeros(0, np.int64)
 
         relaxed_levels = [lv for lv in present if lv > 0]
         lut = np.full(MAX_LEVEL + 1, -1)
@@ -978,7 +1004,8 @@ class HierarchicalCBFFilter:
             np.array(lr_weights),
             np.full(len(present), inf),
         )
-        return primary, last_resort, groups, weights, len(relaxed_levels), bool(np.isfinite(caps).any())
+        return (primary, last_resort, groups, weights, len(relaxed_levels), bool(np.isfinite(caps).any()),
+                np.flatnonzero(levels == 0))
 
     @staticmethod
     def _most_imminent(rows: BarrierRows, obstacles: SphereObstacles, candidates: np.ndarray) -> int:
