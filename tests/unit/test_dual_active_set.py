@@ -21,6 +21,7 @@ from services.safety import kernels, polish
 from services.safety.filter import FilterConfig, HierarchicalCBFFilter
 from services.safety.step import SafetyStep
 from shared.robot.model import RobotModel
+from filter_pairs import same_or_rescued
 
 
 def _qp(rng: np.random.Generator, nv: int = 9, k: int = 10, bucket: int = 16, feasible: bool = True,
@@ -178,17 +179,9 @@ def test_the_filter_gives_proxsuites_answers_without_its_solves(mode):
         assert np.isfinite(a.qdot).all() and a.guessed == 0 and a.dual <= a.qps
         answered += a.dual
         spared += a.iterations < b.iterations
-        if a.attempts != b.attempts:
-            at = next(i for i, (x, y) in enumerate(zip(a.attempts, b.attempts)) if x != y)
-            stage = a.attempts[at].split(":")[0]
-            assert (a.attempts[at], b.attempts[at]) == (f"{stage}:solved", f"{stage}:not-solved"), (a.attempts,
-                                                                                                  b.attempts)
-            rescued += 1
-            continue
-        assert (a.stage, a.status) == (b.stage, b.status)
         # (ProxSuite's answers are polished too; one that ends at an unconverged feasible iterate,
         # within the stage's tests but off its optimum, would differ: not in these states.)
-        np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-6)
+        rescued += same_or_rescued(a, b, atol=1e-6)
     assert answered > 30 and spared > 20 and rescued < 10, (answered, spared, rescued)
 
 
