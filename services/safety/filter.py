@@ -152,10 +152,10 @@ no answer ProxSuite would have found; it can also find the optimum of a QP ProxS
 solve within its cap (that stage then succeeds instead of falling back). On the bench's
 ``paper`` states 78-86 % of the QPs are answered this way. Those left are the hard ones
 (staged solves: ProxSuite took 10-25 outer iterations on them, ~5.4 us each), and they go to
-the dual active-set method next
-(``dual_active_set``: Goldfarb-Idnani's, ``services.safety.dual_active_set``), which adds the
-most violated constraint at each step and ends in finitely many: at the optimum, whose active set
-then goes through the same KKT test, or at a Farkas certificate, which the exact test of
+the dual active-set method next (``dual_active_set``: Goldfarb-Idnani's,
+``services.safety.dual_active_set``), which adds the most violated constraint at each step and
+ends in finitely many: at the optimum, whose active set then goes through the same KKT test, or
+at a Farkas certificate, which the exact test of
 ``_certified_infeasible`` must accept (strict rows only: the stage's strict rows are infeasible,
 as a ProxSuite-dual certificate would show; strict and capped relaxed rows: this QP is). On the
 bench's states it answered every QP the guesses left but one in 2000 ``paper_active`` and
