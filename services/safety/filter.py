@@ -1395,7 +1395,7 @@ class HierarchicalCBFFilter:
         decides nothing (ProxSuite then solves the QP). The NumPy reference of
         ``kernels.dual_solved`` (which ``kernels.answer_qp`` runs)."""
         z = ws.z
-        status = dual_active_set.solve(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z)
+        status = dual_active_set.solve(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, dual_active_set.STEPS)
         if status == dual_active_set.OPTIMAL:
             x = self._polished(ws, k, z, idx)
             return (0, None) if x is None else (1, x)
