@@ -53,6 +53,9 @@ __all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set",
            "working_set"]
 
 _MIN_DISTANCE = 1e-9
+#: ``polish.ROUNDING``, as a literal: numba compiles a global in as a constant, and its cache
+#: does not notice a change in another module (tests/unit/test_polish.py checks they agree).
+_ROUNDING = 16 * 2.220446049250313e-16
 _UNACTUATED = 1e-9
 
 
@@ -380,6 +383,7 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
             weight[na] = -z[i]
             na += 1
     x = np.zeros(nv)
+    fuzz = np.zeros(nv)
     # At most nv rows are independent (kept in the system): the factor is nv x nv.
     L = np.zeros((nv, nv))
     ell = np.zeros(nv)
@@ -472,6 +476,11 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
                 weight[a] = weight[a + 1]
             na -= 1
             continue
+        for j in range(nv):  # the rounding allowance (the reference's ``fuzz``)
+            t = 2.0 * abs(x[j]) + abs(g[j])
+            for a in range(na):
+                t += abs(C[rows[a], j]) * abs(lam[a])
+            fuzz[j] = _ROUNDING * t
         worst, at = dtol, -1
         for j in range(nv):
             if state[j] == 0 or (state[j] == 1 and l_box[j] >= u_box[j]):
@@ -479,7 +488,7 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
             s = 2.0 * x[j] + g[j]
             for a in range(na):
                 s -= C[rows[a], j] * lam[a]
-            wrong = -s if state[j] == 1 else s
+            wrong = (-s if state[j] == 1 else s) - fuzz[j]
             if wrong > worst:
                 worst, at = wrong, j
         if at >= 0:  # free the most wrongly held bound
@@ -488,7 +497,7 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
         worst, at = ptol, -1
         for j in range(nv):
             if state[j] == 0:
-                o = max(l_box[j] - x[j], x[j] - u_box[j])
+                o = max(l_box[j] - x[j], x[j] - u_box[j]) - fuzz[j]
                 if o > worst:
                     worst, at = o, j
         if at >= 0:  # hold the entry furthest outside the box
@@ -503,6 +512,9 @@ def polish(C, lower, k, l_box, u_box, g, z, ptol, dtol, pivot_tol, active_tol, r
             s = -lower[i]
             for j in range(nv):
                 s += C[i, j] * x[j]
+            for j in range(nv):
+                if state[j] == 0:
+                    s += abs(C[i, j]) * fuzz[j]
             if s < worst:
                 worst, at = s, i
         if at >= 0:  # add the most violated row, factorised first (the reference's rule)

@@ -17,9 +17,12 @@ optimum is the solution of a small linear system: with ``B`` the box entries hel
 The candidate is **accepted only if it passes the full KKT test**: primal feasibility of every
 row and of the box (within ``ptol``), ``lam >= -dtol`` on the active rows, and the right sign of
 the box multipliers ``s_j = 2 x_j + g_j - (C_A^T lam)_j`` (``>= -dtol`` at a lower bound, ``<=
-dtol`` at an upper one). The QP is strictly convex, so a point passing the test *is* its unique
-optimum (to the tolerances), whatever produced the guess; a wrong guess only fails the test
-(then ProxSuite carries on). Rows that depend on stronger ones (a degenerate active set, e.g.
+dtol`` at an upper one). The primal and the box-sign tolerances are widened by the rounding
+each value carries (``ROUNDING``: 16 eps per unit of the terms it sums; negligible unless the
+multipliers are huge, as the ~1e8 of the 1e6-weighted staged QPs, whose active rows then hold
+only to ~1e-8). The QP is strictly convex, so a point passing the test *is* its unique optimum
+(to the tolerances), whatever produced the guess; a wrong guess only fails the test (then
+ProxSuite carries on). Rows that depend on stronger ones (a degenerate active set, e.g.
 two spheres of one link) are left out of the system: their multiplier is 0.
 
 An early iterate's set is often one entry off. A few rounds of correction (a primal-dual
@@ -67,6 +70,9 @@ ACTIVE_MULTIPLIER = 1e-12
 #: states, fastest of 5: p90 paper 185 -> 176 us, large 361 -> 334).
 ROUNDS = 8
 GUESS_ROUNDS = 8
+#: The KKT test's allowance for rounding, per unit of the terms a value sums (``polish``): 16
+#: machine epsilons, far below the tolerances above unless the multipliers are huge.
+ROUNDING = 16 * float(np.finfo(float).eps)
 #: A row within this of its bound (scaled units) at a ProxSuite iterate is guessed active.
 TIGHT_TOLERANCE = 1e-6
 
@@ -156,18 +162,22 @@ def polish(
         if len(rows) and lam.min() < -dtol:
             del rows[int(np.argmin(lam))]
             continue
+        # Rounding: each entry's stationarity sum (and a free entry's value) carries an error of
+        # about eps * (|2 x_j| + |g_j| + sum_a |C_aj lam_a|); it only matters with huge
+        # multipliers (~1e8 in the 1e6-weighted staged QPs), and the tests allow that much.
+        fuzz = ROUNDING * (2.0 * np.abs(x) + np.abs(g) + np.abs(C[rows]).T @ np.abs(lam))
         s = 2.0 * x + g - C[rows].T @ lam
-        wrong = np.where((state == 1) & ~pinned, -s, np.where(state == 2, s, -np.inf))
+        wrong = np.where((state == 1) & ~pinned, -s, np.where(state == 2, s, -np.inf)) - fuzz
         if wrong.max() > dtol:
             state[int(np.argmax(wrong))] = 0
             continue
-        out = np.where(state == 0, np.maximum(l_box - x, x - u_box), -np.inf)
+        out = np.where(state == 0, np.maximum(l_box - x, x - u_box), -np.inf) - fuzz
         if out.max() > ptol:
             j = int(np.argmax(out))
             state[j] = 1 if x[j] < l_box[j] else 2
             continue
         x = np.minimum(np.maximum(x, l_box), u_box)
-        slack = np.where(finite, C[:k] @ x - lower[:k], np.inf)
+        slack = np.where(finite, C[:k] @ x - lower[:k] + np.abs(C[:k]) @ np.where(state == 0, fuzz, 0.0), np.inf)
         if k and slack.min() < -ptol:
             # Factorised first: a row added last would be the one left out as dependent when the
             # set already has as many rows as free entries, and be added again, round after round.

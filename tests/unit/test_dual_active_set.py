@@ -228,3 +228,21 @@ def test_the_numpy_reference_takes_the_kernels_path():
 def test_the_setting_is_validated_and_off_leaves_proxsuite():
     filt = HierarchicalCBFFilter(3, FilterConfig(dual_active_set=False))
     assert filt.config.dual_active_set is False
+
+
+def test_a_staged_qp_with_huge_multipliers_is_decided_without_proxsuite():
+    # Bench state 1412 of paper_active: a lex2 QP whose multipliers are ~1e8 (the 1e6 stage
+    # weight). Its optimum's active rows hold only to ~1e-8 in floating point, which the KKT
+    # test's absolute 1e-9 refused in the kernel (not in the reference, whose sums run in another
+    # order); with the rounding allowance (polish.ROUNDING) both accept it, and the stage is
+    # solved instead of ending lexicographic_partial after ProxSuite's full cap.
+    from hcbf.bench.filter import all_cases, build
+
+    case = next(c for c in all_cases() if c.label == "paper_active")
+    step, states = build(case, 1413, 0)
+    res = step(*states[1412])
+    assert (res.stage, res.iterations) == ("lexicographic", 0), (res.stage, res.attempts)
+    step.filter.use_kernels = False
+    ref = step(*states[1412])
+    assert (ref.stage, ref.attempts) == (res.stage, res.attempts)
+    np.testing.assert_allclose(ref.qdot, res.qdot, atol=1e-7)

@@ -260,6 +260,10 @@ def test_guessed_active_sets_change_no_answer(mode):
     assert spared > 50 and rescued < 10
 
 
+def test_the_kernels_rounding_allowance_is_the_references():
+    assert kernels._ROUNDING == polish.ROUNDING
+
+
 def test_polish_settings_are_validated():
     with pytest.raises(ValueError, match="polish_iter"):
         HierarchicalCBFFilter(7, FilterConfig(polish_iter=0))
