@@ -158,8 +158,8 @@ ends in finitely many: at the optimum, whose active set then goes through the sa
 at a Farkas certificate, which the exact test of
 ``_certified_infeasible`` must accept (strict rows only: the stage's strict rows are infeasible,
 as a ProxSuite-dual certificate would show; strict and capped relaxed rows: this QP is). On the
-bench's states it answered every QP the guesses left but one in 2000 ``paper_active`` and
-``large`` states, in 9-15 steps (median), so ProxSuite runs only when it decides nothing (past
+bench's states it answered every QP the guesses left, in 9-15 steps (median), so ProxSuite
+runs only when it decides nothing (past
 ``dual_active_set.STEPS``, or an answer a test refuses); ProxSuite remains the solver of those,
 with everything below (probe, polish points, caps).
 
