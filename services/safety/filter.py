@@ -159,9 +159,9 @@ at a Farkas certificate, which the exact test of
 ``_certified_infeasible`` must accept (strict rows only: the stage's strict rows are infeasible,
 as a ProxSuite-dual certificate would show; strict and capped relaxed rows: this QP is). On the
 bench's states it answered every QP the guesses left, in 9-15 steps (median), so ProxSuite
-runs only when it decides nothing (past
-``dual_active_set.STEPS``, or an answer a test refuses); ProxSuite remains the solver of those,
-with everything below (probe, polish points, caps).
+runs only when it decides nothing (past ``dual_active_set.STEPS``, or an answer a test
+refuses); ProxSuite remains the solver of those, with everything below (probe, polish points,
+caps).
 
 First uses are paid before the loop (``warm_up``: every stage once on a point robot, so every
 kernel is loaded in the argument types the filter passes, and the QP objects of up to 4 groups x
