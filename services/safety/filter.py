@@ -854,9 +854,7 @@ class HierarchicalCBFFilter:
                     takes_part = np.zeros(MAX_LEVEL + 2, dtype=bool)
                     takes_part[[0, 1, *(lv + 1 for lv in levels_in)]] = True
                     active = takes_part[shifted]
-                cached = (groups, active, np.array(wkey, dtype=float))
-                for arr in cached:
-                    arr.setflags(write=False)
+                cached = (groups, active, np.array(wkey, dtype=float))  # read-only once a _Problem holds them
                 if len(self._stage_layouts) > 256:
                     self._stage_layouts.clear()
                 self._stage_layouts[skey] = cached
@@ -936,7 +934,7 @@ class HierarchicalCBFFilter:
             if len(self._layouts) > 256:
                 self._layouts.clear()
             layout = self._layouts[key] = self._layout(levels, level_of_row)
-        primary, last_resort, groups, weights, n_relaxed, has_caps = layout[:6]
+        primary, last_resort, groups, weights, n_relaxed, has_caps, top = layout
         yield primary
         if cfg.mode == "cbf":
             yield last_resort
@@ -944,7 +942,6 @@ class HierarchicalCBFFilter:
 
         # Secondary: the most imminent level-0 obstacle stays strict; other level-0 obstacles
         # are relaxed (one shared delta, heavy weight); lower levels lose their caps.
-        top = layout[6]
         if len(top) > 1 or (len(top) >= 1 and has_caps):
             imminent = (int(kernels.most_imminent(rows.h, rows.normal, obstacles.velocities, top))
                         if self.use_kernels else self._most_imminent(rows, obstacles, top))
@@ -1063,6 +1060,7 @@ class HierarchicalCBFFilter:
         # A strict row that no velocity in the box satisfies (by more than the check tolerance)
         # fails every answer of this stage: no QP is tried (row-wise Farkas).
         rounds = cfg.working_set_rounds
+        tried = False
         if use_kernels:
             # The reach test and every round the guesses or the dual method answer, in one call;
             # the loop below takes over (from the same round and working set) only for ProxSuite.
@@ -1096,6 +1094,7 @@ class HierarchicalCBFFilter:
                     return np.zeros(n), False, 0, 0
                 return np.full(n, np.nan), False, 0, 0
             rounds -= done
+            tried = True  # this round's guesses and dual method: already tried in the kernel
         else:
             reach_rows = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
             strict = ~relaxed if active is None else ~relaxed & active
@@ -1104,7 +1103,8 @@ class HierarchicalCBFFilter:
                 return np.clip(np.zeros(n), lo, hi), False, 0, 0
         for _ in range(rounds):
             idx = (working if active is None else working & active).nonzero()[0]  # 1-D: flatnonzero's ravel not needed
-            x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi)
+            x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi, shortcuts=not tried)
+            tried = False
             iterations += iters
             qp_ns += ns
             if not solved:
@@ -1165,8 +1165,12 @@ class HierarchicalCBFFilter:
         qdot_perf: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
+        shortcuts: bool = True,
     ) -> tuple[np.ndarray, bool, int, int]:
         """One ProxSuite solve over the rows ``idx``, padded to a power-of-two row count.
+
+        With ``shortcuts`` (the default), the guessed active sets and the dual active-set method
+        are tried first; ``False`` when ``kernels.working_set`` has just tried them on this QP.
 
         The QP is handed to ProxSuite already well scaled, so its (costly, ~50 us) Ruiz
         equilibration is skipped: dividing the cost by ``w_perf`` and substituting
@@ -1192,8 +1196,8 @@ class HierarchicalCBFFilter:
         counts = self._qp_count
         counts[0] += 1
         self._last_polished = False
-        guess = cfg.polish and cfg.polish_guess
-        dual = cfg.polish and cfg.dual_active_set
+        guess = shortcuts and cfg.polish and cfg.polish_guess
+        dual = shortcuts and cfg.polish and cfg.dual_active_set
         # Fill the preallocated padded problem in place (rows past k are padding: 0, -inf), then
         # the guesses, then the dual active-set method; ProxSuite below only if none answers.
         if self.use_kernels:  # the fill, the guesses and the dual method in one compiled call

@@ -206,6 +206,35 @@ def test_an_undecided_qp_goes_to_proxsuite(monkeypatch):
     assert iterations > 0
 
 
+@pytest.mark.skipif(not kernels.ENABLED, reason="the hand-over is the kernel path's (HCBF_KERNELS=0 or no numba)")
+def test_a_qp_handed_to_proxsuite_is_not_tried_twice(monkeypatch):
+    # kernels.working_set hands a QP it cannot decide to the Python loop, which then goes straight
+    # to ProxSuite: its fill only, without the guesses and the dual method the kernel just ran.
+    from hcbf.bench.filter import _random_state
+
+    model = RobotModel()
+    step = SafetyStep(model, FilterConfig(mode="lexicographic", polish_guess=False))
+    rng = np.random.default_rng(5)
+    states = [_random_state(rng, model, 3) for _ in range(60)]
+    reference = [step(q, qdot_perf, obs, kin=kin) for q, kin, qdot_perf, obs in states]
+    monkeypatch.setattr(das, "STEPS", 0)  # the dual method decides nothing: every QP is handed over
+    answer_qp = kernels.answer_qp
+    calls = []
+
+    def spy(*args):
+        calls.append((args[17], args[18]))  # (guess, dual)
+        return answer_qp(*args)
+
+    monkeypatch.setattr(kernels, "answer_qp", spy)
+    for (q, kin, qdot_perf, obs), ref in zip(states, reference):
+        res = step(q, qdot_perf, obs, kin=kin)
+        assert res.dual == 0
+        if res.attempts == ref.attempts:
+            np.testing.assert_allclose(res.qdot, ref.qdot, atol=1e-6)
+    assert calls.count((False, False)) > 10  # each handed-over round: the fill only
+    assert set(calls) <= {(False, False), (False, True)}  # later rounds (after ProxSuite) try again
+
+
 def test_the_numpy_reference_takes_the_kernels_path():
     # The NumPy reference of the filter (HCBF_KERNELS=0) reaches the same answers with the method.
     from hcbf.bench.filter import _random_state
