@@ -276,24 +276,24 @@ class RobotModel:
             raise ValueError("q contains non-finite values")
         model, data = self.model, self.data
         m = self._m
-        if self.use_kernels and self._chain is not None:
-            # The joint poses and the Jacobian from the kernel (the same products as Pinocchio's,
-            # compared in tests/unit/test_kernels.py): reading Pinocchio's SE3 objects one by one
-            # costs more than computing them. Pinocchio's ``data`` is then not updated.
-            Hb, J = kernels.chain(q, *self._chain)
-        else:
-            pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
-            J = data.J  # (6, n): spatial Jacobian in the world frame, [J_v; J_w]
-        oMi = data.oMi
         if self.use_kernels:
-            if self._chain is None:
-                Hb = np.array([oMi[j].np for j in self._joint_ids])
-                J = np.ascontiguousarray(J)
+            if self._chain is not None:
+                # The joint poses and the Jacobian from the kernel (the same products as
+                # Pinocchio's, compared in tests/unit/test_kernels.py): reading Pinocchio's SE3
+                # objects one by one costs more than computing them. Pinocchio's ``data`` is then
+                # not updated.
+                Hb, J = kernels.chain(q, *self._chain)
+            else:
+                pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
+                Hb = np.array([data.oMi[j].np for j in self._joint_ids])
+                J = np.ascontiguousarray(data.J)
             p, Jp = kernels.points(Hb, self._point_body, self._point_offset, J, self._point_mask)
             Jw = self._zero_jw if self._sphere_only else kernels.angular(J, self._point_mask[:m])
             axes = None if self._sphere_only else self._axes_body @ Hb[self._point_body[:m], :3, :3].transpose(0, 2, 1)
             return self._kinematics(q, p, Jp, Jw, axes)
-        H = np.array([oMi[j].homogeneous for j in self._joint_ids])[self._point_body]
+        pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
+        J = data.J  # (6, n): spatial Jacobian in the world frame, [J_v; J_w]
+        H = np.array([data.oMi[j].homogeneous for j in self._joint_ids])[self._point_body]
         p = (H[:, :3, :3] @ self._point_offset[:, :, None])[:, :, 0] + H[:, :3, 3]  # (m+1, 3)
         # pdot = J_v qdot + w x p with w = J_w qdot, so J_p = J_v - [p]_x J_w, masked to the
         # joints that support the point's body. [p]_x is built in a reused buffer (np.cross
