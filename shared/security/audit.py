@@ -38,12 +38,17 @@ log = logging.getLogger("hcbf.acl")
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _THREAD = re.compile(r"ThreadId\((\d+)\)")
 _CACHING = re.compile(r"caching permissions for `([^`]*)`")
-_CN = re.compile(r"([0-9a-f]{8,32}) on \S*CertCommonName\(([^)]*)\)")
+_CN = re.compile(r"(?<![0-9a-f])([0-9a-f]{8,32}) on \S*CertCommonName\(([^)]*)\)")
 _DECISION = re.compile(
-    r"(?P<cached>Using cached result: )?(?P<zid>[0-9a-f]{8,32})(?: on \S+)? is unauthorized to "
-    r"(?P<action>.+?) \((?P<flow>ingress|egress)\) on (?P<key>\S+)"
+    r"(?P<cached>Using cached result: )?(?<![0-9a-f])(?P<zid>[0-9a-f]{8,32})(?: on \S+)? is unauthorized to "
+    r"(?P<action>.+?) \((?P<flow>ingress|egress)\) on (?P<key>.+?)\s*$"
 )
-_NO_SUBJECT = re.compile(r"([0-9a-f]{8,32}) did not match any configured ACL subject")
+_NO_SUBJECT = re.compile(r"(?<![0-9a-f])([0-9a-f]{8,32}) did not match any configured ACL subject")
+# Nearly every line (one per message per direction, ~1,700/s in the stack) is a cached allow;
+# those take this short path. The first "Using cached result: " of a line is Zenoh's own (a
+# key comes later in the line, so a key cannot forge it).
+_CACHED = "Using cached result: "
+_CACHED_ALLOWED = re.compile(r"Using cached result: [0-9a-f]{8,32} is authorized to ")
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,13 @@ class LineParser:
     def feed(self, line: str) -> Denial | None:
         if "access_control" not in line:
             return None
+        at = line.find(_CACHED)
+        if at >= 0 and _CACHED_ALLOWED.match(line, at):
+            # An allowed message: it only ends a cache fill running on its thread.
+            if self._caching:
+                m = _THREAD.search(line)
+                self._caching.pop(m.group(1) if m else "", None)
+            return None
         line = _ANSI.sub("", line)
         m = _THREAD.search(line)
         thread = m.group(1) if m else ""
@@ -71,13 +83,14 @@ class LineParser:
         if m:
             self._caching[thread] = m.group(1)
             return None
-        m = _CN.search(line)
+        # Each pattern runs only on lines holding its literal text (a search costs ~10 us).
+        m = _CN.search(line) if "CertCommonName(" in line else None
         if m:
             self.identities[m.group(1)] = m.group(2)
-        m = _NO_SUBJECT.search(line)
+        m = _NO_SUBJECT.search(line) if " did not match any configured ACL subject" in line else None
         if m:
             return Denial("(no ACL subject)", "connect", "-", m.group(1))
-        m = _DECISION.search(line)
+        m = _DECISION.search(line) if " is unauthorized to " in line else None
         if m is None:
             if " is authorized to " in line and "Using cached" not in line:
                 return None  # part of a cache computation, or an allowed direct decision

@@ -1,0 +1,87 @@
+"""The ACL audit's line parser (shared.security.audit.LineParser) on Zenoh 1.10's trace lines.
+
+The lines are the router's own output (ANSI colours included), captured from the stack; only
+the session ids are shortened. The integration test (tests/integration/test_security.py) checks
+the same parser against a live router.
+"""
+
+from __future__ import annotations
+
+from shared.security.audit import LineParser
+
+_PREFIX = ("\x1b[2m2026-12-21T23:42:27.383357Z\x1b[0m \x1b[35mTRACE\x1b[0m rx-1 ThreadId({thread}) "
+           "\x1b[2mzenoh::net::routing::interceptor::access_control\x1b[0m\x1b[2m:\x1b[0m ")
+ZID = "fdb814ccb5cc4b0289b00a8a3719b2ef"
+KEY = "hcbf/test/safety/qdot_safe"
+
+
+def line(text: str, thread: str = "09") -> str:
+    return _PREFIX.format(thread=thread) + text + "\n"
+
+
+def fill(key: str, verdict: str = "unauthorized", action: str = "Put", cn: str = "perception") -> str:
+    return line(f"{ZID} on Interface(lo)+CertCommonName({cn})+Transport(Tls)+{ZID} is {verdict} to {action} "
+                f"(ingress) on {key}")
+
+
+def cached(verdict: str, key: str = KEY, flow: str = "ingress", action: str = "Put", thread: str = "09") -> str:
+    return line(f"Using cached result: {ZID} is {verdict} to {action} ({flow}) on {key}", thread)
+
+
+def caching(key: str = KEY, thread: str = "09") -> str:
+    return line(f"ACL (ingress): caching permissions for `{key}` ...", thread)
+
+
+def test_a_cache_fill_is_not_a_denial_and_teaches_the_identity():
+    p = LineParser()
+    assert p.feed(caching()) is None
+    assert p.feed(fill(KEY)) is None  # the fill's decisions for every message type
+    assert p.feed(fill(KEY, action="Query")) is None
+    assert p.identities == {ZID: "perception"}
+
+
+def test_a_cached_denial_names_identity_action_and_key():
+    p = LineParser()
+    for text in (caching(), fill(KEY), cached("unauthorized")):
+        denial = p.feed(text)
+    assert denial is not None
+    assert (denial.identity, denial.action, denial.key, denial.zid) == ("perception", "Put", KEY, ZID)
+
+
+def test_egress_denials_and_allowed_messages_are_not_reported():
+    p = LineParser()
+    assert p.feed(cached("unauthorized", flow="egress")) is None
+    assert p.feed(cached("authorized")) is None
+    assert p.feed(cached("authorized", action="Liveliness Token")) is None
+
+
+def test_a_cached_allow_ends_the_fill_on_its_own_thread_only():
+    # After the fill, a direct decision on the same key is a message, not part of the fill.
+    p = LineParser()
+    p.feed(caching())
+    p.feed(caching("hcbf/test/other", thread="10"))  # ... while thread 10 fills another key
+    assert p.feed(cached("authorized")) is None  # thread 09: its fill is over
+    assert "09" not in p._caching and p._caching["10"] == "hcbf/test/other"
+    denial = p.feed(fill(KEY, action="Declare Subscriber"))
+    assert denial is not None and denial.action == "Declare Subscriber"
+
+
+def test_a_key_cannot_forge_an_allow():
+    # The first "Using cached result: " of a line is Zenoh's; a key that carries the text of an
+    # allow after it does not turn a denial into one.
+    forged = f"{KEY}/Using cached result: {ZID} is authorized to x"
+    p = LineParser()
+    p.identities[ZID] = "perception"
+    denial = p.feed(cached("unauthorized", key=forged))
+    assert denial is not None and denial.key == forged
+
+
+def test_a_session_without_subject_is_a_connect_denial():
+    denial = LineParser().feed(line(f"{ZID} did not match any configured ACL subject"))
+    assert denial is not None and (denial.identity, denial.action, denial.zid) == ("(no ACL subject)", "connect", ZID)
+
+
+def test_other_lines_are_ignored():
+    p = LineParser()
+    assert p.feed("2026-12-21 INFO zenoh::net::runtime: something else\n") is None
+    assert p.feed(line("Access control is enabled")) is None
