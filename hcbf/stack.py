@@ -315,7 +315,8 @@ class StackMonitor:
     geometry: str = ""
     #: Compute the robot-person distances on every body-part message (``d_min``...). The
     #: pipeline benchmark turns it off: kinematics on the transport thread would delay the
-    #: ``qdot_safe`` samples it times (its callbacks run one after the other).
+    #: ``qdot_safe`` samples it times (its callbacks run one after the other). Off, robot
+    #: states and body parts are only counted (``last_state`` and ``last_parts`` stay None).
     distances: bool = True
     #: Per first command of each body-part message: (body-part stamp -> safety's command stamp,
     #: command stamp -> arrival here), ms; the two hops of ``latency_ms``.
@@ -381,6 +382,8 @@ class StackMonitor:
         from shared.wire import RobotState
 
         self._count("robot_state")
+        if not self.distances:
+            return  # only the distances read it: the pipeline benchmark's observer just counts
         msg = self._decode(rec.payload, RobotState)
         if msg is not None:
             self.last_state = msg
@@ -389,12 +392,14 @@ class StackMonitor:
         from shared.wire import BodyParts
 
         self._count("body_parts")
+        if not self.distances:
+            return
         msg = self._decode(rec.payload, BodyParts)
         if msg is None:
             return
         self.last_parts = msg
         state = self.last_state
-        if state is None or not msg.k or not self.distances:
+        if state is None or not msg.k:
             return
         kin = self.model.compute(state.q)
         surface = kin.geometry.surface_distance(msg.positions, msg.radii).min(axis=1)

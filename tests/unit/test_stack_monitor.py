@@ -46,3 +46,13 @@ def test_reset_and_report_see_the_same_samples_in_both_series():
         stop.set()
         thread.join(timeout=5)
     assert monitor.counts["qdot_safe"] > 0
+
+
+def test_without_distances_states_and_parts_are_only_counted():
+    # The pipeline benchmark's observer: decoding them would only load the cores it measures.
+    monitor = StackMonitor(_Bus(), "t", distances=False)
+    for _ in range(3):
+        monitor._on_state(SimpleNamespace(payload=b"not decoded"))
+        monitor._on_parts(SimpleNamespace(payload=b"not decoded"))
+    assert monitor.counts == {"robot_state": 3, "body_parts": 3}
+    assert monitor.bad == 0 and monitor.last_state is None and monitor.last_parts is None
