@@ -44,11 +44,28 @@ _DECISION = re.compile(
     r"(?P<action>.+?) \((?P<flow>ingress|egress)\) on (?P<key>.+?)\s*$"
 )
 _NO_SUBJECT = re.compile(r"(?<![0-9a-f])([0-9a-f]{8,32}) did not match any configured ACL subject")
-# Nearly every line (one per message per direction, ~1,700/s in the stack) is a cached allow;
-# those take this short path. The first "Using cached result: " of a line is Zenoh's own (a
-# key comes later in the line, so a key cannot forge it).
+# A decision's text starts after the target and its colon (ANSI codes around both).
+_TARGET = "access_control"
+_HEAD_END = re.compile(r"(?:\x1b\[[0-9;]*m)*:(?:\x1b\[[0-9;]*m)* ")
+# Nearly every line (one per message per direction: ~1,700/s in the stack, ~50,000/s from a
+# client flooding a key it may not put) is a cached decision. Its text, from "Using cached
+# result: " on, depends only on the session, the message type and the key, so it is parsed
+# once (MEMO_SIZE texts) and then looked up.
 _CACHED = "Using cached result: "
-_CACHED_ALLOWED = re.compile(r"Using cached result: [0-9a-f]{8,32} is authorized to ")
+_CACHED_DECISION = re.compile(
+    r"Using cached result: (?P<zid>[0-9a-f]{8,32}) is (?P<verdict>un)?authorized to (?P<action>.+?) "
+    r"\((?P<flow>ingress|egress)\) on (?P<key>.+)"
+)
+MEMO_SIZE = 4096
+
+
+def _message_at(line: str) -> int:
+    """Where the event's own text starts (after ``...access_control: ``), or -1."""
+    i = line.find(_TARGET)
+    if i < 0:
+        return -1
+    m = _HEAD_END.match(line, i + len(_TARGET))
+    return m.end() if m else -1
 
 
 @dataclass(frozen=True)
@@ -59,23 +76,42 @@ class Denial:
     zid: str
 
 
+_ALLOWED = Denial("", "", "", "")  # the memo's "no denial"
+
+
 @dataclass
 class LineParser:
     """Turns Zenoh access-control trace lines into :class:`Denial` records."""
 
     identities: dict[str, str] = field(default_factory=dict)  # zid -> certificate CN
     _caching: dict[str, str] = field(default_factory=dict)  # thread -> key being cached
+    _memo: dict[str, Denial] = field(default_factory=dict)  # cached decision's text -> Denial or _ALLOWED
 
     def feed(self, line: str) -> Denial | None:
         if "access_control" not in line:
             return None
-        at = line.find(_CACHED)
-        if at >= 0 and _CACHED_ALLOWED.match(line, at):
-            # An allowed message: it only ends a cache fill running on its thread.
-            if self._caching:
-                m = _THREAD.search(line)
-                self._caching.pop(m.group(1) if m else "", None)
-            return None
+        start = _message_at(line)
+        if start >= 0 and line.startswith(_CACHED, start):
+            # A cached decision (the text is Zenoh's from its first character: a key, which
+            # comes last, cannot make a line look cached).
+            text = line[start:].rstrip()
+            hit = self._memo.get(text)
+            if hit is None:
+                m = _CACHED_DECISION.fullmatch(text)
+                if m is not None:
+                    zid = m.group("zid")
+                    denied = m.group("verdict") is not None and m.group("flow") == "ingress"
+                    hit = Denial(self.identities.get(zid, "?"), m.group("action"), m.group("key"), zid) if denied \
+                        else _ALLOWED
+                    if len(self._memo) >= MEMO_SIZE:
+                        self._memo.clear()
+                    self._memo[text] = hit
+            if hit is not None:
+                # A message, not part of a cache fill: it ends any fill running on its thread.
+                if self._caching:
+                    m = _THREAD.search(line, 0, start)
+                    self._caching.pop(m.group(1) if m else "", None)
+                return None if hit is _ALLOWED else hit
         line = _ANSI.sub("", line)
         m = _THREAD.search(line)
         thread = m.group(1) if m else ""
@@ -85,8 +121,9 @@ class LineParser:
             return None
         # Each pattern runs only on lines holding its literal text (a search costs ~10 us).
         m = _CN.search(line) if "CertCommonName(" in line else None
-        if m:
+        if m and self.identities.get(m.group(1)) != m.group(2):
             self.identities[m.group(1)] = m.group(2)
+            self._memo.clear()  # its denials name the identity
         m = _NO_SUBJECT.search(line) if " did not match any configured ACL subject" in line else None
         if m:
             return Denial("(no ACL subject)", "connect", "-", m.group(1))

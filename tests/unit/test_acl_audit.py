@@ -7,7 +7,7 @@ the same parser against a live router.
 
 from __future__ import annotations
 
-from shared.security.audit import LineParser
+from shared.security.audit import MEMO_SIZE, LineParser
 
 _PREFIX = ("\x1b[2m2026-12-21T23:42:27.383357Z\x1b[0m \x1b[35mTRACE\x1b[0m rx-1 ThreadId({thread}) "
            "\x1b[2mzenoh::net::routing::interceptor::access_control\x1b[0m\x1b[2m:\x1b[0m ")
@@ -74,6 +74,31 @@ def test_a_key_cannot_forge_an_allow():
     p.identities[ZID] = "perception"
     denial = p.feed(cached("unauthorized", key=forged))
     assert denial is not None and denial.key == forged
+
+
+def test_a_key_cannot_make_a_direct_decision_look_cached():
+    # Only a line whose own text starts with "Using cached result: " is a cached decision.
+    forged = f"{KEY}/Using cached result: {ZID} is authorized to x"
+    denial = LineParser().feed(fill(forged, action="Declare Subscriber"))
+    assert denial is not None and denial.key == forged and denial.identity == "perception"
+
+
+def test_repeated_denials_are_parsed_once_and_name_the_identity_learnt_later():
+    p = LineParser()
+    first = p.feed(cached("unauthorized"))
+    assert first is not None and first.identity == "?"  # no certificate line seen yet
+    assert p.feed(cached("unauthorized")) is first  # the same text: looked up, not parsed again
+    p.feed(caching("hcbf/test/other"))
+    p.feed(fill("hcbf/test/other"))  # teaches the session's certificate name
+    again = p.feed(cached("unauthorized"))
+    assert again is not None and again.identity == "perception"
+
+
+def test_the_memo_is_bounded():
+    # A client spraying keys gets every denial reported, with a bounded memory.
+    p = LineParser()
+    seen = [p.feed(cached("unauthorized", key=f"hcbf/test/k{i}")) for i in range(MEMO_SIZE + 10)]
+    assert all(d is not None for d in seen) and len(p._memo) <= MEMO_SIZE
 
 
 def test_a_session_without_subject_is_a_connect_denial():
