@@ -456,6 +456,17 @@ class StackMonitor:
         lat = self.latency_summary()
         return f"safety {mode} | {dist or 'no person'} | {rate} | latency p50 {lat['median']:.1f} ms"
 
+    def commands_only(self) -> None:
+        """Keep only the ``qdot_safe`` subscription (the latency): a lighter observer, whose
+        other subscriptions would otherwise cost the router and these cores their traffic."""
+        from shared.wire import Keys
+
+        keep = Keys(self.cell).qdot_safe
+        for sub in self._subs:
+            if sub.key != keep:
+                sub.close()
+        self._subs = [sub for sub in self._subs if sub.key == keep]
+
     def close(self) -> None:
         for sub in self._subs:
             sub.close()

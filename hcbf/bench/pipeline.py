@@ -8,11 +8,17 @@ publish, two router hops, the safety service's wait for its next cycle (up to on
 the *arrival* of the command, not at its application: the bridge applies it at its next 1 kHz
 period (at most 1 ms later) through the jerk-limited shaping stage.
 
+Two windows, one after the other on the same running stack: first ``rate_window`` seconds in
+which the observer subscribes to every stream (``rates_hz``: the achieved rate of each), then
+``duration`` seconds in which it subscribes to ``qdot_safe`` only (the latency and the CPU
+figures). The observer's other subscriptions would cost the router and the two cores ~430
+deliveries a second that no service of the pipeline needs.
+
 Also reported: ``hops_ms`` (the latency split at safety's command stamp: ``parts_to_command`` =
 perception's publish, the first router hop, safety's wake-up and the filter;
 ``command_to_arrival`` = encode, the second router hop, decode), ``cpu_pct`` (CPU of each
-process over the measured window, % of one core) and ``load_avg`` (the machine's 1-minute load
-at the start and the end: other jobs on the cores show up here, and in the tail).
+process over the latency window, % of one core) and ``load_avg`` (the machine's 1-minute load
+at the start and the end of that window: other jobs on the cores show up here, and in the tail).
 """
 
 from __future__ import annotations
@@ -26,9 +32,12 @@ from shared.bus import Bus
 
 
 def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: float = 3.0,
-        secure: bool = True, ready_timeout: float = 90.0) -> dict:
+        secure: bool = True, ready_timeout: float = 90.0, rate_window: float | None = None) -> dict:
     """``warmup`` counts from the first latency sample (the loop closed), which must arrive
-    within ``ready_timeout`` seconds of the start (a loaded machine starts the stack slowly)."""
+    within ``ready_timeout`` seconds of the start (a loaded machine starts the stack slowly).
+    ``rate_window`` (default: a quarter of ``duration``, 1-5 s) precedes the latency window."""
+    if rate_window is None:
+        rate_window = min(5.0, max(1.0, duration / 4))
     with Stack(scenario, seed=seed, cell="bench", insecure=not secure) as stack:
         with Bus(stack.bus_config()) as bus:
             monitor = StackMonitor(bus, stack.cell, distances=False)
@@ -41,18 +50,21 @@ def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: f
                 time.sleep(0.05)
             startup = time.monotonic() - t_start
             time.sleep(warmup)
+            start_counts = dict(monitor.counts)
+            t_rates = time.monotonic()
+            time.sleep(rate_window)
+            rates = monitor.rates(start_counts, time.monotonic() - t_rates)
+            monitor.commands_only()
             monitor.reset_latency()
             pids = {name: p.proc.pid for name, p in stack.processes.items() if p.proc is not None}
             pids["router"] = stack.router.proc.pid
             pids["bench"] = os.getpid()
             cpu0 = {name: _cpu_s(pid) for name, pid in pids.items()}
             load0 = _load1()
-            start_counts = dict(monitor.counts)
             t0 = time.monotonic()
             time.sleep(duration)
             elapsed = time.monotonic() - t0
             cpu = {name: round(100.0 * (_cpu_s(pid) - cpu0[name]) / elapsed, 1) for name, pid in pids.items()}
-            rates = monitor.rates(start_counts, elapsed)
             latency, hops = monitor.latency_report()
             monitor.close()
         codes = stack.stop()
@@ -61,6 +73,7 @@ def run(duration: float = 20.0, scenario: str = "hard", seed: int = 0, warmup: f
         "scenario": scenario,
         "secure": secure,
         "duration_s": elapsed,
+        "rate_window_s": rate_window,
         "startup_s": startup,
         "latency_ms": latency,
         "hops_ms": hops,

@@ -25,4 +25,7 @@ def test_pipeline_bench_reports_secure_latency_hops_and_cpu(secure, tmp_path, mo
     assert {"robot_bridge", "safety", "controller", "perception", "router", "bench"} <= set(result["cpu_pct"])
     assert all(v >= 0 for v in result["cpu_pct"].values())
     assert not math.isnan(result["load_avg"]["start"])
+    # The rates come from their own window, before the latency window (qdot_safe only).
+    assert result["rate_window_s"] > 0
+    assert all(result["rates_hz"].get(k, 0) > 0 for k in ("robot_state", "qdot_safe", "qdot_perf", "body_parts"))
     assert all(code == 0 for code in (c["exit_code"] for c in result["services"].values()))
