@@ -161,7 +161,7 @@ class MotionShaper:
     # -- queries ---------------------------------------------------------------------------
     @property
     def at_rest(self) -> bool:
-        return not (np.any(self.velocity) or np.any(self.acceleration))
+        return not (self.velocity.any() or self.acceleration.any())
 
     def time_to_rest(self) -> float:
         """Seconds of the fastest stop from the current state (slowest joint)."""
@@ -195,10 +195,10 @@ class MotionShaper:
     def step(self, target: np.ndarray | None) -> ShapedSample:
         """Advance one period towards ``target`` (``None``, wrong shape or non-finite: zero)."""
         t = self._zero if target is None else np.asarray(target, dtype=float)
-        if t.shape != (self.n,) or not np.all(np.isfinite(t)):
+        if t.shape != (self.n,) or not np.isfinite(t).all():
             t = self._zero
         lo, hi = self.target_bounds()
-        t = np.clip(t, lo, hi)
+        t = np.minimum(np.maximum(t, lo), hi)  # np.clip's values, without its dispatch
         if self.hold_fast_path and not self.acceleration.any() and bool((t == self.velocity).all()):
             # Already at the target with zero acceleration: ruckig's answer (after the snap
             # below) is exactly this state, so hold it without asking (tests/unit/test_shaping.py
@@ -222,7 +222,7 @@ class MotionShaper:
             a = np.array(self._out.new_acceleration)
         except Exception:  # ruckig raises for invalid input; never let that stop the stream
             ok = False
-        if not ok or not (np.all(np.isfinite(v)) and np.all(np.isfinite(a))):
+        if not ok or not (np.isfinite(v).all() and np.isfinite(a).all()):
             self.fallbacks += 1
             t = self._zero
             profile = braking.stop_profile(self.velocity, self.acceleration, self._a_max, self._j_max)

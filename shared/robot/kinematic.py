@@ -38,21 +38,26 @@ class KinematicArm:
     def applied_velocity(self, qdot_cmd: np.ndarray, dt: float) -> np.ndarray:
         """The velocity the arm would actually take for ``qdot_cmd`` over ``dt``."""
         cmd = np.asarray(qdot_cmd, dtype=float)
-        if cmd.shape != self.dq.shape or not np.all(np.isfinite(cmd)):
+        # min(max()) rather than np.clip, .all() rather than np.all: the same values, without
+        # their dispatch (this runs every simulated millisecond).
+        if cmd.shape != self.dq.shape or not np.isfinite(cmd).all():
             # Never integrate garbage: treat it as a request to stop.
             self.non_finite_commands += 1
             cmd = np.zeros_like(self.dq)
-        cmd = np.clip(cmd, -self.v_max, self.v_max)
+        v_max = self.v_max
+        cmd = np.minimum(np.maximum(cmd, -v_max), v_max)
         step = self.a_max * dt
-        return np.clip(cmd, self.dq - step, self.dq + step)
+        dq = self.dq
+        return np.minimum(np.maximum(cmd, dq - step), dq + step)
 
     def step(self, qdot_cmd: np.ndarray, dt: float) -> np.ndarray:
         """Advance by ``dt`` under ``qdot_cmd``; returns the new joint positions."""
         self.dq = self.applied_velocity(qdot_cmd, dt)
         q = self.q + self.dq * dt
-        clamped = np.clip(q, self.q_min, self.q_max)
-        if np.any(clamped != q):
+        clamped = np.minimum(np.maximum(q, self.q_min), self.q_max)
+        hit = clamped != q
+        if hit.any():
             self.limit_hits += 1
-            self.dq = np.where(clamped != q, 0.0, self.dq)
+            self.dq = np.where(hit, 0.0, self.dq)
         self.q = clamped
         return self.q

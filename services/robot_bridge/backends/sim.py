@@ -104,12 +104,12 @@ class SimBackend(Backend):
         cmd = np.array(qdot, dtype=float)
         if cmd.shape != (self.n_joints,):
             raise BackendError(f"sim: command must have shape ({self.n_joints},), got {cmd.shape}")
-        if not np.all(np.isfinite(cmd)):
+        if not np.isfinite(cmd).all():
             raise BackendError(f"sim: non-finite command {cmd.tolist()}")
         self._advance()  # the previous command holds until now
-        if np.any(np.abs(cmd) > self.v_max * (1 + _REL_TOL)):
+        if (np.abs(cmd) > self.v_max * (1 + _REL_TOL)).any():
             self._violation("velocity_limit", cmd)
-        if np.any(np.abs(cmd - self._command) > self.a_max * self._period_s * (1 + _REL_TOL) + 1e-12):
+        if (np.abs(cmd - self._command) > self.a_max * self._period_s * (1 + _REL_TOL) + 1e-12).any():
             self._violation("velocity_discontinuity", cmd)
         self._command = cmd
 
