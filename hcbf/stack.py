@@ -306,6 +306,11 @@ class StackMonitor:
     statuses: dict[str, int] = field(default_factory=dict)
     stop_reasons: dict[str, int] = field(default_factory=dict)
     last_state: Any = None
+    #: The robot states of the last ~1 s (250 Hz), oldest first: a body-part message is measured
+    #: against the state nearest its capture stamp, not against whichever state arrived last
+    #: (on a busy machine this observer's callbacks lag, and a person or arm moving at 1 m/s
+    #: covers 1 cm in 10 ms of that lag).
+    states: deque = field(default_factory=lambda: deque(maxlen=256))
     last_parts: Any = None
     last_distance: dict[str, float] = field(default_factory=dict)
     bad: int = 0
@@ -387,6 +392,7 @@ class StackMonitor:
         msg = self._decode(rec.payload, RobotState)
         if msg is not None:
             self.last_state = msg
+            self.states.append(msg)
 
     def _on_parts(self, rec) -> None:
         from shared.wire import BodyParts
@@ -398,7 +404,7 @@ class StackMonitor:
         if msg is None:
             return
         self.last_parts = msg
-        state = self.last_state
+        state = self.state_at(msg.header.stamp_ns)
         if state is None or not msg.k:
             return
         kin = self.model.compute(state.q)
@@ -408,6 +414,16 @@ class StackMonitor:
                 self.d_min[name] = min(self.d_min.get(name, np.inf), value)
                 self.priorities[name] = int(prio)
                 self.last_distance[name] = value
+
+    def state_at(self, stamp_ns: int) -> Any:
+        """The kept robot state whose stamp is nearest ``stamp_ns`` (None before the first)."""
+        states = self.states
+        best = None
+        for state in reversed(list(states)):  # a copy: the state callback appends meanwhile
+            if best is not None and abs(state.header.stamp_ns - stamp_ns) > abs(best.header.stamp_ns - stamp_ns):
+                break
+            best = state
+        return best
 
     def _on_status(self, rec) -> None:
         from shared.wire import SafetyStatus

@@ -56,3 +56,21 @@ def test_without_distances_states_and_parts_are_only_counted():
         monitor._on_parts(SimpleNamespace(payload=b"not decoded"))
     assert monitor.counts == {"robot_state": 3, "body_parts": 3}
     assert monitor.bad == 0 and monitor.last_state is None and monitor.last_parts is None
+
+
+def _state_msg(stamp_ns: int, q0: float):
+    from shared.wire import RobotState
+
+    return RobotState(header=make_header(1, stamp_ns=stamp_ns), q=np.full(7, q0), dq=np.zeros(7), ee_position=np.zeros(3),
+                      mode="moving")
+
+
+def test_body_parts_are_measured_against_the_state_nearest_their_capture():
+    # A lagging observer: the parts captured at t=100 ms arrive after the states up to 180 ms.
+    monitor = StackMonitor(_Bus(), "t")
+    assert monitor.state_at(0) is None
+    for k in range(10):
+        monitor._on_state(SimpleNamespace(payload=encode(_state_msg(k * 20_000_000, 0.01 * k))))
+    assert monitor.state_at(100_000_000).q[0] == 0.05
+    assert monitor.state_at(109_000_000).q[0] == 0.05 and monitor.state_at(111_000_000).q[0] == 0.06
+    assert monitor.state_at(10**12).q[0] == 0.09 and monitor.state_at(-5).q[0] == 0.0  # beyond the ends
