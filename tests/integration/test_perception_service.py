@@ -102,7 +102,8 @@ def robot_state_publisher(bus: Bus, rate_hz: float = 100.0) -> Iterator[None]:
     def run() -> None:
         seq = 0
         while not stop.is_set():
-            pub.put(encode(RobotState(make_header(seq), np.zeros(7), np.zeros(7), EE, "moving")))
+            pub.put(encode(RobotState(make_header(seq), np.zeros(7), np.zeros(7), EE, "moving",
+                                      last_command_stamp_ns=time.time_ns())))  # a commanded arm
             seq += 1
             stop.wait(1.0 / rate_hz)
 

@@ -45,8 +45,10 @@ class FakeClock:
         return self.value
 
 
-def robot_state(ee=EE, seq: int = 0) -> RobotState:
-    return RobotState(make_header(seq), np.zeros(7), np.zeros(7), np.asarray(ee, dtype=float), "moving")
+def robot_state(ee=EE, seq: int = 0, commanded: bool = True) -> RobotState:
+    """A state of an arm the safety service commands (``commanded=False``: none applied yet)."""
+    return RobotState(make_header(seq), np.zeros(7), np.zeros(7), np.asarray(ee, dtype=float), "moving",
+                      last_command_stamp_ns=1_700_000_000_000_000_000 if commanded else 0)
 
 
 # ------------------------------------------------------------------------------ sim source
@@ -115,12 +117,26 @@ def test_sim_holds_still_without_robot_state():
         np.testing.assert_array_equal(f.positions, frames[0].positions)
         assert not f.velocities.any()
     assert src.t == 0.0
-    assert "waiting for robot state" in src.detail
+    assert "waiting for a commanded robot" in src.detail
     # The scenario starts when the robot appears: one period later the person moves.
     moving = src.read(100 * 16 * MS, robot_state())
     assert not np.array_equal(moving.positions, frames[0].positions)
     assert src.t == pytest.approx(0.016)
     assert "t=0.0 s" in src.detail
+
+
+def test_sim_holds_still_until_a_command_reaches_the_robot():
+    # The bridge publishes states before the safety service runs: the scenario waits for the
+    # loop to close (the state reports an applied command), as the in-process runs start.
+    src = SimPersonSource("hard", 0, clock=FakeClock())
+    frames = [src.read(i * 16 * MS, robot_state(commanded=False)) for i in range(50)]
+    for f in frames:
+        np.testing.assert_array_equal(f.positions, frames[0].positions)
+        assert not f.velocities.any()
+    assert src.t == 0.0 and "waiting for a commanded robot" in src.detail
+    moving = src.read(50 * 16 * MS, robot_state())
+    assert not np.array_equal(moving.positions, frames[0].positions)
+    assert src.t == pytest.approx(0.016)
 
 
 def test_sim_long_gap_is_capped_and_substepped():

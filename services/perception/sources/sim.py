@@ -5,10 +5,14 @@ moving with its motion model (``shared.motion``); the spring-damper of the paper
 chases the end effector, taken from the newest ``RobotState.ee_position``.
 
 Time: the scenario clock advances by the real elapsed time between reads (the service's
-``now_ns``), and only while a robot state is known. Before the first robot state the person
-holds still at the scenario's start positions (velocity 0): the spring-damper has no target
-and the scenario "starts" when the robot appears. The elapsed time is integrated in substeps
-of at most the scenario's ``dt`` (10 ms for the built-ins), so the Euler integration of the
+``now_ns``), and only while the control loop is closed: a robot state is known and it reports
+an applied command (``last_command_stamp_ns`` set: the safety service is running). Until then
+the person holds still at the scenario's start positions (velocity 0), and the scenario
+"starts" when the first command reaches the robot, as in the in-process runs, where the filter
+acts from the first step. (Started together, the bridge publishes states at once while the
+safety service still warms up: a person moving then would walk into an arm nobody commands,
+seen on a slow machine as 2-3 cm of "violation" before the first safety cycle.) The elapsed
+time is integrated in substeps of at most the scenario's ``dt`` (10 ms for the built-ins), so the Euler integration of the
 spring-damper behaves the same whatever the service rate, and a gap longer than
 ``max_gap_s`` (a suspended process) is cut to it, so the person never leaps.
 
@@ -93,7 +97,7 @@ class SimPersonSource(BodyPartSource):
     def read(self, now_ns: int, robot_state: RobotState | None) -> BodyParts:
         last, self._last_ns = self._last_ns, now_ns
         self.reads += 1
-        if robot_state is None:
+        if robot_state is None or not robot_state.last_command_stamp_ns:
             self._holding = True
             self.velocities = np.zeros_like(self.positions)
         else:
@@ -107,7 +111,7 @@ class SimPersonSource(BodyPartSource):
 
     @property
     def detail(self) -> str:
-        what = "waiting for robot state (holding still)" if self._holding else f"t={self.t:.1f} s"
+        what = "waiting for a commanded robot (holding still)" if self._holding else f"t={self.t:.1f} s"
         return (
             f"simulated person, scenario {self.scenario.name} (seed {self.scenario.seed}), "
             f"{len(self.names)} parts, {what}"
