@@ -417,9 +417,8 @@ class StackMonitor:
 
     def state_at(self, stamp_ns: int) -> Any:
         """The kept robot state whose stamp is nearest ``stamp_ns`` (None before the first)."""
-        states = self.states
         best = None
-        for state in reversed(list(states)):  # a copy: the state callback appends meanwhile
+        for state in reversed(list(self.states)):  # a copy: the state callback appends meanwhile
             if best is not None and abs(state.header.stamp_ns - stamp_ns) > abs(best.header.stamp_ns - stamp_ns):
                 break
             best = state

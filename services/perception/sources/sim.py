@@ -12,9 +12,9 @@ the person holds still at the scenario's start positions (velocity 0), and the s
 acts from the first step. (Started together, the bridge publishes states at once while the
 safety service still warms up: a person moving then would walk into an arm nobody commands,
 seen on a slow machine as 2-3 cm of "violation" before the first safety cycle.) The elapsed
-time is integrated in substeps of at most the scenario's ``dt`` (10 ms for the built-ins), so the Euler integration of the
-spring-damper behaves the same whatever the service rate, and a gap longer than
-``max_gap_s`` (a suspended process) is cut to it, so the person never leaps.
+time is integrated in substeps of at most the scenario's ``dt`` (10 ms for the built-ins), so
+the Euler integration of the spring-damper behaves the same whatever the service rate, and a
+gap longer than ``max_gap_s`` (a suspended process) is cut to it, so the person never leaps.
 
 Models are stepped with ``step(t_end, h, ee)`` where ``t_end`` is the scenario time at the
 end of the substep: the time-parametrised models (linear, waypoints) then give their
