@@ -151,6 +151,25 @@ def acl_message(action: str) -> str:
     return s.strip().replace(" ", "_")
 
 
+PIPE_BYTES = 1 << 20
+
+
+def _grow_pipe(fd: int, size: int) -> int:
+    """Ask for a pipe buffer of ``size`` bytes (Linux, capped by /proc/sys/fs/pipe-max-size);
+    returns the size it has (0 where the platform cannot say)."""
+    import fcntl
+
+    if not hasattr(fcntl, "F_SETPIPE_SZ"):
+        return 0
+    try:
+        return fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, min(size, 2**31 - 1))  # a C int
+    except OSError:  # over the system's cap for this user: keep what it has
+        try:
+            return fcntl.fcntl(fd, fcntl.F_GETPIPE_SZ)
+        except OSError:
+            return 0
+
+
 class AclAudit:
     """Capture Zenoh's ACL decisions in this process and log each denial (see module doc)."""
 
@@ -168,6 +187,9 @@ class AclAudit:
         import zenoh
 
         read_fd, write_fd = os.pipe()
+        # Zenoh's logger blocks (and with it the router thread logging) while the pipe is full:
+        # a larger pipe (64 kB -> up to 1 MiB, ~4,000 lines) absorbs a burst the reader is slow on.
+        _grow_pipe(write_fd, PIPE_BYTES)
         real_stdout = os.dup(1)
         sys.stdout.flush()
         os.dup2(write_fd, 1)

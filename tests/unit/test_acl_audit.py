@@ -110,3 +110,25 @@ def test_other_lines_are_ignored():
     p = LineParser()
     assert p.feed("2026-12-21 INFO zenoh::net::runtime: something else\n") is None
     assert p.feed(line("Access control is enabled")) is None
+
+
+def test_the_audit_pipe_is_grown_to_absorb_bursts():
+    import os
+    import sys
+
+    import pytest
+
+    from shared.security.audit import PIPE_BYTES, _grow_pipe
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("pipe sizes are Linux's")
+    r, w = os.pipe()
+    try:
+        got = _grow_pipe(w, PIPE_BYTES)
+        cap = int(open("/proc/sys/fs/pipe-max-size").read())
+        assert got >= min(PIPE_BYTES, cap)
+        assert _grow_pipe(w, 1 << 30) == got  # over the cap: keeps its size, does not raise
+        assert _grow_pipe(w, 1 << 40) == got  # beyond a C int too
+    finally:
+        os.close(r)
+        os.close(w)
