@@ -305,7 +305,6 @@ class StackMonitor:
     #: Safety status messages seen, by status, and by stop reason (``status == "stop"``).
     statuses: dict[str, int] = field(default_factory=dict)
     stop_reasons: dict[str, int] = field(default_factory=dict)
-    last_state: Any = None
     #: The robot states of the last ~1 s (250 Hz), oldest first: a body-part message is measured
     #: against the state nearest its capture stamp, not against whichever state arrived last
     #: (on a busy machine this observer's callbacks lag, and a person or arm moving at 1 m/s
@@ -391,7 +390,6 @@ class StackMonitor:
             return  # only the distances read it: the pipeline benchmark's observer just counts
         msg = self._decode(rec.payload, RobotState)
         if msg is not None:
-            self.last_state = msg
             self.states.append(msg)
 
     def _on_parts(self, rec) -> None:
@@ -414,6 +412,12 @@ class StackMonitor:
                 self.d_min[name] = min(self.d_min.get(name, np.inf), value)
                 self.priorities[name] = int(prio)
                 self.last_distance[name] = value
+
+    @property
+    def last_state(self) -> Any:
+        """The newest robot state (None before the first)."""
+        states = self.states
+        return states[-1] if states else None
 
     def state_at(self, stamp_ns: int) -> Any:
         """The kept robot state whose stamp is nearest ``stamp_ns`` (None before the first)."""

@@ -88,7 +88,7 @@ class LineParser:
     _memo: dict[str, Denial] = field(default_factory=dict)  # cached decision's text -> Denial or _ALLOWED
 
     def feed(self, line: str) -> Denial | None:
-        if "access_control" not in line:
+        if _TARGET not in line:
             return None
         start = _message_at(line)
         if start >= 0 and line.startswith(_CACHED, start):
@@ -206,7 +206,7 @@ class AclAudit:
     def _read(self, fd: int) -> None:
         with os.fdopen(fd, "r", errors="replace", buffering=1 << 16) as stream:
             for line in stream:
-                if "access_control" not in line:
+                if _TARGET not in line:
                     # Any other Zenoh log line goes where it would have gone.
                     self._out.write(line)
                     continue
