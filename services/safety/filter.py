@@ -227,6 +227,9 @@ _NO_GROUPS.setflags(write=False)
 #: ProxSuite's default initial inequality penalty (``settings.default_mu_in``).
 _PROXSUITE_MU_IN = 0.1
 
+_NO_VIOLATIONS = (None, None)  # ``HierarchicalCBFFilter._viol_of`` before any answer of the cycle
+
+
 def _exact(arr, shape: tuple[int, ...]) -> bool:
     """``arr`` is already what ``_finite_array`` returns (float64 ndarray of this shape)."""
     return type(arr) is np.ndarray and arr.dtype == np.float64 and arr.shape == shape
@@ -455,7 +458,8 @@ class HierarchicalCBFFilter:
         self._stage_layouts: dict = {}
         # rows -> the lexicographic strict stage: (its guess-only first try, its full solve)
         self._strict_problems: dict[int, tuple[_Problem, _Problem]] = {}
-        self._viol_of: tuple = (None, None)  # (qdot, lower - C qdot) of the last ``_status``
+        self._viol_of: tuple = _NO_VIOLATIONS  # (qdot, its ``_violations``) of the last call
+        self._per_level = np.zeros(MAX_LEVEL + 1)  # ``kernels.violations``'s output
         self._initial_guess = (
             proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             if self.config.warm_start
@@ -630,6 +634,7 @@ class HierarchicalCBFFilter:
 
         levels = obstacles.priorities
         self._prev_rows[0] = -1  # no QP solved yet in this cycle
+        self._viol_of = _NO_VIOLATIONS
         self._qp_count[0] = self._qp_count[1] = self._qp_count[2] = 0
         rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max, v_max)
         env_h: dict[str, float] = {}
@@ -695,12 +700,10 @@ class HierarchicalCBFFilter:
             if solved:
                 imminent = problem.imminent
                 attempts.append(f"{problem.stage}:solved")
-                viol = rows.lower - rows.C @ qdot
-                status = self._status(problem.stage, rows, qdot, viol)
+                status = self._status(problem.stage, rows, level_of_row, qdot)
                 if self.config.mode == "lexicographic" and problem.stage == "primary":
                     status = "degraded"
-                res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts,
-                                   viol)
+                res = self._result(qdot, status, problem.stage, rows, level_of_row, iterations, qp_ns, t0, attempts)
                 res.imminent = imminent
                 return self._finish(res, environment, unactuated)
             attempts.append(f"{problem.stage}:not-solved")
@@ -748,7 +751,7 @@ class HierarchicalCBFFilter:
                                                                   qdot_perf, lo, hi)
         if solved:
             attempts.append("primary:solved")
-            return qdot, "primary", self._status("primary", rows, qdot), iterations, qp_ns, False
+            return qdot, "primary", self._status("primary", rows, level_of_row, qdot), iterations, qp_ns, False
         deferred = defer and not self._proven_infeasible
 
         def strict_solve():
@@ -762,7 +765,7 @@ class HierarchicalCBFFilter:
             attempts.append("primary:solved" if ok else "primary:not-solved")
             if not ok:
                 return None
-            return answer, "primary", self._status("primary", rows, answer), iterations, qp_ns, False
+            return answer, "primary", self._status("primary", rows, level_of_row, answer), iterations, qp_ns, False
 
         use_kernels = self.use_kernels
         if not use_kernels:  # the NumPy reference's masks (the kernels test these themselves)
@@ -918,7 +921,7 @@ class HierarchicalCBFFilter:
         assert best is not None
         if partial or degraded:
             return best, "lexicographic_partial" if partial else "lexicographic", "degraded", iterations, qp_ns, False
-        return best, "lexicographic", self._status("lexicographic", rows, best), iterations, qp_ns, False
+        return best, "lexicographic", self._status("lexicographic", rows, level_of_row, best), iterations, qp_ns, False
 
     # -- stages ----------------------------------------------------------------------------
     def _stages(self, rows: BarrierRows, levels: np.ndarray, level_of_row: np.ndarray, obstacles: SphereObstacles):
@@ -1582,18 +1585,42 @@ class HierarchicalCBFFilter:
         s.verbose = False
         return qp
 
-    def _status(self, stage: str, rows: BarrierRows, qdot: np.ndarray, viol: np.ndarray | None = None) -> str:
-        """``degraded`` / ``infeasible`` by stage, else ``relaxed`` if any row is violated.
-
-        ``viol`` is ``lower - C qdot`` when the caller has it."""
+    def _status(self, stage: str, rows: BarrierRows, level_of_row: np.ndarray, qdot: np.ndarray) -> str:
+        """``degraded`` / ``infeasible`` by stage, else ``relaxed`` if any row is violated."""
         if stage == "secondary":
             return "degraded"
         if stage == "last_resort":
             return "infeasible"
-        if viol is None:
+        worst = self._violations(rows, level_of_row, qdot)[0]
+        return "relaxed" if worst > self.config.relaxed_tolerance else "ok"
+
+    def _violations(self, rows: BarrierRows, level_of_row: np.ndarray, qdot: np.ndarray) -> tuple[float, dict]:
+        """An answer's largest ``lower - C qdot`` over every row (-inf without rows), and the
+        relaxation each level of the body rows uses, ``max(0, max lower - C qdot)`` (its
+        ``deltas``). Kept for the same ``qdot`` within the cycle: ``_status`` and ``_result`` of
+        one answer both need it."""
+        cached = self._viol_of
+        if cached[0] is qdot:
+            return cached[1]
+        k, m = rows.h.shape
+        body = k * m
+        if self.use_kernels and _exact(qdot, (self.n,)):  # one compiled pass
+            per_level = self._per_level
+            worst = float(kernels.violations(rows.C, rows.lower, level_of_row, body, qdot, per_level))
+            values = per_level.tolist()
+            deltas = {lv: values[lv] for lv in level_of_row[:body:m].tolist()} if body else {}
+        else:
             viol = rows.lower - rows.C @ qdot
-        self._viol_of = (qdot, viol)  # ``_result`` of the same answer reuses it
-        return "relaxed" if viol.size and viol.max() > self.config.relaxed_tolerance else "ok"
+            worst = float(viol.max()) if viol.size else -np.inf
+            deltas = {}
+            if body:
+                per_obstacle = viol[:body].reshape(k, m).max(axis=1).tolist()
+                for lv, value in zip(level_of_row[:body:m].tolist(), per_obstacle):
+                    value = value if value > 0.0 else 0.0
+                    deltas[lv] = value if value > deltas.get(lv, 0.0) else deltas.get(lv, 0.0)
+        answer = (worst, deltas)
+        self._viol_of = (qdot, answer)
+        return answer
 
     def _result(
         self,
@@ -1606,25 +1633,15 @@ class HierarchicalCBFFilter:
         qp_ns: int,
         t0: int,
         attempts: list[str],
-        viol: np.ndarray | None = None,
         all_hold: bool = False,
     ) -> FilterResult:
-        """The cycle's result; ``viol`` (``lower - C qdot``) when the caller has it; ``all_hold``
-        when every row is known to hold (the fast path: every level's relaxation is 0)."""
-        k, m = rows.h.shape
-        body = k * m
-        if not body:
-            deltas: dict[int, float] = {}
-        elif all_hold:
-            deltas = dict.fromkeys(level_of_row[:body:m].tolist(), 0.0)
+        """The cycle's result; ``all_hold`` when every row is known to hold (the fast path: every
+        level's relaxation is 0)."""
+        if all_hold:
+            k, m = rows.h.shape
+            deltas: dict[int, float] = dict.fromkeys(level_of_row[:k * m:m].tolist(), 0.0) if k * m else {}
         else:
-            if viol is None:
-                viol = self._viol_of[1] if self._viol_of[0] is qdot else rows.lower - rows.C @ qdot
-            per_obstacle = viol[:body].reshape(k, m).max(axis=1).tolist()
-            deltas = {}
-            for lv, value in zip(level_of_row[:body:m].tolist(), per_obstacle):
-                value = value if value > 0.0 else 0.0
-                deltas[lv] = value if value > deltas.get(lv, 0.0) else deltas.get(lv, 0.0)
+            deltas = self._violations(rows, level_of_row, qdot)[1]
         return FilterResult(
             qdot=qdot,
             status=status,

@@ -38,6 +38,9 @@ solve (``filter._solve_working_set``).
 
 :func:`most_imminent` - the secondary stage's most imminent obstacle
 (``filter.HierarchicalCBFFilter._most_imminent`` is the reference).
+
+:func:`violations` - an answer's largest row violation and each level's relaxation, for its
+status and result (``filter.HierarchicalCBFFilter._violations`` is the reference).
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ __all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set",
            "fast_check", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active",
            "level_violation", "most_imminent", "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate",
            "previous_multipliers", "rows", "stage_layout", "stage_lower_bound", "tight_multipliers", "vectors_ok",
-           "working_set"]
+           "violations", "working_set"]
 
 _MIN_DISTANCE = 1e-9
 #: ``polish.ROUNDING``, as a literal: numba compiles a global in as a constant, and its cache
@@ -1053,6 +1056,27 @@ def most_imminent(h, normal, velocities, candidates):  # pragma: no cover - comp
         if best < 0 or t_min < best_t or (t_min == best_t and h_min < best_h):
             best, best_t, best_h = o, t_min, h_min
     return best
+
+
+@_jit
+def violations(C, lower, level_of_row, body, qdot, per_level):  # pragma: no cover - compiled
+    """An answer's largest ``lower_i - C_i qdot`` over every row (-inf without rows), and
+    ``per_level[lv]`` the largest ``max(0, lower_i - C_i qdot)`` over the first ``body`` rows (the
+    body rows) of level ``lv`` (``filter._violations``; its NumPy code is the reference)."""
+    n = qdot.shape[0]
+    worst = -np.inf
+    for lv in range(per_level.shape[0]):
+        per_level[lv] = 0.0
+    for i in range(C.shape[0]):
+        s = 0.0
+        for j in range(n):
+            s += C[i, j] * qdot[j]
+        s = lower[i] - s
+        if s > worst:
+            worst = s
+        if i < body and s > per_level[level_of_row[i]]:
+            per_level[level_of_row[i]] = s
+    return worst
 
 
 @_jit

@@ -20,8 +20,8 @@ from shared.robot.model import RobotModel
 #: The filter's internal kernels (their argument types do not depend on the caller's arrays; the
 #: ones they call, e.g. ``polish``, are compiled inside them).
 INTERNAL = ("answer_qp", "check_answer", "farkas", "working_set", "pair_out_of_reach",
-            "polished_iterate", "stage_layout", "stage_lower_bound", "level_violation", "most_imminent", "vectors_ok",
-            "geometry_finite", "fast_check")
+            "polished_iterate", "stage_layout", "stage_lower_bound", "level_violation", "violations", "most_imminent",
+            "vectors_ok", "geometry_finite", "fast_check")
 
 
 def _signatures() -> dict[str, set[str]]:

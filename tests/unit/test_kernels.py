@@ -167,3 +167,39 @@ def test_most_imminent_equals_the_reference():
         assert filter_kernels.most_imminent(h, normal, velocities, candidates) == ref
         seen.add(ref)
     assert len(seen) == 4
+
+
+def test_violations_equal_the_reference():
+    # An answer's largest row violation and each level's relaxation (``_status`` / ``_result``):
+    # random rows with unactuated ones (bound -inf), environment rows after the body rows (level
+    # -1: in the largest violation, never in a level's relaxation), repeated levels in any order,
+    # answers that keep every row (relaxations 0) and no rows at all.
+    from services.safety.barrier import BarrierRows
+    from services.safety.filter import HierarchicalCBFFilter
+
+    fast, ref = HierarchicalCBFFilter(7), HierarchicalCBFFilter(7)
+    ref.use_kernels = False
+    rng = np.random.default_rng(5)
+    relaxed = kept = 0
+    for trial in range(400):
+        k, m, env = int(rng.integers(0, 5)), int(rng.integers(0, 7)), int(rng.integers(0, 3))
+        count = k * m + env
+        C = rng.normal(size=(count, 7))
+        lower = rng.normal(0.0, 0.5, count)
+        lower[rng.random(count) < 0.1] = -np.inf
+        levels = rng.integers(0, 4, k)
+        level_of_row = np.concatenate([np.repeat(levels, m), np.full(env, -1)]).astype(np.int64)
+        rows = BarrierRows(C, lower, np.zeros((k, m)), np.zeros((k, m)), np.zeros((k, m, 3)),
+                           np.concatenate([np.repeat(np.arange(k), m), np.full(env, -1)]))
+        qdot = rng.normal(size=7) * (trial % 5 != 0)
+        if trial % 7 == 0:
+            rows.lower = C @ qdot - 0.1  # every row holds
+        got, want = fast._violations(rows, level_of_row, qdot), ref._violations(rows, level_of_row, qdot)
+        assert got[0] == pytest.approx(want[0], rel=1e-12, abs=1e-12)
+        assert list(got[1]) == list(want[1])  # the same levels, in the same order
+        for lv, value in want[1].items():
+            assert got[1][lv] == pytest.approx(value, rel=1e-12, abs=1e-12)
+            relaxed += value > 0.0
+            kept += value == 0.0
+        assert fast._violations(rows, level_of_row, qdot) is got  # kept for the same answer
+    assert relaxed > 100 and kept > 100
