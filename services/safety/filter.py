@@ -460,6 +460,10 @@ class HierarchicalCBFFilter:
         self._strict_problems: dict[int, tuple[_Problem, _Problem]] = {}
         self._viol_of: tuple = _NO_VIOLATIONS  # (qdot, its ``_violations``) of the last call
         self._per_level = np.zeros(MAX_LEVEL + 1)  # ``kernels.violations``'s output
+        #: What an unsolved stage returns as its velocity: never used (every caller tests
+        #: ``solved``), NaN and read-only so that it could not pass for an answer.
+        self._no_answer = np.full(self.n, np.nan)
+        self._no_answer.flags.writeable = False
         self._initial_guess = (
             proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             if self.config.warm_start
@@ -481,8 +485,10 @@ class HierarchicalCBFFilter:
         self._last_polished = False  # the last QP's answer is that polished point
         self._proven_infeasible = False  # the last working-set solve's strict rows: proven infeasible
         self._pairs_tested = False
-        self._qp_count = [0, 0, 0]  # this cycle's QPs posed, answered by a guess, by the dual method
-        self._tally = np.zeros(3, dtype=np.int64)  # the same, of one kernels.working_set call
+        # This cycle's QPs posed, answered by a guess, by the dual method: those of the Python loop
+        # (``_solve_qp``) and those ``kernels.working_set`` answered (added up in place).
+        self._qp_count = [0, 0, 0]
+        self._tally = np.zeros(3, dtype=np.int64)
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -673,6 +679,7 @@ class HierarchicalCBFFilter:
                                              all_hold=True),
                                 environment, unactuated)
 
+        self._tally.fill(0)  # (the fast path above poses no QP: it reports none without reading it)
         attempts: list[str] = []
         iterations = 0
         qp_ns = 0
@@ -1069,8 +1076,6 @@ class HierarchicalCBFFilter:
             # the loop below takes over (from the same round and working set) only for ProxSuite.
             active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
             qdot = np.empty(n)
-            tally = self._tally
-            tally[:] = 0
             perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
             code, done = kernels.working_set(
                 rows.C, rows.lower, group_of_row, active_mask, working, problem.group_weight, problem.group_cap, perf,
@@ -1078,24 +1083,17 @@ class HierarchicalCBFFilter:
                 self._prev_rows, self._prev_state, self._prev_lam, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
                 polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.GUESS_ROUNDS, polish.ROUNDS,
                 dual_active_set.STEPS, dual_active_set.VIOLATION_TOLERANCE, dual_active_set.DEPENDENT_TOLERANCE,
-                dual_active_set.RATE_TOLERANCE, tol, cfg.check_tolerance, _NO_GROUPS, tally, qdot)
-            if tally[0]:
-                counts = self._qp_count
-                counts[0] += int(tally[0])
-                counts[1] += int(tally[1])
-                counts[2] += int(tally[2])
+                dual_active_set.RATE_TOLERANCE, tol, cfg.check_tolerance, _NO_GROUPS, self._tally, qdot)
             if code == _WS_OUT_OF_REACH:
                 self._proven_infeasible = True
-                return np.minimum(np.maximum(np.zeros(n), lo), hi), False, 0, 0
+                return self._no_answer, False, 0, 0
             if code != _WS_PROXSUITE:
                 self._last_polished = code not in (_WS_STRICT_INFEASIBLE, _WS_INFEASIBLE)
                 if code == _WS_SOLVED or code == _WS_STRICT_BROKEN:
                     return qdot, code == _WS_SOLVED, 0, 0
                 if code == _WS_STRICT_INFEASIBLE:
                     self._proven_infeasible = True
-                if code == _WS_ROUNDS:
-                    return np.zeros(n), False, 0, 0
-                return np.full(n, np.nan), False, 0, 0
+                return self._no_answer, False, 0, 0
             rounds -= done
             tried = True  # this round's guesses and dual method: already tried in the kernel
         else:
@@ -1640,8 +1638,11 @@ class HierarchicalCBFFilter:
         if all_hold:
             k, m = rows.h.shape
             deltas: dict[int, float] = dict.fromkeys(level_of_row[:k * m:m].tolist(), 0.0) if k * m else {}
+            qps = guessed = dual = 0
         else:
             deltas = self._violations(rows, level_of_row, qdot)[1]
+            counts, tally = self._qp_count, self._tally.tolist()
+            qps, guessed, dual = counts[0] + tally[0], counts[1] + tally[1], counts[2] + tally[2]
         return FilterResult(
             qdot=qdot,
             status=status,
@@ -1652,9 +1653,9 @@ class HierarchicalCBFFilter:
             solve_us=(time.perf_counter_ns() - t0) / 1e3,
             qp_us=qp_ns / 1e3,
             attempts=attempts,
-            qps=self._qp_count[0],
-            guessed=self._qp_count[1],
-            dual=self._qp_count[2],
+            qps=qps,
+            guessed=guessed,
+            dual=dual,
         )
 
 
