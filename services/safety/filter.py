@@ -412,6 +412,16 @@ class _Problem:
             if arr is not None and arr.flags.writeable:
                 arr.setflags(write=False)
 
+    def with_caps(self, caps: np.ndarray) -> _Problem:
+        """This problem with other caps (made read-only), without ``__init__``: the lexicographic
+        stages pose one per stage and cycle from a cached layout, and a dataclass's ``__init__``
+        and ``__post_init__`` cost more than the rest of that."""
+        caps.setflags(write=False)
+        problem = _Problem.__new__(_Problem)
+        problem.__dict__.update(self.__dict__)
+        problem.group_cap = caps
+        return problem
+
 
 class _Workspace:
     """Preallocated padded QP data of one ProxSuite object (``(nv, bucket)`` key), filled in place.
@@ -452,10 +462,12 @@ class HierarchicalCBFFilter:
         self._ws: dict[tuple[int, int], _Workspace] = {}
         self._ones: dict[int, np.ndarray] = {}
         self._layouts: dict = {}  # (levels, rows) -> primary / last-resort problems (``_stages``)
-        #: (levels, rows, spheres, imminent) -> the secondary problem; (levels, rows, spheres, stage,
-        #: its levels, the relaxed ones) -> a lexicographic stage's groups, rows taking part, weights.
+        #: (levels, rows, spheres, imminent) -> the secondary problem; (levels, rows, spheres, its
+        #: levels, the relaxed ones, their weights, the stage and its settings) -> a lexicographic
+        #: stage's problem without its caps (``_Problem.with_caps``).
         self._secondaries: dict = {}
         self._stage_layouts: dict = {}
+        self._relaxed_levels: dict[bytes, list[int]] = {}  # obstacles' levels -> the relaxed ones, sorted
         # rows -> the lexicographic strict stage: (its guess-only first try, its full solve)
         self._strict_problems: dict[int, tuple[_Problem, _Problem]] = {}
         self._viol_of: tuple = _NO_VIOLATIONS  # (qdot, its ``_violations``) of the last call
@@ -825,12 +837,17 @@ class HierarchicalCBFFilter:
             return qdot, solved
 
         attempts.append("primary:deferred" if deferred else "primary:not-solved")
-        relaxed_levels = sorted({int(lv) for lv in levels.tolist() if lv > 0}) if rows.h.size else []
-        if not relaxed_levels:
+        level_bytes = levels.tobytes()
+        relaxed_levels = self._relaxed_levels.get(level_bytes)
+        if relaxed_levels is None:
+            if len(self._relaxed_levels) > 256:
+                self._relaxed_levels.clear()
+            relaxed_levels = self._relaxed_levels[level_bytes] = sorted({int(lv) for lv in levels.tolist() if lv > 0})
+        if not relaxed_levels or not rows.h.size:
             if deferred and (result := strict_solve()) is not None:
                 return result
             return None, "", "", iterations, qp_ns, True
-        layout_key = (levels.tobytes(), level_of_row.shape[0], rows.h.shape[1])
+        layout_key = (level_bytes, level_of_row.shape[0], rows.h.shape[1])
         fixed: dict[int, float] = {}  # level -> delta* (its optimum given the levels above)
         best: np.ndarray | None = None
         partial = degraded = False
@@ -845,12 +862,12 @@ class HierarchicalCBFFilter:
             # A level fixed at 0 (kept) stays strict; the others get their relaxation variable.
             kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
             relaxed = [lv for lv in levels_in if lv not in kept]
-            # The groups, the rows taking part and the weights depend on the cycle's layout and
-            # the stage's levels only: cached (read-only); the caps (fixed levels' optima) do not.
+            # The problem but its caps (the fixed levels' optima) depends on the cycle's layout and
+            # the stage's levels only: cached (read-only), posed with this cycle's caps.
             wkey = tuple(weights[lv] for lv in relaxed)
-            skey = (layout_key, tuple(levels_in), tuple(relaxed), wkey)
-            cached = self._stage_layouts.get(skey)
-            if cached is None:
+            skey = (layout_key, tuple(levels_in), tuple(relaxed), wkey, stage, perf, staged, farkas)
+            template = self._stage_layouts.get(skey)
+            if template is None:
                 if use_kernels:
                     groups = np.empty(level_of_row.shape[0], dtype=np.int64)
                     active = np.empty(level_of_row.shape[0], dtype=bool)
@@ -864,14 +881,13 @@ class HierarchicalCBFFilter:
                     takes_part = np.zeros(MAX_LEVEL + 2, dtype=bool)
                     takes_part[[0, 1, *(lv + 1 for lv in levels_in)]] = True
                     active = takes_part[shifted]
-                cached = (groups, active, np.array(wkey, dtype=float))  # read-only once a _Problem holds them
+                template = _Problem(stage, groups, np.array(wkey, dtype=float), np.full(len(relaxed), np.inf),
+                                    active=active, performance_weight=perf, staged=staged, farkas=farkas,
+                                    stage_group=len(relaxed) - 1 if staged else -1)
                 if len(self._stage_layouts) > 256:
                     self._stage_layouts.clear()
-                self._stage_layouts[skey] = cached
-            groups, active, weight_array = cached
-            return _Problem(stage, groups, weight_array, np.array([caps[lv] for lv in relaxed]), active=active,
-                            performance_weight=perf, staged=staged, farkas=farkas,
-                            stage_group=len(relaxed) - 1 if staged else -1)
+                self._stage_layouts[skey] = template
+            return template.with_caps(np.array([caps[lv] for lv in relaxed]))
 
         for k in relaxed_levels:
             if best is not None and violation(best, k) <= cfg.relaxed_tolerance:
