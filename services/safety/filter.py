@@ -468,6 +468,8 @@ class HierarchicalCBFFilter:
         self._secondaries: dict = {}
         self._stage_layouts: dict = {}
         self._relaxed_levels: dict[bytes, list[int]] = {}  # obstacles' levels -> the relaxed ones, sorted
+        #: (obstacles' levels, parts) -> each obstacle's gamma and braking flag, any flag, each row's level
+        self._row_layouts: dict = {}
         # rows -> the lexicographic strict stage: (its guess-only first try, its full solve)
         self._strict_problems: dict[int, tuple[_Problem, _Problem]] = {}
         self._viol_of: tuple = _NO_VIOLATIONS  # (qdot, its ``_violations``) of the last call
@@ -615,11 +617,22 @@ class HierarchicalCBFFilter:
         """The body rows of one cycle (``C qdot >= lower``, acceleration-aware where configured)
         and the level of each row: exactly what the QP sees (also used by the LP audits)."""
         levels = obstacles.priorities
-        gamma = self._gamma_table[levels]
+        # Each obstacle's gamma and braking flag, and each row's level, depend on the obstacles'
+        # levels and the part count only: cached per layout (read-only).
+        key = (levels.tobytes(), levels.shape[0], len(geometry))
+        layout = self._row_layouts.get(key)
+        if layout is None:
+            if len(self._row_layouts) > 256:
+                self._row_layouts.clear()
+            gamma = self._gamma_table[levels]
+            aware_obstacle = self._braking_table[levels]
+            level_of_row = np.repeat(levels, len(geometry))
+            for arr in (gamma, aware_obstacle, level_of_row):
+                arr.setflags(write=False)
+            layout = self._row_layouts[key] = (gamma, aware_obstacle, bool(aware_obstacle.any()), level_of_row)
+        gamma, aware_obstacle, any_aware, level_of_row = layout
         rows = geometry_rows(geometry, obstacles, gamma, self.config.epsilon)
-        level_of_row = levels[rows.obstacle_of_row]
-        aware_obstacle = self._braking_table[levels]
-        if aware_obstacle.any():
+        if any_aware:
             if self.use_kernels:  # one compiled pass, in place; braking_reduction is the reference
                 n = rows.C.shape[1]
                 kernels.braking(
