@@ -10,7 +10,9 @@ compiles for a few seconds, later imports load the cache).
   (``shared.robot.model``);
 * :func:`chain` - the joints' world poses and their world-frame Jacobian ``J = [J_v; J_w]``
   (what Pinocchio's ``computeJointJacobians`` gives) for a tree of revolute joints;
-* :func:`velocity_bounds` - the joint-velocity box of ``shared.robot.limits.velocity_bounds``.
+* :func:`velocity_bounds` - the joint-velocity box of ``shared.robot.limits.velocity_bounds``;
+* :func:`finite` - ``np.isfinite(x).all()`` of a joint vector, without the ufunc's and the
+  reduction's fixed cost (two of them per cycle).
 
 ``ENABLED`` is False when numba is missing or ``HCBF_KERNELS=0``: callers then use the NumPy
 reference, and ``tests/unit/test_kernels.py`` checks both give the same numbers.
@@ -149,6 +151,15 @@ def shaping_bounds(position, velocity, acceleration, a_max, j_max, v_max, margin
         lo[i] = low
         hi[i] = h
     return lo, hi
+
+
+@_jit
+def finite(x):  # pragma: no cover - compiled
+    """Every entry of the 1-D float array ``x`` is finite (``np.isfinite(x).all()``)."""
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
 
 
 @_jit

@@ -252,7 +252,7 @@ class RobotModel:
     def velocity_bounds(self, q: np.ndarray, gamma_q: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
         """Admissible joint-velocity box at ``q`` (see ``shared.robot.limits``)."""
         if self.use_kernels and type(q) is np.ndarray and q.shape == (self.n,) and q.dtype == np.float64:
-            if not np.isfinite(q).all():
+            if not kernels.finite(q):
                 raise ValueError("q contains non-finite values")
             return kernels.velocity_bounds(
                 q, self.q_min, self.q_max, self.v_max, float(gamma_q), bool(self.fr3_rate_limits),
@@ -269,10 +269,10 @@ class RobotModel:
     # -- kinematics ----------------------------------------------------------------------
     def compute(self, q: np.ndarray) -> Kinematics:
         """Forward kinematics and positional Jacobians of every sphere and the end effector."""
-        q = np.asarray(q, dtype=float)
+        q = np.ascontiguousarray(q, dtype=float)  # (the kernels' one compiled layout)
         if q.shape != (self.n,):
             raise ValueError(f"q must have shape ({self.n},), got {q.shape}")
-        if not np.isfinite(q).all():
+        if not (kernels.finite(q) if self.use_kernels else np.isfinite(q).all()):
             raise ValueError("q contains non-finite values")
         model, data = self.model, self.data
         m = self._m

@@ -34,8 +34,19 @@ def test_kinematics_and_bounds_equal_the_reference(geometry) -> None:
             np.testing.assert_allclose(getattr(a.geometry, f), getattr(b.geometry, f), atol=1e-12, err_msg=f)
         for ga, gb in zip(fast.velocity_bounds(q, 7.0), ref.velocity_bounds(q, 7.0)):
             np.testing.assert_allclose(ga, gb, atol=1e-12)
-    with pytest.raises(ValueError, match="non-finite"):
-        fast.velocity_bounds(np.full(7, np.nan))
+    # Any non-finite joint, on both paths; a strided q is taken as well (copied contiguous).
+    for model in (fast, ref):
+        for j in (0, 3, 6):
+            for bad in (np.nan, np.inf, -np.inf):
+                q = np.zeros(7)
+                q[j] = bad
+                with pytest.raises(ValueError, match="non-finite"):
+                    model.velocity_bounds(q)
+                with pytest.raises(ValueError, match="non-finite"):
+                    model.compute(q)
+        strided = np.zeros((7, 2))[:, 0]
+        np.testing.assert_array_equal(model.compute(strided).ee_position, ref.compute(np.zeros(7)).ee_position)
+    assert kernels.finite(np.zeros(0)) and not kernels.finite(np.array([0.0, np.nan]))
 
 
 @pytest.mark.parametrize("geometry", ["paper", "fr3_hand", load_collision_model("fr3_flange", TOOL)])
