@@ -503,6 +503,17 @@ class HierarchicalCBFFilter:
         # (``_solve_qp``) and those ``kernels.working_set`` answered (added up in place).
         self._qp_count = [0, 0, 0]
         self._tally = np.zeros(3, dtype=np.int64)
+        # The compiled solvers' constants (``polish``, ``dual_active_set``) as they are when the
+        # filter is built, and ``kernels.working_set``'s arguments after the stage's own: the same
+        # for every call of this filter (~15 lookups a call spared).
+        self._solver_constants = (
+            polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER,
+            polish.GUESS_ROUNDS, polish.ROUNDS, dual_active_set.STEPS, dual_active_set.VIOLATION_TOLERANCE,
+            dual_active_set.DEPENDENT_TOLERANCE, dual_active_set.RATE_TOLERANCE)
+        self._working_set_tail = (
+            cfg.working_set_rounds, cfg.polish and cfg.polish_guess, cfg.polish and cfg.dual_active_set,
+            self._prev_rows, self._prev_state, self._prev_lam, *self._solver_constants, cfg.check_tolerance * 0.1,
+            cfg.check_tolerance, _NO_GROUPS, self._tally)
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -1087,11 +1098,7 @@ class HierarchicalCBFFilter:
         """
         n = self.n
         cfg = self.config
-        tol = cfg.check_tolerance * 0.1
-        iterations = 0
-        qp_ns = 0
         group_of_row = problem.group_of_row
-        relaxed = None if self.use_kernels else group_of_row >= 0  # the kernels test it themselves
         active = problem.active
         use_kernels = self.use_kernels
         self._proven_infeasible = False  # set when this stage's strict rows are proven infeasible
@@ -1106,13 +1113,8 @@ class HierarchicalCBFFilter:
             active_mask = self._all_rows(rows.lower.shape[0]) if active is None else active
             qdot = np.empty(n)
             perf = cfg.performance_weight if problem.performance_weight is None else problem.performance_weight
-            code, done = kernels.working_set(
-                rows.C, rows.lower, group_of_row, active_mask, working, problem.group_weight, problem.group_cap, perf,
-                qdot_perf, lo, hi, rounds, cfg.polish and cfg.polish_guess, cfg.polish and cfg.dual_active_set,
-                self._prev_rows, self._prev_state, self._prev_lam, polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE,
-                polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER, polish.GUESS_ROUNDS, polish.ROUNDS,
-                dual_active_set.STEPS, dual_active_set.VIOLATION_TOLERANCE, dual_active_set.DEPENDENT_TOLERANCE,
-                dual_active_set.RATE_TOLERANCE, tol, cfg.check_tolerance, _NO_GROUPS, self._tally, qdot)
+            code, done = kernels.working_set(rows.C, rows.lower, group_of_row, active_mask, working, problem.group_weight,
+                                             problem.group_cap, perf, qdot_perf, lo, hi, *self._working_set_tail, qdot)
             if code == _WS_OUT_OF_REACH:
                 self._proven_infeasible = True
                 return self._no_answer, False, 0, 0
@@ -1125,7 +1127,11 @@ class HierarchicalCBFFilter:
                 return self._no_answer, False, 0, 0
             rounds -= done
             tried = True  # this round's guesses and dual method: already tried in the kernel
-        else:
+        tol = cfg.check_tolerance * 0.1
+        iterations = 0
+        qp_ns = 0
+        relaxed = None if use_kernels else group_of_row >= 0  # the kernels test it themselves
+        if not use_kernels:
             reach_rows = rows.C @ (0.5 * (lo + hi)) + np.abs(rows.C) @ (0.5 * (hi - lo))
             strict = ~relaxed if active is None else ~relaxed & active
             if (strict & (reach_rows < rows.lower - cfg.check_tolerance)).any():
@@ -1235,11 +1241,8 @@ class HierarchicalCBFFilter:
             x = np.empty(nv)
             code = kernels.answer_qp(rows.C, rows.lower, idx, problem.group_of_row, weights, problem.group_cap, perf,
                                      qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k, guess, dual,
-                                     self._prev_rows, self._prev_state, self._prev_lam, polish.PRIMAL_TOLERANCE,
-                                     polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER,
-                                     polish.GUESS_ROUNDS, polish.ROUNDS, dual_active_set.STEPS,
-                                     dual_active_set.VIOLATION_TOLERANCE, dual_active_set.DEPENDENT_TOLERANCE,
-                                     dual_active_set.RATE_TOLERANCE, cfg.check_tolerance, _NO_GROUPS, ws.z, x,
+                                     self._prev_rows, self._prev_state, self._prev_lam, *self._solver_constants,
+                                     cfg.check_tolerance, _NO_GROUPS, ws.z, x,
                                      ws.act_rows, ws.act_state, ws.act_lam)
             ws.k = k
         else:

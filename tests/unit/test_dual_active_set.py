@@ -190,12 +190,12 @@ def test_an_undecided_qp_goes_to_proxsuite(monkeypatch):
     from hcbf.bench.filter import _random_state
 
     model = RobotModel()
-    capped = SafetyStep(model, FilterConfig(mode="lexicographic"))
     free = SafetyStep(model, FilterConfig(mode="lexicographic"))
     rng = np.random.default_rng(5)
     states = [_random_state(rng, model, 3) for _ in range(120)]
     reference = [free(q, qdot_perf, obs, kin=kin) for q, kin, qdot_perf, obs in states]
-    monkeypatch.setattr(das, "STEPS", 0)
+    monkeypatch.setattr(das, "STEPS", 0)  # a filter takes the solvers' constants when it is built
+    capped = SafetyStep(model, FilterConfig(mode="lexicographic"))
     iterations = 0
     for (q, kin, qdot_perf, obs), ref in zip(states, reference):
         res = capped(q, qdot_perf, obs, kin=kin)
@@ -218,6 +218,7 @@ def test_a_qp_handed_to_proxsuite_is_not_tried_twice(monkeypatch):
     states = [_random_state(rng, model, 3) for _ in range(60)]
     reference = [step(q, qdot_perf, obs, kin=kin) for q, kin, qdot_perf, obs in states]
     monkeypatch.setattr(das, "STEPS", 0)  # the dual method decides nothing: every QP is handed over
+    step = SafetyStep(model, FilterConfig(mode="lexicographic", polish_guess=False))  # (built with it)
     answer_qp = kernels.answer_qp
     calls = []
 
