@@ -675,9 +675,6 @@ class HierarchicalCBFFilter:
             dq = _finite_array("dq", dq, (n,))
 
         levels = obstacles.priorities
-        self._prev_rows[0] = -1  # no QP solved yet in this cycle
-        self._viol_of = _NO_VIOLATIONS
-        self._qp_count[0] = self._qp_count[1] = self._qp_count[2] = 0
         rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max, v_max)
         env_h: dict[str, float] = {}
         if environment is not None and environment.lower.size:
@@ -715,7 +712,11 @@ class HierarchicalCBFFilter:
                                              all_hold=True),
                                 environment, unactuated)
 
-        self._tally.fill(0)  # (the fast path above poses no QP: it reports none without reading it)
+        # The cycle's QP bookkeeping (the fast path above poses no QP and reports none).
+        self._prev_rows[0] = -1  # no QP solved yet in this cycle
+        self._viol_of = _NO_VIOLATIONS
+        self._qp_count[0] = self._qp_count[1] = self._qp_count[2] = 0
+        self._tally.fill(0)
         attempts: list[str] = []
         iterations = 0
         qp_ns = 0
