@@ -172,7 +172,11 @@ Per cycle, the padded QP is filled and each working-set answer checked by compil
 or ``use_kernels = False`` selects it). A stage's working-set rounds run in one compiled call
 (``kernels.working_set``: fill, guesses, dual method, check) as long as no QP needs ProxSuite;
 only then does the Python loop take over, from that round, into buffers preallocated per QP
-shape (ProxSuite's objects are updated in place).
+shape (ProxSuite's objects are updated in place). What a call needs that does not change between
+cycles is built once: the compiled solvers' constants and settings (taken when the filter is
+built), the rows' levels and gains per obstacle layout, a lexicographic stage's problem per
+layout (posed with the cycle's caps); an answer's status and ``deltas`` come from one compiled
+pass over its rows (``kernels.violations``).
 """
 
 from __future__ import annotations
