@@ -1074,8 +1074,10 @@ def violations(C, lower, level_of_row, body, qdot, per_level):  # pragma: no cov
         s = lower[i] - s
         if s > worst:
             worst = s
-        if i < body and s > per_level[level_of_row[i]]:
-            per_level[level_of_row[i]] = s
+        if i < body:
+            lv = level_of_row[i]
+            if 0 <= lv < per_level.shape[0] and s > per_level[lv]:  # (levels are 0..MAX_LEVEL: never out)
+                per_level[lv] = s
     return worst
 
 
