@@ -17,6 +17,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--seed", type=int, default=0, help="random seed of the states")
     f.add_argument("--case", action="append", default=None, help="only this case (repeatable; default: all)")
     f.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
+    f.add_argument("--against", metavar="CHECKOUT", default=None,
+                   help="time against another checkout of this project in the same process, state by state "
+                        "(hcbf.bench.filter_against: for machines whose speed drifts)")
+    f.add_argument("--rounds", type=int, default=3, help="with --against: calls per state and version (fastest kept)")
     f.set_defaults(func=_filter)
     pl = bsub.add_parser("pipeline", help="end-to-end latency through a loopback router (starts the stack)")
     pl.add_argument("--duration", type=float, default=20.0, help="seconds measured")
@@ -52,6 +56,20 @@ def _bridge(args: argparse.Namespace) -> int:
 
 
 def _filter(args: argparse.Namespace) -> int:
+    if args.against is not None:
+        import sys
+
+        from hcbf.bench.filter_against import AgainstError, compare
+
+        if args.rounds < 1:
+            print("hcbf bench filter: --rounds must be >= 1", file=sys.stderr)
+            return 2
+        try:
+            result = compare(args.against, samples=args.samples, seed=args.seed, cases=args.case, rounds=args.rounds)
+        except AgainstError as exc:
+            print(f"hcbf bench filter: {exc}", file=sys.stderr)
+            return 2
+        return _emit(result, args.json_out)
     from hcbf.bench.filter import run
 
     return _emit(run(samples=args.samples, seed=args.seed, cases=args.case), args.json_out)
