@@ -11,7 +11,9 @@ How the other version is loaded (:func:`load_other`): this process's ``hcbf``, `
 kernels compile or load from its own cache), its steps and states are built while they are the
 imported ones (so its in-function imports find its own modules), and then this checkout's
 modules are put back. The other version's objects keep their own modules' globals. The other
-checkout must have ``hcbf.bench.filter`` with ``select`` and ``build``, as this one.
+checkout must have ``hcbf.bench.filter`` with ``select`` and ``build``, as this one. Each version
+builds its states with its own bench from the same seed: the same states while the bench's
+generator is unchanged (``differing_states`` shows it when not).
 
 Output per case: each version's ``median_us`` / ``p99_us`` / ``max_us`` and per stage (the stage
 this checkout's step ended in), ``ratio`` (this / other: median, p99, and the fallback states'
