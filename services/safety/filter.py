@@ -514,9 +514,11 @@ class HierarchicalCBFFilter:
             polish.PRIMAL_TOLERANCE, polish.DUAL_TOLERANCE, polish.PIVOT_TOLERANCE, polish.ACTIVE_MULTIPLIER,
             polish.GUESS_ROUNDS, polish.ROUNDS, dual_active_set.STEPS, dual_active_set.VIOLATION_TOLERANCE,
             dual_active_set.DEPENDENT_TOLERANCE, dual_active_set.RATE_TOLERANCE)
+        #: A working-set answer's rows violated by more than this join the working set.
+        self._grow_tolerance = cfg.check_tolerance * 0.1
         self._working_set_tail = (
             cfg.working_set_rounds, cfg.polish and cfg.polish_guess, cfg.polish and cfg.dual_active_set,
-            self._prev_rows, self._prev_state, self._prev_lam, *self._solver_constants, cfg.check_tolerance * 0.1,
+            self._prev_rows, self._prev_state, self._prev_lam, *self._solver_constants, self._grow_tolerance,
             cfg.check_tolerance, _NO_GROUPS, self._tally)
 
     # -- public ----------------------------------------------------------------------------
@@ -1132,7 +1134,7 @@ class HierarchicalCBFFilter:
                 return self._no_answer, False, 0, 0
             rounds -= done
             tried = True  # this round's guesses and dual method: already tried in the kernel
-        tol = cfg.check_tolerance * 0.1
+        tol = self._grow_tolerance
         iterations = 0
         qp_ns = 0
         relaxed = None if use_kernels else group_of_row >= 0  # the kernels test it themselves
@@ -1141,7 +1143,7 @@ class HierarchicalCBFFilter:
             strict = ~relaxed if active is None else ~relaxed & active
             if (strict & (reach_rows < rows.lower - cfg.check_tolerance)).any():
                 self._proven_infeasible = True
-                return np.clip(np.zeros(n), lo, hi), False, 0, 0
+                return self._no_answer, False, 0, 0
         for _ in range(rounds):
             idx = (working if active is None else working & active).nonzero()[0]  # 1-D: flatnonzero's ravel not needed
             x, solved, iters, ns = self._solve_qp(problem, rows, idx, qdot_perf, lo, hi, shortcuts=not tried)
@@ -1186,7 +1188,7 @@ class HierarchicalCBFFilter:
                 strict_ok = not strict.any() or slack[strict].min() >= -cfg.check_tolerance
                 return qdot, bool(strict_ok), iterations, qp_ns
             working |= violated
-        return np.zeros(n), False, iterations, qp_ns
+        return self._no_answer, False, iterations, qp_ns
 
     def _all_rows(self, count: int) -> np.ndarray:
         """A read-only all-True mask of ``count`` rows (cached: the kernels take a mask)."""
