@@ -692,3 +692,29 @@ def test_unconverged_infeasible_iterate_falls_back(monkeypatch):
     result = filt.solve(**args)
     assert result.stage == "stop" and result.status == "infeasible"
     assert np.all(result.qdot == 0.0)
+
+
+@pytest.mark.parametrize("kernels_on", [True, False])
+def test_qp_counts_are_the_cycles_own(fr3, kernels_on):
+    # qps / guessed / dual count one cycle's QPs: the same state solved again reports the same
+    # counts (nothing carried over from the cycle before), a fast-path cycle after QP cycles
+    # reports none, and the counts add up (guessed + dual <= posed).
+    from hcbf.bench.filter import _random_state
+
+    step = SafetyStep(fr3, FilterConfig(mode="lexicographic"))
+    step.filter.use_kernels = kernels_on and step.filter.use_kernels
+    rng = np.random.default_rng(8)
+    counted = fast_after_qp = 0
+    previous = None
+    for _ in range(150):
+        q, kin, qdot_perf, obstacles = _random_state(rng, fr3, 3)
+        first = step(q, qdot_perf, obstacles, kin=kin)
+        again = step(q, qdot_perf, obstacles, kin=kin)
+        assert (again.qps, again.guessed, again.dual) == (first.qps, first.guessed, first.dual)
+        assert first.guessed + first.dual <= first.qps
+        if first.stage == "fast":
+            assert first.qps == first.guessed == first.dual == 0
+            fast_after_qp += previous is not None and previous.qps > 0
+        counted += first.qps > 1
+        previous = again
+    assert counted > 10 and fast_after_qp > 5, (counted, fast_after_qp)
