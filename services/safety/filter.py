@@ -361,7 +361,7 @@ class FilterResult:
     h: np.ndarray  # (k, m) barrier value per (obstacle, robot sphere) at this state
     deltas: dict[int, float]  # relaxation actually used per priority level (>= 0)
     iterations: int  # ProxSuite iterations over all solves of this cycle
-    solve_us: float  # wall time of the whole filter call
+    solve_us: float  # wall time of the whole filter call (fused first pass: of the whole step, services.safety.fused)
     qp_us: float  # wall time inside ProxSuite (its init/update and solve calls)
     attempts: list[str] = field(default_factory=list)  # stages tried, with their outcome
     #: QPs posed in this cycle (every working-set round of every stage tried), and how many of
@@ -633,21 +633,7 @@ class HierarchicalCBFFilter:
     ) -> tuple[BarrierRows, np.ndarray]:
         """The body rows of one cycle (``C qdot >= lower``, acceleration-aware where configured)
         and the level of each row: exactly what the QP sees (also used by the LP audits)."""
-        levels = obstacles.priorities
-        # Each obstacle's gamma and braking flag, and each row's level, depend on the obstacles'
-        # levels and the part count only: cached per layout (read-only).
-        key = (levels.tobytes(), levels.shape[0], len(geometry))
-        layout = self._row_layouts.get(key)
-        if layout is None:
-            if len(self._row_layouts) > 256:
-                self._row_layouts.clear()
-            gamma = self._gamma_table[levels]
-            aware_obstacle = self._braking_table[levels]
-            level_of_row = np.repeat(levels, len(geometry))
-            for arr in (gamma, aware_obstacle, level_of_row):
-                arr.setflags(write=False)
-            layout = self._row_layouts[key] = (gamma, aware_obstacle, bool(aware_obstacle.any()), level_of_row)
-        gamma, aware_obstacle, any_aware, level_of_row = layout
+        gamma, aware_obstacle, any_aware, level_of_row = self._row_layout(obstacles.priorities, len(geometry))
         rows = geometry_rows(geometry, obstacles, gamma, self.config.epsilon)
         if any_aware:
             if self.use_kernels:  # one compiled pass, in place; braking_reduction is the reference
@@ -662,6 +648,23 @@ class HierarchicalCBFFilter:
                 reduction = braking_reduction(rows, obstacles, dq, a_max, j_max, self.config.braking_fraction, v_max)
                 rows.lower = rows.lower + np.where(aware, gamma[rows.obstacle_of_row] * reduction, 0.0)
         return rows, level_of_row
+
+    def _row_layout(self, levels: np.ndarray, parts: int) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
+        """``(gamma, aware, any aware, level_of_row)``: each obstacle's gamma and braking flag, and
+        each row's level. They depend on the obstacles' levels and the part count only: cached
+        per layout (read-only)."""
+        key = (levels.tobytes(), levels.shape[0], parts)
+        layout = self._row_layouts.get(key)
+        if layout is None:
+            if len(self._row_layouts) > 256:
+                self._row_layouts.clear()
+            gamma = self._gamma_table[levels]
+            aware_obstacle = self._braking_table[levels]
+            level_of_row = np.repeat(levels, parts)
+            for arr in (gamma, aware_obstacle, level_of_row):
+                arr.setflags(write=False)
+            layout = self._row_layouts[key] = (gamma, aware_obstacle, bool(aware_obstacle.any()), level_of_row)
+        return layout
 
     def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int,
                dq=None, a_max=_A_MAX, j_max=_J_MAX, v_max=_V_MAX) -> FilterResult:
@@ -680,9 +683,7 @@ class HierarchicalCBFFilter:
         if dq is not None:
             dq = _finite_array("dq", dq, (n,))
 
-        levels = obstacles.priorities
         rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max, v_max)
-        env_h: dict[str, float] = {}
         if environment is not None and environment.lower.size:
             # Static obstacles: appended after the body rows, level ENVIRONMENT_LEVEL (strict).
             rows = BarrierRows(
@@ -712,6 +713,17 @@ class HierarchicalCBFFilter:
             q_clip = np.minimum(np.maximum(qdot_perf, lo), hi)  # np.clip, without its overhead
             working = rows.C @ q_clip < rows.lower
             violated = bool(working.any())
+        return self._after_fast_check(rows, level_of_row, working, q_clip, unactuated, violated, qdot_perf, lo, hi,
+                                      obstacles, environment, t0)
+
+    def _after_fast_check(self, rows: BarrierRows, level_of_row: np.ndarray, working: np.ndarray,
+                          q_clip: np.ndarray, unactuated: int, violated: bool, qdot_perf: np.ndarray,
+                          lo: np.ndarray, hi: np.ndarray, obstacles: SphereObstacles,
+                          environment: EnvironmentRows | None, t0: int) -> FilterResult:
+        """The cycle from its fast check on (``_solve``, and ``services.safety.fused`` with the
+        same rows from one compiled call): the fast path's result, or the stages."""
+        n = self.n
+        levels = obstacles.priorities
         if not violated:
             # Every row holds (C q >= lower): no relaxation used at any level.
             return self._finish(self._result(q_clip, "ok", "fast", rows, level_of_row, 0, 0, t0, ["fast"],

@@ -41,6 +41,12 @@ solve (``filter._solve_working_set``).
 
 :func:`violations` - an answer's largest row violation and each level's relaxation, for its
 status and result (``filter.HierarchicalCBFFilter._violations`` is the reference).
+
+:func:`step_rows` - a safety step up to the filter's first pass in one call: the robot model's
+kernels (``shared.robot.kernels``: kinematics, points, joint box), the acceleration window, then
+:func:`rows`, :func:`braking` and :func:`fast_check` (``services.safety.fused``; the step's
+separate calls are the reference, and the step checks at start-up that both agree bit for bit:
+numba's cache does not notice a change of the robot model's kernels in their own file).
 """
 
 from __future__ import annotations
@@ -48,12 +54,18 @@ from __future__ import annotations
 import numpy as np
 
 from shared.robot.kernels import ENABLED, _jit
+from shared.robot.kernels import angular as _angular
+from shared.robot.kernels import box_axes as _box_axes
+from shared.robot.kernels import chain as _chain
+from shared.robot.kernels import finite as _finite
+from shared.robot.kernels import points as _points
+from shared.robot.kernels import velocity_bounds as _velocity_bounds
 
 __all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved", "farkas",
            "fast_check", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active",
            "level_violation", "most_imminent", "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate",
            "previous_multipliers", "rows", "stage_layout", "stage_lower_bound", "tight_multipliers", "vectors_ok",
-           "violations", "working_set"]
+           "step_rows", "violations", "working_set"]
 
 _MIN_DISTANCE = 1e-9
 #: ``polish.ROUNDING``, as a literal: numba compiles a global in as a constant, and its cache
@@ -1140,3 +1152,58 @@ def fast_check(C, lower, actuated, qdot_perf, lo, hi, q_clip, working):  # pragm
         working[i] = s < lower[i]
         violated = violated or working[i]
     return unactuated, violated
+
+
+@_jit
+def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, eps, fraction, j_max, gamma_q,
+              parents, placements, joint_axes, idx_v, out_ids, body, offsets, mask, sphere_only, axes_body, eye,
+              kind, radius, half, zero_jw, q_min, q_max, v_max, a_max, rate_limits, rl_lower, rl_upper, rl_offset,
+              rl_gain):  # pragma: no cover - compiled
+    """One safety step up to the fast check, as ``SafetyStep`` runs it call by call:
+    ``RobotModel.compute`` (``chain``, ``points``, ``angular``, ``box_axes``), ``velocity_bounds``,
+    ``step.acceleration_window`` when ``window`` (``dq`` and ``dt`` given), ``rows``, ``braking``
+    (with ``dq``, zero when not ``window`` and not given: the caller passes zeros) when
+    ``any_aware``, ``fast_check``. Returns ``(ok, lo, hi, C, lower, h, dist, normal, actuated,
+    q_clip, working, unactuated, violated)``; ``ok`` is False when ``q``, ``qdot_perf`` or ``dq``
+    is not finite, or the geometry or the box is not (the caller then takes the separate calls,
+    whose checks name what is wrong). The arguments after ``gamma_q`` are
+    ``RobotModel.kernel_constants()``."""
+    n = q.shape[0]
+    m = axes_body.shape[0]
+    ok = _finite(q) and _finite(qdot_perf) and _finite(dq)
+    H, J = _chain(q, parents, placements, joint_axes, idx_v, out_ids)
+    p, Jp = _points(H, body, offsets, J, mask)
+    A = p[:m]
+    B = p[m:2 * m]
+    Jc = Jp[:m]
+    if sphere_only:
+        Jw = zero_jw
+        axes = eye
+    else:
+        Jw = _angular(J, mask[:m])
+        axes = _box_axes(axes_body, H, body)
+    ok = ok and geometry_finite(A, B, Jc, Jw, radius)
+    lo, hi = _velocity_bounds(q, q_min, q_max, v_max, gamma_q, rate_limits, rl_lower, rl_upper, rl_offset, rl_gain)
+    if window:  # step.acceleration_window, element by element
+        for i in range(n):
+            wlo = dq[i] - a_max[i] * dt
+            whi = dq[i] + a_max[i] * dt
+            new_lo = max(lo[i], wlo)
+            new_hi = min(hi[i], whi)
+            if whi < lo[i]:
+                new_lo = whi
+                new_hi = whi
+            elif wlo > hi[i]:
+                new_lo = wlo
+                new_hi = wlo
+            lo[i] = new_lo
+            hi[i] = new_hi
+    ok = ok and vectors_ok(qdot_perf, lo, hi)
+    C, lower, h, dist, normal, actuated = rows(kind, A, B, radius, Jc, Jw, axes, half, P, V, Ro, gamma, eps,
+                                               sphere_only)
+    if any_aware:
+        braking(C, lower, normal, V, dq, a_max, j_max, v_max, fraction, actuated, aware, gamma)
+    q_clip = np.empty(n)
+    working = np.empty(C.shape[0], dtype=np.bool_)
+    unactuated, violated = fast_check(C, lower, actuated, qdot_perf, lo, hi, q_clip, working)
+    return ok, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated, violated

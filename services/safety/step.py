@@ -10,15 +10,19 @@ with the velocity the robot will really take, so the bridge's rate limiter never
 undoes a CBF correction. The same ``dq`` (at rest when not given) and the model's ``a_max`` and
 ``v_max`` feed
 the filter's acceleration-aware barrier where it is on (``services.safety.filter``).
+
+Where it can, a call runs its first pass (kinematics, box, rows, the fast check) as one compiled
+call (``services.safety.fused``) that gives the separate calls' numbers bit for bit.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from services.safety.barrier import SphereObstacles
+from services.safety.barrier import SphereObstacles, _finite_array
 from services.safety.environment import Environment
 from services.safety.filter import FilterConfig, FilterResult, HierarchicalCBFFilter
+from services.safety.fused import FusedRows
 from shared.robot.model import Kinematics, RobotModel
 
 
@@ -53,6 +57,10 @@ class SafetyStep:
         self.gamma_q = gamma_q
         #: Static workspace obstacles (never relaxed); empty by default.
         self.environment = environment or Environment()
+        #: The first pass in one compiled call (``services.safety.fused``), if it agrees with the
+        #: separate calls on probe states; None: the separate calls only.
+        fused = FusedRows(model, self.filter)
+        self.fused: FusedRows | None = fused if fused.agrees(gamma_q) else None
 
     @property
     def config(self) -> FilterConfig:
@@ -61,7 +69,9 @@ class SafetyStep:
     def bounds(self, q: np.ndarray, dq: np.ndarray | None = None, dt: float | None = None):
         lo, hi = self.model.velocity_bounds(q, self.gamma_q)
         if dq is not None and dt is not None:
-            lo, hi = acceleration_window(lo, hi, np.asarray(dq, dtype=float), self.model.a_max, dt)
+            # Checked here, so a bad dq is named as such (not as the box it would make).
+            dq = _finite_array("dq", dq, (self.model.n,))
+            lo, hi = acceleration_window(lo, hi, dq, self.model.a_max, dt)
         return lo, hi
 
     def cycle_rows(self, geometry, obstacles: SphereObstacles, dq: np.ndarray | None = None):
@@ -78,6 +88,10 @@ class SafetyStep:
         dq: np.ndarray | None = None,
         dt: float | None = None,
     ) -> FilterResult:
+        if kin is None and self.fused is not None and not len(self.environment):
+            result = self.fused(q, qdot_perf, obstacles, dq, dt, self.gamma_q)
+            if result is not None:
+                return result
         kin = self.model.compute(q) if kin is None else kin
         lo, hi = self.bounds(kin.q, dq, dt)
         env = None

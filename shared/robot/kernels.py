@@ -10,6 +10,7 @@ compiles for a few seconds, later imports load the cache).
   (``shared.robot.model``);
 * :func:`chain` - the joints' world poses and their world-frame Jacobian ``J = [J_v; J_w]``
   (what Pinocchio's ``computeJointJacobians`` gives) for a tree of revolute joints;
+* :func:`box_axes` - each primitive's axes in the world frame, ``axes_body R^T`` of its body;
 * :func:`velocity_bounds` - the joint-velocity box of ``shared.robot.limits.velocity_bounds``;
 * :func:`finite` - ``np.isfinite(x).all()`` of a joint vector, without the ufunc's and the
   reduction's fixed cost (two of them per cycle).
@@ -70,6 +71,21 @@ def angular(J, mask):  # pragma: no cover - compiled
             Jw[k, 1, c] = J[4, c] * mask[k, c]
             Jw[k, 2, c] = J[5, c] * mask[k, c]
     return Jw
+
+
+@_jit
+def box_axes(axes_body, H, body):  # pragma: no cover - compiled
+    """``axes[j] = axes_body[j] R_j^T`` with ``R_j = H[body[j], :3, :3]``: the rows of a box's
+    axes (identity for other primitives) in the world frame (``RobotModel.compute``)."""
+    m = axes_body.shape[0]
+    out = np.empty((m, 3, 3))
+    for j in range(m):
+        b = body[j]
+        for r in range(3):
+            for c in range(3):
+                out[j, r, c] = axes_body[j, r, 0] * H[b, c, 0] + axes_body[j, r, 1] * H[b, c, 1] \
+                    + axes_body[j, r, 2] * H[b, c, 2]
+    return out
 
 
 @_jit

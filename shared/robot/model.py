@@ -248,6 +248,23 @@ class RobotModel:
         parents = np.array(list(model.parents), dtype=np.int64)
         return parents, placements, axes, idx_v, np.array(self._joint_ids, dtype=np.int64)
 
+    def kernel_constants(self) -> tuple | None:
+        """The model's constants in the order ``services.safety.kernels.step_rows`` takes them
+        after its per-cycle arguments (the kinematics of ``compute``'s compiled path, then
+        ``velocity_bounds``'s limits, then ``a_max``), or None where ``compute`` does not run the
+        compiled chain (kernels off, or a joint that is not revolute about a fixed axis)."""
+        if not self.use_kernels or self._chain is None:
+            return None
+        m = self._m
+        return (
+            *self._chain, self._point_body, self._point_offset, self._point_mask, self._sphere_only,
+            self._axes_body, np.ascontiguousarray(np.broadcast_to(np.eye(3), (m, 3, 3))), self.primitive_kinds,
+            self.sphere_radii, self._half, self._zero_jw,
+            self.q_min, self.q_max, self.v_max, self.a_max,
+            bool(self.fr3_rate_limits), limits._RL_LOWER_STOP, limits._RL_UPPER_STOP, limits._RL_OFFSET,
+            limits._RL_GAIN,
+        )
+
     # -- limits --------------------------------------------------------------------------
     def velocity_bounds(self, q: np.ndarray, gamma_q: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
         """Admissible joint-velocity box at ``q`` (see ``shared.robot.limits``)."""
@@ -289,7 +306,7 @@ class RobotModel:
                 J = np.ascontiguousarray(data.J)
             p, Jp = kernels.points(Hb, self._point_body, self._point_offset, J, self._point_mask)
             Jw = self._zero_jw if self._sphere_only else kernels.angular(J, self._point_mask[:m])
-            axes = None if self._sphere_only else self._axes_body @ Hb[self._point_body[:m], :3, :3].transpose(0, 2, 1)
+            axes = None if self._sphere_only else kernels.box_axes(self._axes_body, Hb, self._point_body)
             return self._kinematics(q, p, Jp, Jw, axes)
         pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
         J = data.J  # (6, n): spatial Jacobian in the world frame, [J_v; J_w]

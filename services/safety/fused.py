@@ -1,0 +1,153 @@
+"""The safety step's first pass in one compiled call: kinematics, joint box, rows, fast check.
+
+``SafetyStep`` (``services.safety.step``) runs a cycle as separate calls: ``RobotModel.compute``
+(forward kinematics and the primitives' Jacobians), ``RobotModel.velocity_bounds`` and the
+acceleration window (the joint box), then the filter's input checks, ``cycle_rows`` (the barrier
+rows and the acceleration-aware barrier's increments) and its first pass (``fast_check``: the
+clipped performance command against every row). Each of those is a compiled kernel already, but
+at the paper's size the Python between them (the ``Kinematics``, ``GeometryState`` and
+``BarrierRows`` objects, eleven kernel dispatches, the checks of arrays the step has just made)
+costs more than the kernels' own arithmetic.
+
+:class:`FusedRows` makes the same kernel calls, in the same order with the same arguments, from
+inside one compiled function (``services.safety.kernels.step_rows``), and hands the rows to the
+filter where its own first pass would (``HierarchicalCBFFilter._after_fast_check``): the fast path
+returns from there, any other cycle goes on to the stages with the same rows. The numbers are
+the separate calls' bit for bit (same operations, same order; checked by
+``tests/unit/test_fused.py`` on the bench states of every geometry).
+
+It serves the calls it can answer exactly and leaves the rest to the separate calls:
+
+* a model whose kinematics run the compiled chain (``RobotModel.kernel_constants``), no static
+  environment, no ``kin`` given;
+* ``q``, ``qdot_perf`` and ``dq`` float64 vectors of the joint count, the obstacles'
+  arrays float64 and C-contiguous (anything else would compile another specialisation);
+* every input finite and the box non-empty. Otherwise the separate calls run, and their checks
+  raise the error that names what is wrong.
+
+One difference: ``FilterResult.solve_us`` then spans the whole step (kinematics included), as
+the two cannot be timed apart inside one call.
+
+**Start-up check.** numba's cache is invalidated by a change of a kernel's own source file only,
+and ``step_rows`` calls the robot model's kernels from ``shared/robot/kernels.py``: after an edit
+there, a cached ``step_rows`` could run the old code. :meth:`FusedRows.agrees` runs probe states
+through both and compares every array bit for bit; ``SafetyStep`` uses the fused call only if
+they agree (and logs a warning otherwise).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from services.safety import kernels
+from services.safety.barrier import BarrierRows, SphereObstacles, _obstacle_of_row
+from services.safety.filter import _J_MAX, FilterResult, HierarchicalCBFFilter, _exact, _per_joint
+from shared.robot.model import RobotModel
+
+log = logging.getLogger(__name__)
+
+
+def _plain(arr, shape: tuple[int, ...]) -> bool:
+    """A C-contiguous float64 ndarray of this shape: the one layout ``step_rows`` is compiled
+    for (another would compile a specialisation in the control loop)."""
+    return _exact(arr, shape) and arr.flags.c_contiguous
+
+
+class FusedRows:
+    """``step(q, qdot_perf, obstacles, dq, dt)`` through ``kernels.step_rows``, or None where the
+    separate calls must answer (module doc)."""
+
+    def __init__(self, model: RobotModel, filt: HierarchicalCBFFilter) -> None:
+        self.model = model
+        self.filter = filt
+        self.n = model.n
+        self.parts = len(model.sphere_names)
+        #: The model's constants as the kernel takes them (None: the fused call is unavailable).
+        self.constants = model.kernel_constants() if filt.use_kernels else None
+        self._zeros = np.zeros(self.n)
+        self._zeros.setflags(write=False)
+        self._j_max = _per_joint(_J_MAX, self.n)
+
+    @property
+    def available(self) -> bool:
+        return self.constants is not None
+
+    def rows(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float):
+        """``kernels.step_rows``'s answer for these inputs (the filter's row layout looked up),
+        or None when its preconditions do not hold (module doc)."""
+        n = self.n
+        if not (type(obstacles) is SphereObstacles and _plain(q, (n,)) and _plain(qdot_perf, (n,))
+                and (dq is None or _plain(dq, (n,)))):
+            return None
+        P, V, Ro = obstacles.positions, obstacles.velocities, obstacles.radii
+        k = P.shape[0]
+        if not (_plain(P, (k, 3)) and _plain(V, (k, 3)) and _plain(Ro, (k,))):
+            return None
+        window = dq is not None and dt is not None
+        if window and type(dt) is not float:
+            if not isinstance(dt, (int, float, np.floating)) or isinstance(dt, bool):
+                return None
+            dt = float(dt)
+        filt = self.filter
+        cfg = filt.config
+        gamma, aware, any_aware, level_of_row = filt._row_layout(obstacles.priorities, self.parts)
+        out = kernels.step_rows(
+            q, qdot_perf, self._zeros if dq is None else dq, window, dt if window else 0.0, P, V, Ro, gamma, aware,
+            any_aware, float(cfg.epsilon), float(cfg.braking_fraction), self._j_max, float(gamma_q), *self.constants)
+        return (out, level_of_row) if out[0] else None
+
+    def __call__(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float) -> FilterResult | None:
+        t0 = time.perf_counter_ns()
+        answer = self.rows(q, qdot_perf, obstacles, dq, dt, gamma_q)
+        if answer is None:
+            return None
+        (_, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated, violated), level_of_row = answer
+        k, m = h.shape
+        rows = BarrierRows(C, lower, h, dist, normal, _obstacle_of_row(k, m), actuated)
+        return self.filter._after_fast_check(rows, level_of_row, working, q_clip, unactuated, violated, qdot_perf,
+                                             lo, hi, obstacles, None, t0)
+
+    def agrees(self, gamma_q: float) -> bool:
+        """True if the fused call gives the separate calls' arrays bit for bit on probe states
+        (every primitive near a body part of each level, moving towards it; with and without
+        the acceleration window and ``dq``). See the module doc."""
+        if not self.available:
+            return False
+        from services.safety.step import acceleration_window
+
+        model, filt, n = self.model, self.filter, self.n
+        rng = np.random.default_rng(7)
+        for probe in range(3):
+            q = model.q_mid + rng.uniform(-0.5, 0.5, n) * (model.q_max - model.q_min) * 0.8
+            kin = model.compute(q)
+            anchors = kin.geometry.a[rng.integers(0, self.parts, size=3)] if self.parts else np.zeros((3, 3))
+            direction = rng.normal(size=(3, 3))
+            direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+            obstacles = SphereObstacles(anchors + 0.12 * direction, -0.8 * direction, np.full(3, 0.05),
+                                        np.array([0, 1, 2]))
+            qdot_perf = rng.normal(scale=0.8, size=n)
+            dq = None if probe == 0 else rng.normal(scale=0.3, size=n)
+            dt = 0.004 if probe == 2 else None
+            answer = self.rows(q, qdot_perf, obstacles, dq, dt, gamma_q)
+            if answer is None:
+                return False
+            (_, *fused), _ = answer
+            lo, hi = model.velocity_bounds(kin.q, gamma_q)
+            if dq is not None and dt is not None:
+                lo, hi = acceleration_window(lo, hi, dq, model.a_max, dt)
+            rows, _ = filt.cycle_rows(kin.geometry, obstacles, dq, model.a_max, v_max=model.v_max)
+            q_clip, working = np.empty(n), np.empty(rows.lower.shape[0], dtype=bool)
+            unactuated, violated = kernels.fast_check(rows.C, rows.lower, rows.actuated, qdot_perf, lo, hi, q_clip,
+                                                      working)
+            separate = (lo, hi, rows.C, rows.lower, rows.h, rows.distance, rows.normal, rows.actuated, q_clip, working,
+                        unactuated, violated)
+            for name, a, b in zip(("lo", "hi", "C", "lower", "h", "distance", "normal", "actuated", "q_clip",
+                                   "working", "unactuated", "violated"), fused, separate):
+                if not np.array_equal(np.asarray(a), np.asarray(b)):
+                    log.warning("safety: the fused step's %s differs from the separate calls' (probe %d): "
+                                "a stale numba cache? Using the separate calls.", name, probe)
+                    return False
+        return True

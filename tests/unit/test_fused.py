@@ -1,0 +1,195 @@
+"""The fused first pass (services.safety.fused) answers exactly as the step's separate calls."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from hcbf.bench.filter import build, select
+from services.safety import fused as fused_module
+from services.safety import kernels
+from services.safety.barrier import FilterInputError, SphereObstacles
+from services.safety.environment import Environment
+from services.safety.step import SafetyStep
+from shared.robot.geometry import load_collision_model
+from shared.robot.model import RobotModel
+
+needs_kernels = pytest.mark.skipif(not kernels.ENABLED, reason="numba kernels disabled (HCBF_KERNELS=0 or no numba)")
+
+TOOL = [{"type": "box", "name": "part", "center": [0, 0, 0.2], "half_extents": [0.03, 0.05, 0.04],
+         "axes": [[1, 0, 0], [0, 0.6, 0.8], [0, -0.8, 0.6]]}]
+
+
+def _same(a, b) -> bool:
+    return (np.array_equal(a.qdot, b.qdot) and a.stage == b.stage and a.status == b.status
+            and np.array_equal(a.h, b.h) and a.deltas == b.deltas and list(a.deltas) == list(b.deltas)
+            and a.attempts == b.attempts and (a.qps, a.guessed, a.dual) == (b.qps, b.guessed, b.dual)
+            and a.iterations == b.iterations and a.imminent == b.imminent
+            and a.unactuated_violations == b.unactuated_violations)
+
+
+def _both(step: SafetyStep, *args, **kwargs):
+    fused = step.fused
+    assert fused is not None
+    try:
+        a = step(*args, **kwargs)
+        step.fused = None
+        b = step(*args, **kwargs)
+    finally:
+        step.fused = fused
+    return a, b
+
+
+@needs_kernels
+@pytest.mark.parametrize("label", ["paper", "paper_active", "fr3_hand", "large", "paper_active:hcbf"])
+def test_fused_equals_the_separate_calls_on_bench_states(label: str) -> None:
+    """Every bench state, with and without ``dq`` and the acceleration window: the same result
+    bit for bit (command, stage, status, h, every level's relaxation, QP counts)."""
+    (case,) = select([label])
+    step, states = build(case, 120, 3)
+    rng = np.random.default_rng(4)
+    stages = set()
+    for i, (q, qdot_perf, obstacles) in enumerate(states):
+        dq = rng.normal(scale=0.3, size=q.shape) if i % 3 else None
+        dt = 0.004 if i % 3 == 2 else None
+        a, b = _both(step, q, qdot_perf, obstacles, dq=dq, dt=dt)
+        assert _same(a, b), (i, a.stage, b.stage)
+        stages.add(a.stage)
+    assert "fast" in stages or case.force_active
+    assert stages - {"fast"}  # the stages after the first pass as well
+
+
+@needs_kernels
+def test_fused_equals_the_separate_calls_with_boxes_and_unactuated_rows() -> None:
+    """A box tool (witness points off the reference point, a part inside the box) and parts on
+    the base link's primitives (rows no joint changes): the same result."""
+    model = RobotModel(geometry=load_collision_model("fr3_flange", TOOL))
+    step = SafetyStep(model)
+    assert step.fused is not None
+    rng = np.random.default_rng(5)
+    inside = 0
+    for i in range(150):
+        q = model.random_configuration(rng, margin=0.1)
+        kin = model.compute(q)
+        g = kin.geometry
+        k = int(rng.integers(1, 5))
+        anchors = g.a[rng.integers(0, len(g), size=k)]
+        positions = anchors + rng.normal(scale=0.08 if i % 2 else 0.02, size=(k, 3))
+        obstacles = SphereObstacles(positions, rng.normal(scale=0.4, size=(k, 3)), rng.uniform(0.0, 0.08, k),
+                                    rng.integers(0, 3, size=k))
+        a, b = _both(step, q, rng.normal(scale=0.6, size=model.n), obstacles, dq=rng.normal(scale=0.2, size=7),
+                     dt=0.004 if i % 2 else None)
+        assert _same(a, b), i
+        inside += int((a.h < 0).any())
+    assert inside  # some parts overlapped a primitive
+
+
+@needs_kernels
+def test_fused_answers_no_obstacles_and_a_fast_cycle() -> None:
+    model = RobotModel()
+    step = SafetyStep(model)
+    res, ref = _both(step, model.q_mid, np.full(7, 0.1), SphereObstacles.empty())
+    assert _same(res, ref) and res.stage == "fast" and res.h.shape == (0, len(model.sphere_names))
+    assert res.solve_us > 0 and res.deltas == {}
+
+
+@needs_kernels
+def test_inputs_the_fused_call_does_not_take_go_to_the_separate_calls() -> None:
+    """Strided, integer and list inputs, a ``kin`` given, an environment: the separate calls
+    answer (the same numbers); bad inputs raise the separate calls' named errors."""
+    model = RobotModel(geometry="fr3_hand")
+    step = SafetyStep(model)
+    kin = model.compute(model.q_mid)
+    obstacles = SphereObstacles(kin.geometry.a[[2, 5]] + 0.1, np.full((2, 3), -0.3), np.full(2, 0.05),
+                                np.array([0, 2]))
+    q, perf, dq = model.q_mid.copy(), np.linspace(-0.5, 0.5, 7), np.full(7, 0.125)  # float32-exact
+    calls = []
+    real = step.fused.rows
+
+    def counting(*args):
+        out = real(*args)
+        calls.append(out is not None)
+        return out
+
+    step.fused.rows = counting
+    reference = step(q, perf, obstacles, dq=dq, dt=0.004)
+    assert calls == [True]
+    strided_q = np.repeat(q, 2)[::2]
+    for args, kwargs, taken in (
+        ((strided_q, perf, obstacles), {"dq": dq, "dt": 0.004}, False),
+        ((q, list(perf), obstacles), {"dq": dq, "dt": 0.004}, False),
+        ((q, perf, obstacles), {"dq": dq.astype(np.float32), "dt": 0.004}, False),
+        ((q, perf, obstacles), {"dq": dq, "dt": np.float64(0.004)}, True),
+    ):
+        calls.clear()
+        assert _same(step(*args, **kwargs), reference)
+        assert calls == [taken]
+    calls.clear()
+    step(q, perf, obstacles, dq=dq, dt=4)  # an int period: taken, as a float
+    assert calls == [True]
+    calls.clear()
+    assert _same(step(q, perf, obstacles, kin=kin, dq=dq, dt=0.004), reference) and calls == []
+    walled = SafetyStep(model, environment=Environment.from_config(
+        [{"type": "plane", "name": "table", "point": [0, 0, -0.5], "normal": [0, 0, 1]}]))
+    walled.fused.rows = counting
+    calls.clear()
+    walled(q, perf, obstacles, dq=dq, dt=0.004)
+    assert calls == []
+    for bad, field, dt in ((np.nan, "q", 0.004), (np.inf, "qdot_perf", 0.004), (-np.inf, "dq", None),
+                           (np.nan, "dq", 0.004)):
+        qq, pp, dd = q.copy(), perf.copy(), dq.copy()
+        {"q": qq, "qdot_perf": pp, "dq": dd}[field][3] = bad
+        errors = []
+        for fused in (step.fused, None):
+            calls.clear()
+            saved, step.fused = step.fused, fused
+            try:
+                with pytest.raises((ValueError, FilterInputError), match=field if field != "q" else "non-finite") as err:
+                    step(qq, pp, obstacles, dq=dd, dt=dt)
+            finally:
+                step.fused = saved
+            errors.append((type(err.value), str(err.value), list(calls)))
+        # The fused call declined; the separate calls named the input, as without it.
+        assert errors[0][:2] == errors[1][:2] and errors[0][2] == [False] and errors[1][2] == []
+    with pytest.raises(FilterInputError, match="qdot_perf"):
+        step(q, np.zeros(6), obstacles)
+    with pytest.raises(FilterInputError, match="obstacles"):
+        step(q, perf, "not obstacles")
+
+
+@needs_kernels
+def test_a_fused_call_that_disagrees_is_not_used(monkeypatch, caplog) -> None:
+    """The start-up check (a stale numba cache of the model's kernels): a fused call whose
+    numbers differ from the separate calls' is switched off, with a warning."""
+    real = kernels.step_rows
+
+    def stale(*args):
+        out = list(real(*args))
+        out[5] = out[5] + 1e-12  # h
+        return tuple(out)
+
+    monkeypatch.setattr(kernels, "step_rows", stale)
+    with caplog.at_level(logging.WARNING, logger="services.safety.fused"):
+        step = SafetyStep(RobotModel())
+    assert step.fused is None
+    assert "differs" in caplog.text and " h " in caplog.text
+    res = step(step.model.q_mid, np.zeros(7), SphereObstacles.empty())
+    assert res.stage == "fast"
+
+
+def test_no_fused_call_without_kernels() -> None:
+    """Without the kernels (or with a model whose kinematics are Pinocchio's): the separate
+    calls only."""
+    model = RobotModel()
+    model.use_kernels = False
+    assert model.kernel_constants() is None
+    step = SafetyStep(model)
+    assert step.fused is None
+    pinocchio_chain = RobotModel()
+    pinocchio_chain._chain = None
+    assert pinocchio_chain.kernel_constants() is None
+    step2 = SafetyStep(RobotModel())
+    step2.filter.use_kernels = False
+    assert not fused_module.FusedRows(step2.model, step2.filter).available
