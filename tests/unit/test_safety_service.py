@@ -274,3 +274,34 @@ def test_two_publishers_on_body_parts_stop_until_the_hold_passes(service):
     cmd, _ = _run(service, *args)
     assert cmd.status == "ok"
     np.testing.assert_allclose(cmd.qdot, qdot)
+
+
+def test_decoded_messages_take_the_fused_first_pass(service):
+    """What the service hands its step from decoded wire messages (read-only float64 arrays, the
+    separation margin's positions and radii) is what the fused first pass takes
+    (services.safety.fused), so the service's cycles run it; the same cycle through the
+    separate calls gives the same command."""
+    from shared.wire import decode
+
+    if service.step.fused is None:
+        pytest.skip("numba kernels disabled")
+    fused = service.step.fused
+    taken = []
+    real = fused.rows
+    fused.rows = lambda *a: taken.append(real(*a) is not None) or real(*a)
+    now = time.time_ns()
+    wire = [decode(encode(m)) for m in (
+        _state(now), _parts(now, [EE + [0.15, 0, 0], EE + [0, 0.3, 0]], velocities=[[-0.3, 0, 0], [0, 0, 0]],
+                            names=["head", "right_hand"], priorities=[0, 2]),
+        _perf(now, np.full(7, 0.3)))]
+    mono, wall = time.monotonic_ns(), time.time_ns()  # one instant for both: the same ages and margins
+    inbound = [Inbound(m, mono) for m in wire]
+    cmd, _ = service.cycle(mono, wall, *inbound)
+    assert taken == [True]
+    service.step.fused = None
+    try:
+        again, _ = service.cycle(mono, wall, *inbound)
+    finally:
+        service.step.fused = fused
+    assert cmd.status == again.status and cmd.status != "ok"  # the head in the way: the stages ran
+    np.testing.assert_array_equal(cmd.qdot, again.qdot)
