@@ -478,6 +478,7 @@ class HierarchicalCBFFilter:
         self._strict_problems: dict[int, tuple[_Problem, _Problem]] = {}
         self._viol_of: tuple = _NO_VIOLATIONS  # (qdot, its ``_violations``) of the last call
         self._per_level = np.zeros(MAX_LEVEL + 1)  # ``kernels.violations``'s output
+        self._stage_lp_solver = None  # ``_stage_lp`` (created on first use: HiGHS's import takes ~0.2 s)
         #: What an unsolved stage returns as its velocity: never used (every caller tests
         #: ``solved``), NaN and read-only so that it could not pass for an answer.
         self._no_answer = np.full(self.n, np.nan)
@@ -605,9 +606,8 @@ class HierarchicalCBFFilter:
         ``max_groups`` relaxation groups and ``max_rows`` rows (larger ones are created when
         first needed)."""
         _exercise_kernels(self.config)
-        from scipy.optimize import linprog  # ``_stage_lp_point``'s solver: its import and first call
-
-        linprog([1.0], bounds=[(0.0, 1.0)], method="highs")
+        # ``_stage_lp_point``'s solver: its first solve.
+        self._stage_lp.solve(np.array([1.0]), np.ones((1, 1)), np.array([0.5]), np.zeros(1), np.ones(1))
         for groups in range(max_groups + 1):
             nv = self.n + groups
             bucket = 4
@@ -1483,36 +1483,40 @@ class HierarchicalCBFFilter:
             return out
         return self._polished(ws, k, polish.tight_multipliers(ws.C, ws.lower, k, ws.l_box, ws.u_box, x), idx)
 
+    @property
+    def _stage_lp(self):
+        """``_stage_lp_point``'s solver (``services.safety.stage_lp``), created on first use."""
+        if self._stage_lp_solver is None:
+            from services.safety.stage_lp import StageLP
+
+            self._stage_lp_solver = StageLP()
+        return self._stage_lp_solver
+
     def _stage_lp_point(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray,
                         hi: np.ndarray) -> np.ndarray | None:
         """The joint velocity of the stage's exact LP optimum, or None if the LP fails.
 
         ``min delta_k`` over ``[qdot; delta]`` s.t. the stage's rows (``C_i qdot + delta_g(i) >=
         l_i``, strict rows without ``delta``), the fixed levels' ``0 <= delta_g <= cap_g``, the
-        box. HiGHS through scipy (~1.3 ms here): only for a stage its re-centred passes did not
-        certify (~0.5 % of the bench's stages); a pass centred at this point then leaves an
-        excess of order ``mu`` over the optimum."""
-        from scipy.optimize import linprog  # imported by ``warm_up`` before the loop
-
+        box. HiGHS (``services.safety.stage_lp``, ~0.4-0.5 ms here): only for a stage its
+        re-centred passes did not certify (~0.5 % of the bench's stages); a pass centred at this
+        point then leaves an excess of order ``mu`` over the optimum."""
         n = self.n
         use = np.isfinite(rows.lower) if problem.active is None else problem.active & np.isfinite(rows.lower)
         groups = problem.group_of_row[use]
         ng = problem.group_weight.size
         A = np.zeros((groups.size, n + ng))
-        A[:, :n] = -rows.C[use]
+        A[:, :n] = rows.C[use]
         relaxed = np.flatnonzero(groups >= 0)
-        A[relaxed, n + groups[relaxed]] = -1.0
+        A[relaxed, n + groups[relaxed]] = 1.0
         cost = np.zeros(n + ng)
         cost[n + problem.stage_group] = 1.0
-        bounds = [(float(a), float(b)) for a, b in zip(lo, hi)]
-        bounds += [(0.0, float(cap) if np.isfinite(cap) else None) for cap in problem.group_cap]
-        try:
-            res = linprog(cost, A_ub=A, b_ub=-rows.lower[use], bounds=bounds, method="highs")
-        except ValueError:
+        col_lower = np.concatenate([lo, np.zeros(ng)])
+        col_upper = np.concatenate([hi, problem.group_cap])  # an infinite cap: no upper bound
+        x = self._stage_lp.solve(cost, A, rows.lower[use], col_lower, col_upper)
+        if x is None:
             return None
-        if res.status != 0 or res.x is None or not np.isfinite(res.x).all():
-            return None
-        return np.minimum(np.maximum(res.x[:n], lo), hi)
+        return np.minimum(np.maximum(x[:n], lo), hi)
 
     def _stage_lower_bound(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray, hi: np.ndarray) -> float:
         """A lower bound on the stage's ``delta*`` (the LP ``min t`` s.t. its level's rows
