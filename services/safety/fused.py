@@ -21,7 +21,9 @@ It serves the calls it can answer exactly and leaves the rest to the separate ca
 * a model whose kinematics run the compiled chain (``RobotModel.kernel_constants``), no static
   environment, no ``kin`` given;
 * ``q``, ``qdot_perf`` and ``dq`` float64 vectors of the joint count, the obstacles'
-  arrays float64 and C-contiguous (anything else would compile another specialisation);
+  arrays float64, all C-contiguous and writable: the one signature ``step_rows`` is compiled
+  for (``hcbf.precompile`` and the service's warm-up compile or load it; any other array type
+  would compile another specialisation, ~10 s, inside the control loop);
 * every input finite and the box non-empty. Otherwise the separate calls run, and their checks
   raise the error that names what is wrong.
 
@@ -51,9 +53,13 @@ log = logging.getLogger(__name__)
 
 
 def _plain(arr, shape: tuple[int, ...]) -> bool:
-    """A C-contiguous float64 ndarray of this shape: the one layout ``step_rows`` is compiled
-    for (another would compile a specialisation in the control loop)."""
-    return _exact(arr, shape) and arr.flags.c_contiguous
+    """A writable C-contiguous float64 ndarray of this shape: the one array type ``step_rows`` is
+    compiled for (numba types a read-only or strided array apart: another type would compile
+    another specialisation, ~10 s, in the control loop)."""
+    if not _exact(arr, shape):
+        return False
+    flags = arr.flags
+    return flags.c_contiguous and flags.writeable
 
 
 class FusedRows:
@@ -67,8 +73,9 @@ class FusedRows:
         self.parts = len(model.sphere_names)
         #: The model's constants as the kernel takes them (None: the fused call is unavailable).
         self.constants = model.kernel_constants() if filt.use_kernels else None
+        # dq when none is given. Writable like a caller's dq (numba would type a read-only one
+        # apart: a second specialisation); the kernel never writes it.
         self._zeros = np.zeros(self.n)
-        self._zeros.setflags(write=False)
         self._j_max = _per_joint(_J_MAX, self.n)
 
     @property

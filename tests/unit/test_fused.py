@@ -193,3 +193,34 @@ def test_no_fused_call_without_kernels() -> None:
     step2 = SafetyStep(RobotModel())
     step2.filter.use_kernels = False
     assert not fused_module.FusedRows(step2.model, step2.filter).available
+
+
+@needs_kernels
+def test_one_compiled_signature_serves_every_call_it_takes() -> None:
+    """A new argument type would compile another specialisation of ``step_rows`` (~10 s) inside
+    the control loop: after the start-up check, the calls the fused path takes (with and
+    without dq, the window, decoded messages' arrays, any obstacle count) add no signature,
+    and read-only arrays (typed apart by numba) are left to the separate calls."""
+    model = RobotModel(geometry="fr3_hand")
+    step = SafetyStep(model)
+    before = set(kernels.step_rows.signatures)
+    assert before
+    taken = []
+    real = step.fused.rows
+    step.fused.rows = lambda *a: taken.append(real(*a) is not None) or real(*a)
+    rng = np.random.default_rng(9)
+    for i in range(24):
+        k = i % 5
+        kin = model.compute(model.random_configuration(rng))
+        obstacles = SphereObstacles(kin.geometry.a[rng.integers(0, len(kin.geometry), size=k)] + 0.1,
+                                    rng.normal(size=(k, 3)), np.full(k, 0.05), rng.integers(0, 3, size=k))
+        dq = None if i % 3 == 0 else rng.normal(size=7)
+        step(kin.q, rng.normal(size=7), obstacles, dq=dq, dt=0.004 if i % 3 == 2 else None)
+    assert all(taken) and len(taken) == 24
+    assert set(kernels.step_rows.signatures) == before
+    frozen = model.q_mid.copy()
+    frozen.setflags(write=False)
+    taken.clear()
+    res = step(frozen, np.zeros(7), SphereObstacles.empty())
+    assert taken == [False] and res.stage == "fast"
+    assert set(kernels.step_rows.signatures) == before
