@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from shared.parent_watch import child_env
 from shared.summary import sample_summary
 from services.scenario import TABLE2, Scenario, load_scenario
 
@@ -206,6 +207,8 @@ class Stack:
         # The services' config comes from files only, not from this shell's HCBF_* variables.
         for key in [k for k in self.env if k.upper().startswith("HCBF_")]:
             del self.env[key]
+        # ... but each stops when this process dies without stopping it (shared/parent_watch.py).
+        self.env = child_env(self.env)
         router_argv = [sys.executable, "-m", "hcbf.cli", "router", "--listen", self.endpoint]
         if self.secure:
             router_argv += ["--certs", str(self.certs), "--cell", cell, "--bridge-backend", self.bridge_backend]

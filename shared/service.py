@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
 
 from shared.bus import Bus, BusError, DropKind, Gate, Received, install_signal_handlers
+from shared.parent_watch import stop_with_parent
 from shared.health import Health, rss_mb
 from shared.cli_support import ArgumentParser, add_log_level_argument, configure_logging, exit_missing_extra
 from shared.config import ConfigError, add_config_arguments, config_from_args, dump_config
@@ -294,6 +295,7 @@ class Service:
     def _serve(cls, config: Any) -> int:
         stop = threading.Event()
         install_signal_handlers(stop)
+        stop_with_parent()  # started by a stack: stop when it dies (shared/parent_watch.py)
         try:
             service = cls(config, stop)
         except (ValueError, OSError) as exc:  # e.g. a source option that cannot work

@@ -108,6 +108,7 @@ def main(args: argparse.Namespace) -> int:
     import json
 
     from shared.bus import BusError, install_signal_handlers, run_router
+    from shared.parent_watch import stop_with_parent
 
     listen = args.listen or [DEFAULT_LISTEN_TLS if args.certs else DEFAULT_LISTEN]
     if args.print_config:
@@ -129,6 +130,7 @@ def main(args: argparse.Namespace) -> int:
             AclAudit().start()  # before the session opens: it owns Zenoh's log output
     stop = threading.Event()
     install_signal_handlers(stop)
+    stop_with_parent()  # started by a stack: stop when it dies (shared/parent_watch.py)
 
     def ready(endpoints: list[str]) -> None:
         extra = f" (status on http://{args.rest_host}:{args.rest_port}/status)" if args.rest_port else ""
