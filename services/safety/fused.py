@@ -123,6 +123,13 @@ class FusedRows:
         the acceleration window and ``dq``). See the module doc."""
         if not self.available:
             return False
+        try:
+            return self._agrees(gamma_q)
+        except Exception:  # noqa: BLE001 - a failed check leaves the separate calls, never a crash
+            log.exception("safety: the fused step's start-up check failed; using the separate calls")
+            return False
+
+    def _agrees(self, gamma_q: float) -> bool:
         from services.safety.step import acceleration_window
 
         model, filt, n = self.model, self.filter, self.n

@@ -178,6 +178,15 @@ def test_a_fused_call_that_disagrees_is_not_used(monkeypatch, caplog) -> None:
     res = step(step.model.q_mid, np.zeros(7), SphereObstacles.empty())
     assert res.stage == "fast"
 
+    def broken(*args):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(kernels, "step_rows", broken)  # a check that fails: the separate calls, no crash
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="services.safety.fused"):
+        step = SafetyStep(RobotModel())
+    assert step.fused is None and "start-up check failed" in caplog.text
+
 
 def test_no_fused_call_without_kernels() -> None:
     """Without the kernels (or with a model whose kinematics are Pinocchio's): the separate
