@@ -44,7 +44,7 @@ Modes:
   other (at most ``lexicographic_passes``, 3; on the bench's states 6-10 % of the stages need a
   second pass and ~0.5 % all three). A stage still uncertified after them (slow passes near
   degenerate optima, where the regularised multipliers give no bound) is re-centred once more at
-  its exact LP optimum (``_stage_lp_point``: HiGHS through scipy, ~1.3 ms; attempt
+  its exact LP optimum (``_stage_lp_point``: HiGHS by ``services.safety.stage_lp``, ~0.4-0.9 ms; attempt
   ``lex<k>:lp``; 2 of 6000 bench cycles).
   The tolerance ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage
   whose previous answer already keeps level ``k`` (violation 0) is skipped. Each pass is one
