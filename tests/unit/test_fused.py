@@ -146,7 +146,8 @@ def test_inputs_the_fused_call_does_not_take_go_to_the_separate_calls() -> None:
             calls.clear()
             saved, step.fused = step.fused, fused
             try:
-                with pytest.raises((ValueError, FilterInputError), match=field if field != "q" else "non-finite") as err:
+                expected = field if field != "q" else "non-finite"
+                with pytest.raises((ValueError, FilterInputError), match=expected) as err:
                     step(qq, pp, obstacles, dq=dd, dt=dt)
             finally:
                 step.fused = saved

@@ -30,8 +30,8 @@ def test_optimum_equals_scipys_highs_on_random_stage_lps() -> None:
         m, n = int(rng.integers(1, 40)), int(rng.integers(1, 9))
         cost, A, lower, col_lower, col_upper = _random_lp(rng, m, n)
         x = lp.solve(cost, A, lower, col_lower, col_upper)
-        ref = linprog(cost, A_ub=-A, b_ub=-lower, bounds=list(zip(col_lower, [None if np.isinf(u) else u for u in col_upper])),
-                      method="highs")
+        bounds = list(zip(col_lower, [None if np.isinf(u) else u for u in col_upper]))
+        ref = linprog(cost, A_ub=-A, b_ub=-lower, bounds=bounds, method="highs")
         assert ref.status == 0 and x is not None
         assert cost @ x == pytest.approx(ref.fun, abs=1e-9)
         # Feasible: rows (within HiGHS's feasibility tolerance) and bounds.
