@@ -18,7 +18,9 @@ the separate calls' bit for bit (same operations, same order; checked by
 
 It serves the calls it can answer exactly and leaves the rest to the separate calls:
 
-* a model whose kinematics run the compiled chain (``RobotModel.kernel_constants``), no static
+* a model whose kinematics run the compiled chain (``RobotModel.kernel_constants``, taken when
+  the step is built), the kernels on (``use_kernels`` of the model and the filter, read at each
+  call: setting either False selects the NumPy reference, as without this module), no static
   environment, no ``kin`` given;
 * ``q``, ``qdot_perf`` and ``dq`` float64 vectors of the joint count, the obstacles'
   arrays float64, all C-contiguous and writable: the one signature ``step_rows`` is compiled
@@ -86,6 +88,9 @@ class FusedRows:
         """``kernels.step_rows``'s answer for these inputs (the filter's row layout looked up),
         or None when its preconditions do not hold (module doc)."""
         n = self.n
+        filt = self.filter
+        if not (filt.use_kernels and self.model.use_kernels):  # the NumPy reference selected since
+            return None
         if not (type(obstacles) is SphereObstacles and _plain(q, (n,)) and _plain(qdot_perf, (n,))
                 and (dq is None or _plain(dq, (n,)))):
             return None
@@ -98,7 +103,6 @@ class FusedRows:
             if not isinstance(dt, (int, float, np.floating)) or isinstance(dt, bool):
                 return None
             dt = float(dt)
-        filt = self.filter
         cfg = filt.config
         gamma, aware, any_aware, level_of_row = filt._row_layout(obstacles.priorities, self.parts)
         out = kernels.step_rows(

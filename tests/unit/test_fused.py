@@ -203,6 +203,11 @@ def test_no_fused_call_without_kernels() -> None:
     step2 = SafetyStep(RobotModel())
     step2.filter.use_kernels = False
     assert not fused_module.FusedRows(step2.model, step2.filter).available
+    if step2.fused is not None:  # built with the kernels, then switched to the NumPy reference
+        assert step2.fused.rows(step2.model.q_mid, np.zeros(7), SphereObstacles.empty(), None, None, 10.0) is None
+        step2.filter.use_kernels = True
+        step2.model.use_kernels = False
+        assert step2.fused.rows(step2.model.q_mid, np.zeros(7), SphereObstacles.empty(), None, None, 10.0) is None
 
 
 @needs_kernels
