@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from services.safety import kernels
 from shared.config_errors import check_keys
 from shared.robot.geometry import BOX, CAPSULE, GeometryState
 
@@ -135,15 +136,28 @@ class Environment:
         return cls(planes, boxes)
 
     # -- rows ------------------------------------------------------------------------------
-    def rows(self, geometry: GeometryState, gamma: float, epsilon: float = 0.0) -> EnvironmentRows:
+    def rows(self, geometry: GeometryState, gamma: float, epsilon: float = 0.0,
+             reference: bool = False) -> EnvironmentRows:
+        """The rows of every obstacle, planes first, each obstacle's rows together. The planes'
+        rows come from one compiled pass (``services.safety.kernels.environment_planes``) when the
+        kernels are on, from the NumPy code below otherwise (``reference=True`` forces it: the
+        tests compare both)."""
         n = geometry.Jc.shape[2]
         Cs, lows, hs, owners = [], [], [], []
-        if self.planes:
+        actuated = []
+        if self.planes and kernels.ENABLED and not reference:
+            normals, offsets = self._plane_arrays()
+            C, low, h, owner, act = kernels.environment_planes(
+                geometry.kind, geometry.a, geometry.b, geometry.radius, geometry.Jc, geometry.Jw,
+                np.ascontiguousarray(geometry.axes), geometry.half, normals, offsets, float(gamma), float(epsilon))
+            Cs.append(C), lows.append(low), hs.append(h), owners.append(owner), actuated.append(act)
+        elif self.planes:
             X, src, r = _core_vertices(geometry)
             for i, plane in enumerate(self.planes):
                 h = X @ plane.normal - plane.offset - r - epsilon
                 C = _rows_at(geometry, src, X, np.broadcast_to(plane.normal, X.shape))
                 Cs.append(C), lows.append(-gamma * h), hs.append(h), owners.append(np.full(len(h), i))
+                actuated.append(np.abs(C).sum(axis=1) > 1e-9)
         if self.boxes:
             a, b, r = _core_segments(geometry)
             for i, box in enumerate(self.boxes):
@@ -156,14 +170,27 @@ class Environment:
                 C = _rows_at(geometry, np.arange(len(geometry)), w, normal)
                 Cs.append(C), lows.append(-gamma * h), hs.append(h)
                 owners.append(np.full(len(h), len(self.planes) + i))
+                actuated.append(np.abs(C).sum(axis=1) > 1e-9)
         if not Cs:
             z = np.zeros(0)
             return EnvironmentRows(np.zeros((0, n)), z, z, np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
-        C = np.vstack(Cs)
-        return EnvironmentRows(
-            C, np.concatenate(lows), np.concatenate(hs), np.concatenate(owners),
-            np.abs(C).sum(axis=1) > 1e-9,
-        )
+        if len(Cs) == 1:  # the kernel's arrays (planes only): this call's own, no copy needed
+            return EnvironmentRows(Cs[0], lows[0], hs[0], owners[0], actuated[0])
+        return EnvironmentRows(np.vstack(Cs), np.concatenate(lows), np.concatenate(hs), np.concatenate(owners),
+                               np.concatenate(actuated))
+
+    def _plane_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The planes' unit normals ``(P, 3)`` and offsets ``(P,)``, built once (read-only)."""
+        planes = self.planes
+        cached = self.__dict__.get("_planes_cache")  # (the planes it was built from, normals, offsets)
+        if cached is None or len(cached[0]) != len(planes) or any(a is not b for a, b in zip(cached[0], planes)):
+            normals = np.array([p.normal for p in planes], dtype=float).reshape(-1, 3)
+            offsets = np.array([p.offset for p in planes], dtype=float)
+            normals.setflags(write=False)
+            offsets.setflags(write=False)
+            # The planes are frozen and held here, so identity tells whether the list changed.
+            cached = self.__dict__["_planes_cache"] = (tuple(planes), normals, offsets)
+        return cached[1], cached[2]
 
 
 def _rows_at(geometry: GeometryState, src: np.ndarray, X: np.ndarray, normal: np.ndarray) -> np.ndarray:

@@ -696,6 +696,7 @@ class HierarchicalCBFFilter:
                 actuated=np.concatenate([rows.actuated, environment.actuated]),
             )
             level_of_row = np.concatenate([level_of_row, np.full(environment.lower.size, ENVIRONMENT_LEVEL)])
+            level_of_row.setflags(write=False)  # as the layout's own: one type for the kernels that take it
         # Rows no joint velocity changes never enter the QP (a violated one would only make every
         # stage infeasible); counted so the status can say so. Fast path: the clipped
         # performance command already satisfies every row.
@@ -779,10 +780,15 @@ class HierarchicalCBFFilter:
     def _finish(self, res: FilterResult, environment: EnvironmentRows | None, unactuated: int) -> FilterResult:
         res.unactuated_violations = unactuated
         if environment is not None and environment.h.size:
-            res.environment_h = {
-                int(i): float(environment.h[environment.obstacle_of_row == i].min())
-                for i in np.unique(environment.obstacle_of_row).tolist()
-            }
+            if self.use_kernels and environment.obstacle_of_row.dtype == np.int64:  # one compiled pass
+                owners, lowest = kernels.min_per_owner(np.ascontiguousarray(environment.h, dtype=float),
+                                                       np.ascontiguousarray(environment.obstacle_of_row))
+                res.environment_h = dict(zip(owners.tolist(), lowest.tolist()))
+            else:
+                res.environment_h = {
+                    int(i): float(environment.h[environment.obstacle_of_row == i].min())
+                    for i in np.unique(environment.obstacle_of_row).tolist()
+                }
         return res
 
     # -- lexicographic -----------------------------------------------------------------------

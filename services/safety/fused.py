@@ -10,7 +10,9 @@ at the paper's size the Python between them (the ``Kinematics``, ``GeometryState
 costs more than the kernels' own arithmetic.
 
 :class:`FusedRows` makes the same kernel calls, in the same order with the same arguments, from
-inside one compiled function (``services.safety.kernels.step_rows``), and hands the rows to the
+inside one compiled function (``services.safety.kernels.step_rows``; with a static environment
+also its planes' rows, ``kernels.environment_planes``, appended after the body rows as
+``filter._solve`` appends them), and hands the rows to the
 filter where its own first pass would (``HierarchicalCBFFilter._after_fast_check``): the fast path
 returns from there, any other cycle goes on to the stages with the same rows. The numbers are
 the separate calls' bit for bit (same operations, same order; checked by
@@ -20,8 +22,8 @@ It serves the calls it can answer exactly and leaves the rest to the separate ca
 
 * a model whose kinematics run the compiled chain (``RobotModel.kernel_constants``, taken when
   the step is built), the kernels on (``use_kernels`` of the model and the filter, read at each
-  call: setting either False selects the NumPy reference, as without this module), no static
-  environment, no ``kin`` given;
+  call: setting either False selects the NumPy reference, as without this module), a static
+  environment of planes only (static boxes' rows are NumPy's), no ``kin`` given;
 * ``q``, ``qdot_perf`` and ``dq`` float64 vectors of the joint count, the obstacles'
   arrays float64, all C-contiguous and writable: the one signature ``step_rows`` is compiled
   for (``hcbf.precompile`` and the service's warm-up compile or load it; any other array type
@@ -48,10 +50,18 @@ import numpy as np
 
 from services.safety import kernels
 from services.safety.barrier import BarrierRows, SphereObstacles, _obstacle_of_row
-from services.safety.filter import _J_MAX, FilterResult, HierarchicalCBFFilter, _exact, _per_joint
+from services.safety.environment import Environment, EnvironmentRows
+from services.safety.filter import _J_MAX, ENVIRONMENT_LEVEL, FilterResult, HierarchicalCBFFilter, _exact, _per_joint
 from shared.robot.model import RobotModel
 
 log = logging.getLogger(__name__)
+
+
+#: No static planes: empty, read-only like an environment's own arrays (one compiled signature).
+_NO_PLANES = np.zeros((0, 3))
+_NO_OFFSETS = np.zeros(0)
+_NO_PLANES.setflags(write=False)
+_NO_OFFSETS.setflags(write=False)
 
 
 def _plain(arr, shape: tuple[int, ...]) -> bool:
@@ -79,12 +89,14 @@ class FusedRows:
         # apart: a second specialisation); the kernel never writes it.
         self._zeros = np.zeros(self.n)
         self._j_max = _per_joint(_J_MAX, self.n)
+        self._plane_layouts: dict = {}  # ``_with_planes``
 
     @property
     def available(self) -> bool:
         return self.constants is not None
 
-    def rows(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float):
+    def rows(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float,
+             environment: Environment | None = None):
         """``kernels.step_rows``'s answer for these inputs (the filter's row layout looked up),
         or None when its preconditions do not hold (module doc)."""
         n = self.n
@@ -103,23 +115,56 @@ class FusedRows:
             if not isinstance(dt, (int, float, np.floating)) or isinstance(dt, bool):
                 return None
             dt = float(dt)
+        if environment is None or not environment.planes:
+            if environment is not None and environment.boxes:
+                return None  # static boxes: their rows are NumPy's (environment.Environment.rows)
+            normals, offsets = _NO_PLANES, _NO_OFFSETS
+        elif environment.boxes:
+            return None
+        else:
+            normals, offsets = environment._plane_arrays()
         cfg = filt.config
         gamma, aware, any_aware, level_of_row = filt._row_layout(obstacles.priorities, self.parts)
         out = kernels.step_rows(
             q, qdot_perf, self._zeros if dq is None else dq, window, dt if window else 0.0, P, V, Ro, gamma, aware,
-            any_aware, float(cfg.epsilon), float(cfg.braking_fraction), self._j_max, float(gamma_q), *self.constants)
+            any_aware, float(cfg.epsilon), float(cfg.braking_fraction), self._j_max, float(gamma_q), normals, offsets,
+            float(cfg.environment_gamma), *self.constants)
         return (out, level_of_row) if out[0] else None
 
-    def __call__(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float) -> FilterResult | None:
+    def __call__(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float,
+                 environment: Environment | None = None) -> FilterResult | None:
         t0 = time.perf_counter_ns()
-        answer = self.rows(q, qdot_perf, obstacles, dq, dt, gamma_q)
+        answer = self.rows(q, qdot_perf, obstacles, dq, dt, gamma_q, environment)
         if answer is None:
             return None
-        (_, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated, violated), level_of_row = answer
+        out, level_of_row = answer
+        _, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated, violated, plane_h, planes = out
         k, m = h.shape
-        rows = BarrierRows(C, lower, h, dist, normal, _obstacle_of_row(k, m), actuated)
+        obstacle_of_row = _obstacle_of_row(k, m)
+        env_rows = None
+        if plane_h.size:  # the static planes' rows follow the body rows, as filter._solve appends them
+            body = k * m
+            env_rows = EnvironmentRows(C[body:], lower[body:], plane_h, planes, actuated[body:])
+            obstacle_of_row, level_of_row = self._with_planes(obstacle_of_row, level_of_row, plane_h.size)
+        rows = BarrierRows(C, lower, h, dist, normal, obstacle_of_row, actuated)
         return self.filter._after_fast_check(rows, level_of_row, working, q_clip, unactuated, violated, qdot_perf,
-                                             lo, hi, obstacles, None, t0)
+                                             lo, hi, obstacles, env_rows, t0)
+
+    def _with_planes(self, obstacle_of_row: np.ndarray, level_of_row: np.ndarray, count: int):
+        """The rows' obstacles and levels with ``count`` plane rows appended (obstacle -1, level
+        ``ENVIRONMENT_LEVEL``), cached per layout (read-only). Keyed by the layout arrays' identity:
+        the entry holds them, so an id cannot be reused while it is cached."""
+        key = (id(obstacle_of_row), id(level_of_row), count)
+        entry = self._plane_layouts.get(key)
+        if entry is None or entry[0] is not obstacle_of_row or entry[1] is not level_of_row:
+            if len(self._plane_layouts) > 256:
+                self._plane_layouts.clear()
+            owners = np.concatenate([obstacle_of_row, np.full(count, -1)])
+            levels = np.concatenate([level_of_row, np.full(count, ENVIRONMENT_LEVEL)])
+            owners.setflags(write=False)
+            levels.setflags(write=False)
+            entry = self._plane_layouts[key] = (obstacle_of_row, level_of_row, owners, levels)
+        return entry[2], entry[3]
 
     def agrees(self, gamma_q: float) -> bool:
         """True if the fused call gives the separate calls' arrays bit for bit on probe states
@@ -137,8 +182,14 @@ class FusedRows:
         from services.safety.step import acceleration_window
 
         model, filt, n = self.model, self.filter, self.n
+        cfg = filt.config
         rng = np.random.default_rng(7)
-        for probe in range(3):
+        # Two planes the probes' primitives are near (one tilted), for the environment's rows.
+        planes = Environment.from_config([
+            {"type": "plane", "name": "probe-floor", "normal": [0, 0, 1], "point": [0, 0, 0.2]},
+            {"type": "plane", "name": "probe-wall", "normal": [0.6, 0.8, 0], "point": [0, -0.3, 0]}])
+        for probe in range(4):
+            environment = planes if probe % 2 else None
             q = model.q_mid + rng.uniform(-0.5, 0.5, n) * (model.q_max - model.q_min) * 0.8
             kin = model.compute(q)
             anchors = kin.geometry.a[rng.integers(0, self.parts, size=3)] if self.parts else np.zeros((3, 3))
@@ -149,7 +200,7 @@ class FusedRows:
             qdot_perf = rng.normal(scale=0.8, size=n)
             dq = None if probe == 0 else rng.normal(scale=0.3, size=n)
             dt = 0.004 if probe == 2 else None
-            answer = self.rows(q, qdot_perf, obstacles, dq, dt, gamma_q)
+            answer = self.rows(q, qdot_perf, obstacles, dq, dt, gamma_q, environment)
             if answer is None:
                 return False
             (_, *fused), _ = answer
@@ -157,13 +208,20 @@ class FusedRows:
             if dq is not None and dt is not None:
                 lo, hi = acceleration_window(lo, hi, dq, model.a_max, dt)
             rows, _ = filt.cycle_rows(kin.geometry, obstacles, dq, model.a_max, v_max=model.v_max)
-            q_clip, working = np.empty(n), np.empty(rows.lower.shape[0], dtype=bool)
-            unactuated, violated = kernels.fast_check(rows.C, rows.lower, rows.actuated, qdot_perf, lo, hi, q_clip,
-                                                      working)
-            separate = (lo, hi, rows.C, rows.lower, rows.h, rows.distance, rows.normal, rows.actuated, q_clip, working,
-                        unactuated, violated)
+            C, lower, actuated = rows.C, rows.lower, rows.actuated
+            env = planes.rows(kin.geometry, cfg.environment_gamma, cfg.epsilon) if environment else None
+            if env is not None:
+                C, lower, actuated = np.vstack([C, env.C]), np.concatenate([lower, env.lower]), \
+                    np.concatenate([actuated, env.actuated])
+            q_clip, working = np.empty(n), np.empty(lower.shape[0], dtype=bool)
+            unactuated, violated = kernels.fast_check(C, lower, actuated, qdot_perf, lo, hi, q_clip, working)
+            separate = (lo, hi, C, lower, rows.h, rows.distance, rows.normal, actuated, q_clip, working, unactuated,
+                        violated, np.zeros(0) if env is None else env.h,
+                        np.zeros(0, dtype=np.int64) if env is None else env.obstacle_of_row)
+            if env is not None and not env.h.size:
+                return False  # the probe planes must give rows
             for name, a, b in zip(("lo", "hi", "C", "lower", "h", "distance", "normal", "actuated", "q_clip",
-                                   "working", "unactuated", "violated"), fused, separate):
+                                   "working", "unactuated", "violated", "plane h", "plane of row"), fused, separate):
                 if not np.array_equal(np.asarray(a), np.asarray(b)):
                     log.warning("safety: the fused step's %s differs from the separate calls' (probe %d): "
                                 "a stale numba cache? Using the separate calls.", name, probe)

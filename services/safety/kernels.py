@@ -36,6 +36,9 @@ polish's KKT test of its optimum or the Farkas test of its certificate, in one c
 :func:`working_set` - a stage's working-set rounds in one call while they need no ProxSuite
 solve (``filter._solve_working_set``).
 
+:func:`environment_planes` - the static planes' rows (``environment.Environment.rows`` is the
+reference).
+
 :func:`most_imminent` - the secondary stage's most imminent obstacle
 (``filter.HierarchicalCBFFilter._most_imminent`` is the reference).
 
@@ -61,11 +64,11 @@ from shared.robot.kernels import finite as _finite
 from shared.robot.kernels import points as _points
 from shared.robot.kernels import velocity_bounds as _velocity_bounds
 
-__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved", "farkas",
-           "fast_check", "fill_qp", "geometry_finite", "guess_multipliers", "guessed", "keep_active",
-           "level_violation", "most_imminent", "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate",
-           "previous_multipliers", "rows", "stage_layout", "stage_lower_bound", "tight_multipliers", "vectors_ok",
-           "step_rows", "violations", "working_set"]
+__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved",
+           "environment_planes", "farkas", "fast_check", "fill_qp", "geometry_finite", "guess_multipliers",
+           "guessed", "keep_active", "level_violation", "min_per_owner", "most_imminent", "out_of_reach",
+           "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout",
+           "stage_lower_bound", "step_rows", "tight_multipliers", "vectors_ok", "violations", "working_set"]
 
 _MIN_DISTANCE = 1e-9
 #: ``polish.ROUNDING``, as a literal: numba compiles a global in as a constant, and its cache
@@ -1155,7 +1158,107 @@ def fast_check(C, lower, actuated, qdot_perf, lo, hi, q_clip, working):  # pragm
 
 
 @_jit
+def environment_planes(kind, A, B, R, Jc, Jw, axes, half, normals, offsets, gamma, eps):  # pragma: no cover
+    """The static planes' rows (``services.safety.environment.Environment.rows``, whose NumPy code
+    is the reference): per plane ``i`` (unit normal ``n``, offset ``d``), one row per core vertex
+    ``x`` of each primitive in order (a sphere's centre; a capsule's ends ``a``, ``b``; a box's 8
+    corners ``a + sum_k s_k half_k axes_k``, ``s`` in (-1, 1)^3 with the last sign fastest):
+    ``h = n . x - d - R - eps`` (``R`` 0 for a box), ``C = n^T J_c + ((x - a) x n)^T J_w``,
+    ``lower = -gamma h``. Returns ``(C, lower, h, plane of each row, actuated)``."""
+    m = A.shape[0]
+    n = Jc.shape[2]
+    per = 0
+    for j in range(m):
+        per += 2 if kind[j] == 1 else (8 if kind[j] == 2 else 1)
+    planes = normals.shape[0]
+    rows = planes * per
+    C = np.empty((rows, n))
+    lower = np.empty(rows)
+    h = np.empty(rows)
+    owner = np.empty(rows, dtype=np.int64)
+    actuated = np.empty(rows, dtype=np.bool_)
+    X = np.empty((per, 3))
+    src = np.empty(per, dtype=np.int64)
+    rad = np.empty(per)
+    v = 0
+    for j in range(m):
+        if kind[j] == 1:  # capsule: both ends
+            for c in range(3):
+                X[v, c] = A[j, c]
+                X[v + 1, c] = B[j, c]
+            src[v] = src[v + 1] = j
+            rad[v] = rad[v + 1] = R[j]
+            v += 2
+        elif kind[j] == 2:  # box: its corners (``_core_vertices``: (corners * half) @ axes)
+            for sx in (-1.0, 1.0):
+                for sy in (-1.0, 1.0):
+                    for sz in (-1.0, 1.0):
+                        lx, ly, lz = sx * half[j, 0], sy * half[j, 1], sz * half[j, 2]
+                        for c in range(3):
+                            X[v, c] = A[j, c] + (lx * axes[j, 0, c] + ly * axes[j, 1, c] + lz * axes[j, 2, c])
+                        src[v] = j
+                        rad[v] = 0.0
+                        v += 1
+        else:
+            for c in range(3):
+                X[v, c] = A[j, c]
+            src[v] = j
+            rad[v] = R[j]
+            v += 1
+    r = 0
+    for i in range(planes):
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        for v in range(per):
+            j = src[v]
+            x, y, z = X[v, 0], X[v, 1], X[v, 2]
+            hv = (x * nx + y * ny + z * nz) - offsets[i] - rad[v] - eps
+            h[r] = hv
+            lower[r] = -gamma * hv
+            owner[r] = i
+            lx, ly, lz = x - A[j, 0], y - A[j, 1], z - A[j, 2]
+            cx, cy, cz = ly * nz - lz * ny, lz * nx - lx * nz, lx * ny - ly * nx
+            norm1 = 0.0
+            for c in range(n):
+                val = (nx * Jc[j, 0, c] + ny * Jc[j, 1, c] + nz * Jc[j, 2, c]) \
+                    + (cx * Jw[j, 0, c] + cy * Jw[j, 1, c] + cz * Jw[j, 2, c])
+                C[r, c] = val
+                norm1 += abs(val)
+            actuated[r] = norm1 > _UNACTUATED
+            r += 1
+    return C, lower, h, owner, actuated
+
+
+@_jit
+def min_per_owner(h, owner):  # pragma: no cover - compiled
+    """Each owner's smallest ``h`` (``filter._finish``'s per static obstacle ``h``): the owners
+    that have rows, ascending (``np.unique``), and their minima. Owners are small indices >= 0."""
+    top = -1
+    for r in range(owner.shape[0]):
+        top = max(top, owner[r])
+    lowest = np.full(top + 1, np.inf)
+    seen = np.zeros(top + 1, dtype=np.bool_)
+    for r in range(owner.shape[0]):
+        o = owner[r]
+        seen[o] = True
+        if h[r] < lowest[o]:
+            lowest[o] = h[r]
+    count = 0
+    for o in range(top + 1):
+        count += seen[o]
+    owners = np.empty(count, dtype=np.int64)
+    mins = np.empty(count)
+    c = 0
+    for o in range(top + 1):
+        if seen[o]:
+            owners[c] = o
+            mins[c] = lowest[o]
+            c += 1
+    return owners, mins
+
+
+@_jit
 def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, eps, fraction, j_max, gamma_q,
+              plane_normals, plane_offsets, env_gamma,
               parents, placements, joint_axes, idx_v, out_ids, body, offsets, mask, sphere_only, axes_body, eye,
               kind, radius, half, zero_jw, q_min, q_max, v_max, a_max, rate_limits, rl_lower, rl_upper, rl_offset,
               rl_gain):  # pragma: no cover - compiled
@@ -1163,11 +1266,13 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
     ``RobotModel.compute`` (``chain``, ``points``, ``angular``, ``box_axes``), ``velocity_bounds``,
     ``step.acceleration_window`` when ``window`` (``dq`` and ``dt`` given), ``rows``, ``braking``
     (with ``dq``, zero when not ``window`` and not given: the caller passes zeros) when
-    ``any_aware``, ``fast_check``. Returns ``(ok, lo, hi, C, lower, h, dist, normal, actuated,
-    q_clip, working, unactuated, violated)``; ``ok`` is False when ``q``, ``qdot_perf`` or ``dq``
-    is not finite, or the geometry or the box is not (the caller then takes the separate calls,
-    whose checks name what is wrong). The arguments after ``gamma_q`` are
-    ``RobotModel.kernel_constants()``."""
+    ``any_aware``, the static planes' rows (:func:`environment_planes`, after the body rows, as
+    ``filter._solve`` appends them), ``fast_check`` over both. Returns ``(ok, lo, hi, C, lower, h,
+    dist, normal, actuated, q_clip, working, unactuated, violated, plane_h, plane_of_row)``
+    (``C``, ``lower``, ``actuated``, ``working``: body rows then plane rows); ``ok`` is False when
+    ``q``, ``qdot_perf`` or ``dq`` is not finite, or the geometry or the box is not (the caller then
+    takes the separate calls, whose checks name what is wrong). The arguments after
+    ``env_gamma`` are ``RobotModel.kernel_constants()``."""
     n = q.shape[0]
     m = axes_body.shape[0]
     ok = _finite(q) and _finite(qdot_perf) and _finite(dq)
@@ -1203,7 +1308,23 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
                                                sphere_only)
     if any_aware:
         braking(C, lower, normal, V, dq, a_max, j_max, v_max, fraction, actuated, aware, gamma)
+    Ce, le, he, oe, ae = environment_planes(kind, A, B, radius, Jc, Jw, axes, half, plane_normals, plane_offsets,
+                                            env_gamma, eps)
+    if Ce.shape[0]:
+        body = C.shape[0]
+        total = body + Ce.shape[0]
+        C_all = np.empty((total, n))
+        lower_all = np.empty(total)
+        actuated_all = np.empty(total, dtype=np.bool_)
+        C_all[:body] = C
+        C_all[body:] = Ce
+        lower_all[:body] = lower
+        lower_all[body:] = le
+        actuated_all[:body] = actuated
+        actuated_all[body:] = ae
+    else:
+        C_all, lower_all, actuated_all = C, lower, actuated
     q_clip = np.empty(n)
-    working = np.empty(C.shape[0], dtype=np.bool_)
-    unactuated, violated = fast_check(C, lower, actuated, qdot_perf, lo, hi, q_clip, working)
-    return ok, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated, violated
+    working = np.empty(C_all.shape[0], dtype=np.bool_)
+    unactuated, violated = fast_check(C_all, lower_all, actuated_all, qdot_perf, lo, hi, q_clip, working)
+    return ok, lo, hi, C_all, lower_all, h, dist, normal, actuated_all, q_clip, working, unactuated, violated, he, oe

@@ -88,18 +88,18 @@ class SafetyStep:
         dq: np.ndarray | None = None,
         dt: float | None = None,
     ) -> FilterResult:
-        if kin is None and self.fused is not None and not len(self.environment):
-            result = self.fused(q, qdot_perf, obstacles, dq, dt, self.gamma_q)
-            if result is not None:
-                return result
-        kin = self.model.compute(q) if kin is None else kin
-        lo, hi = self.bounds(kin.q, dq, dt)
-        env = None
-        if len(self.environment):
-            cfg = self.filter.config
-            env = self.environment.rows(kin.geometry, cfg.environment_gamma, cfg.epsilon)
-        result = self.filter.solve_geometry(qdot_perf, kin.geometry, obstacles, lo, hi, env,
-                                            dq=dq, a_max=self.model.a_max, v_max=self.model.v_max)
+        result = None
+        if kin is None and self.fused is not None:
+            result = self.fused(q, qdot_perf, obstacles, dq, dt, self.gamma_q, self.environment)
+        if result is None:
+            kin = self.model.compute(q) if kin is None else kin
+            lo, hi = self.bounds(kin.q, dq, dt)
+            env = None
+            if len(self.environment):
+                cfg = self.filter.config
+                env = self.environment.rows(kin.geometry, cfg.environment_gamma, cfg.epsilon)
+            result = self.filter.solve_geometry(qdot_perf, kin.geometry, obstacles, lo, hi, env,
+                                                dq=dq, a_max=self.model.a_max, v_max=self.model.v_max)
         if result.environment_h:
             names = self.environment.names
             result.environment_h = {names[i]: v for i, v in result.environment_h.items()}

@@ -131,12 +131,6 @@ def test_inputs_the_fused_call_does_not_take_go_to_the_separate_calls() -> None:
     assert calls == [True]
     calls.clear()
     assert _same(step(q, perf, obstacles, kin=kin, dq=dq, dt=0.004), reference) and calls == []
-    walled = SafetyStep(model, environment=Environment.from_config(
-        [{"type": "plane", "name": "table", "point": [0, 0, -0.5], "normal": [0, 0, 1]}]))
-    walled.fused.rows = counting
-    calls.clear()
-    walled(q, perf, obstacles, dq=dq, dt=0.004)
-    assert calls == []
     for bad, field, dt in ((np.nan, "q", 0.004), (np.inf, "qdot_perf", 0.004), (-np.inf, "dq", None),
                            (np.nan, "dq", 0.004)):
         qq, pp, dd = q.copy(), perf.copy(), dq.copy()
@@ -231,11 +225,49 @@ def test_one_compiled_signature_serves_every_call_it_takes() -> None:
                                     rng.normal(size=(k, 3)), np.full(k, 0.05), rng.integers(0, 3, size=k))
         dq = None if i % 3 == 0 else rng.normal(size=7)
         step(kin.q, rng.normal(size=7), obstacles, dq=dq, dt=0.004 if i % 3 == 2 else None)
-    assert all(taken) and len(taken) == 24
+    step.environment = Environment.from_config([{"type": "plane", "name": "table", "normal": [0, 0, 1]}])
+    step(model.q_mid, np.zeros(7), SphereObstacles.empty())  # static planes: the same signature
+    assert all(taken) and len(taken) == 25
     assert set(kernels.step_rows.signatures) == before
+    step.environment = Environment()
     frozen = model.q_mid.copy()
     frozen.setflags(write=False)
     taken.clear()
     res = step(frozen, np.zeros(7), SphereObstacles.empty())
     assert taken == [False] and res.stage == "fast"
     assert set(kernels.step_rows.signatures) == before
+
+
+PLANES = [{"type": "plane", "name": "table", "normal": [0, 0, 1], "point": [0, 0, 0]},
+          {"type": "plane", "name": "wall", "normal": [0.6, 0.8, 0], "point": [0, -0.45, 0]}]
+
+
+@needs_kernels
+@pytest.mark.parametrize("label", ["paper", "fr3_hand", "paper_active"])
+def test_fused_equals_the_separate_calls_with_static_planes(label: str) -> None:
+    """A table and a wall (the planes' rows in the same compiled call): the same result as the
+    separate calls, environment_h included, on bench states, some of them near or into a plane."""
+    (case,) = select([label])
+    step, states = build(case, 80, 5)
+    step.environment = Environment.from_config(PLANES)
+    rng = np.random.default_rng(6)
+    near = 0
+    for i, (q, qdot_perf, obstacles) in enumerate(states):
+        dq = rng.normal(scale=0.3, size=q.shape) if i % 2 else None
+        a, b = _both(step, q, qdot_perf, obstacles, dq=dq, dt=0.004 if i % 4 == 1 else None)
+        assert _same(a, b) and a.environment_h == b.environment_h, i
+        assert set(a.environment_h) == {"table", "wall"}
+        near += min(a.environment_h.values()) < 0.1
+    assert near
+
+
+@needs_kernels
+def test_static_boxes_go_to_the_separate_calls() -> None:
+    model = RobotModel(geometry="fr3_hand")
+    step = SafetyStep(model, environment=Environment.from_config(
+        [*PLANES, {"type": "box", "name": "fixture", "center": [0.5, 0.3, 0.1], "half_extents": [0.1, 0.1, 0.1]}]))
+    taken = []
+    real = step.fused.rows
+    step.fused.rows = lambda *a: taken.append(real(*a) is not None) or real(*a)
+    res = step(model.q_mid, np.zeros(7), SphereObstacles.empty())
+    assert taken == [False] and set(res.environment_h) == {"table", "wall", "fixture"}

@@ -214,3 +214,44 @@ def test_violations_equal_the_reference():
             kept += value == 0.0
         assert fast._violations(rows, level_of_row, qdot) is got  # kept for the same answer
     assert relaxed > 100 and kept > 100
+
+
+@pytest.mark.parametrize("geometry", ["paper", "fr3_hand", load_collision_model("fr3_flange", TOOL)])
+def test_environment_planes_equal_the_reference(geometry) -> None:
+    """The static planes' compiled rows give the NumPy reference's (row order, C, lower, h, the
+    plane of each row, actuated), boxes' corners and capsules' ends included."""
+    from services.safety.environment import Environment
+
+    model = RobotModel(geometry=geometry)
+    rng = np.random.default_rng(4)
+    for trial in range(30):
+        planes = [{"type": "plane", "name": f"p{i}", "normal": list(rng.normal(size=3)),
+                   "point": list(rng.uniform(-0.5, 0.5, 3))} for i in range(int(rng.integers(1, 4)))]
+        env = Environment.from_config(planes)
+        g = model.compute(model.random_configuration(rng)).geometry
+        a = env.rows(g, 1.7, 0.02)
+        b = env.rows(g, 1.7, 0.02, reference=True)
+        for f in ("C", "lower", "h"):
+            np.testing.assert_allclose(getattr(a, f), getattr(b, f), atol=1e-12, err_msg=f)
+        np.testing.assert_array_equal(a.obstacle_of_row, b.obstacle_of_row)
+        np.testing.assert_array_equal(a.actuated, b.actuated)
+        # A plane replaced in the environment's list is seen (the normals are cached per plane).
+        if trial == 0:
+            env.planes[0] = Environment.from_config([{**planes[0], "point": [0, 0, 1.0]}]).planes[0]
+            np.testing.assert_allclose(env.rows(g, 1.7, 0.02).h, env.rows(g, 1.7, 0.02, reference=True).h, atol=1e-12)
+
+
+def test_min_per_owner_equals_the_reference() -> None:
+    """The static obstacles' smallest h (filter._finish): the owners with rows, ascending, and
+    their minima, as np.unique and a masked min give them."""
+    from services.safety import kernels as safety_kernels
+
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        r = int(rng.integers(1, 40))
+        owner = np.sort(rng.integers(0, 5, size=r)) if rng.random() < 0.5 else rng.integers(0, 5, size=r)
+        h = rng.normal(size=r)
+        owners, lowest = safety_kernels.min_per_owner(h, owner.astype(np.int64))
+        expected = {int(i): float(h[owner == i].min()) for i in np.unique(owner).tolist()}
+        assert dict(zip(owners.tolist(), lowest.tolist())) == expected
+        assert owners.tolist() == sorted(expected)
