@@ -36,8 +36,8 @@ from shared.config_errors import check_keys
 from shared.robot.geometry import BOX, CAPSULE, GeometryState
 
 #: Golden-section iterations for segment-vs-box witnesses: 0.618^40 * |segment| < 1e-8 m.
-_GOLDEN_ITERATIONS = 40
-_INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
+GOLDEN_ITERATIONS = 40
+INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
 
 
 @dataclass(frozen=True)
@@ -138,10 +138,10 @@ class Environment:
     # -- rows ------------------------------------------------------------------------------
     def rows(self, geometry: GeometryState, gamma: float, epsilon: float = 0.0,
              reference: bool = False) -> EnvironmentRows:
-        """The rows of every obstacle, planes first, each obstacle's rows together. The planes'
-        rows come from one compiled pass (``services.safety.kernels.environment_planes``) when the
-        kernels are on, from the NumPy code below otherwise (``reference=True`` forces it: the
-        tests compare both)."""
+        """The rows of every obstacle, planes first, each obstacle's rows together. They come
+        from compiled passes (``services.safety.kernels.environment_planes`` and
+        ``environment_boxes``) when the kernels are on, from the NumPy code below otherwise
+        (``reference=True`` forces it: the tests compare both)."""
         n = geometry.Jc.shape[2]
         Cs, lows, hs, owners = [], [], [], []
         actuated = []
@@ -158,7 +158,14 @@ class Environment:
                 C = _rows_at(geometry, src, X, np.broadcast_to(plane.normal, X.shape))
                 Cs.append(C), lows.append(-gamma * h), hs.append(h), owners.append(np.full(len(h), i))
                 actuated.append(np.abs(C).sum(axis=1) > 1e-9)
-        if self.boxes:
+        if self.boxes and kernels.ENABLED and not reference:
+            centers, halves, box_axes = self._box_arrays()
+            C, low, h, owner, act = kernels.environment_boxes(
+                geometry.kind, geometry.a, geometry.b, geometry.radius, geometry.Jc, geometry.Jw,
+                np.ascontiguousarray(geometry.axes), geometry.half, centers, halves, box_axes, float(gamma),
+                float(epsilon), len(self.planes), GOLDEN_ITERATIONS, INV_PHI)
+            Cs.append(C), lows.append(low), hs.append(h), owners.append(owner), actuated.append(act)
+        elif self.boxes:
             a, b, r = _core_segments(geometry)
             for i, box in enumerate(self.boxes):
                 w, q, d = _segment_box(a, b, box)
@@ -178,6 +185,20 @@ class Environment:
             return EnvironmentRows(Cs[0], lows[0], hs[0], owners[0], actuated[0])
         return EnvironmentRows(np.vstack(Cs), np.concatenate(lows), np.concatenate(hs), np.concatenate(owners),
                                np.concatenate(actuated))
+
+    def _box_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The boxes' centres ``(B, 3)``, half extents ``(B, 3)`` and axes ``(B, 3, 3)``, built
+        once (read-only; like ``_plane_arrays``)."""
+        boxes = self.boxes
+        cached = self.__dict__.get("_boxes_cache")
+        if cached is None or len(cached[0]) != len(boxes) or any(a is not b for a, b in zip(cached[0], boxes)):
+            arrays = (np.array([b.center for b in boxes], dtype=float).reshape(-1, 3),
+                      np.array([b.half_extents for b in boxes], dtype=float).reshape(-1, 3),
+                      np.array([b.axes for b in boxes], dtype=float).reshape(-1, 3, 3))
+            for arr in arrays:
+                arr.setflags(write=False)
+            cached = self.__dict__["_boxes_cache"] = (tuple(boxes), *arrays)
+        return cached[1], cached[2], cached[3]
 
     def _plane_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """The planes' unit normals ``(P, 3)`` and offsets ``(P,)``, built once (read-only)."""
@@ -261,14 +282,14 @@ def _segment_box(a: np.ndarray, b: np.ndarray, box: Box) -> tuple[np.ndarray, np
     def f(s: np.ndarray) -> np.ndarray:
         return _box_closest(a + s[:, None] * seg, box)[1]
 
-    x1, x2 = hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo)
+    x1, x2 = hi - INV_PHI * (hi - lo), lo + INV_PHI * (hi - lo)
     f1, f2 = f(x1), f(x2)
-    for _ in range(_GOLDEN_ITERATIONS):
+    for _ in range(GOLDEN_ITERATIONS):
         left = f1 < f2
         hi = np.where(left, x2, hi)
         lo = np.where(left, lo, x1)
-        x2n = np.where(left, x1, lo + _INV_PHI * (hi - lo))
-        x1n = np.where(left, hi - _INV_PHI * (hi - lo), x2)
+        x2n = np.where(left, x1, lo + INV_PHI * (hi - lo))
+        x1n = np.where(left, hi - INV_PHI * (hi - lo), x2)
         x1, x2 = x1n, x2n
         f1, f2 = f(x1), f(x2)
     s = 0.5 * (lo + hi)

@@ -11,8 +11,8 @@ costs more than the kernels' own arithmetic.
 
 :class:`FusedRows` makes the same kernel calls, in the same order with the same arguments, from
 inside one compiled function (``services.safety.kernels.step_rows``; with a static environment
-also its planes' rows, ``kernels.environment_planes``, appended after the body rows as
-``filter._solve`` appends them), and hands the rows to the
+also its rows, ``kernels.environment_planes`` and ``environment_boxes``, appended after the body
+rows as ``filter._solve`` appends them), and hands the rows to the
 filter where its own first pass would (``HierarchicalCBFFilter._after_fast_check``): the fast path
 returns from there, any other cycle goes on to the stages with the same rows. The numbers are
 the separate calls' bit for bit (same operations, same order; checked by
@@ -22,8 +22,8 @@ It serves the calls it can answer exactly and leaves the rest to the separate ca
 
 * a model whose kinematics run the compiled chain (``RobotModel.kernel_constants``, taken when
   the step is built), the kernels on (``use_kernels`` of the model and the filter, read at each
-  call: setting either False selects the NumPy reference, as without this module), a static
-  environment of planes only (static boxes' rows are NumPy's), no ``kin`` given;
+  call: setting either False selects the NumPy reference, as without this module), no ``kin``
+  given;
 * ``q``, ``qdot_perf`` and ``dq`` float64 vectors of the joint count, the obstacles'
   arrays float64, all C-contiguous and writable: the one signature ``step_rows`` is compiled
   for (``hcbf.precompile`` and the service's warm-up compile or load it; any other array type
@@ -50,18 +50,20 @@ import numpy as np
 
 from services.safety import kernels
 from services.safety.barrier import BarrierRows, SphereObstacles, _obstacle_of_row
-from services.safety.environment import Environment, EnvironmentRows
+from services.safety.environment import GOLDEN_ITERATIONS, INV_PHI, Environment, EnvironmentRows
 from services.safety.filter import _J_MAX, ENVIRONMENT_LEVEL, FilterResult, HierarchicalCBFFilter, _exact, _per_joint
 from shared.robot.model import RobotModel
 
 log = logging.getLogger(__name__)
 
 
-#: No static planes: empty, read-only like an environment's own arrays (one compiled signature).
+#: No static planes or boxes: empty, read-only like an environment's own arrays (one signature).
 _NO_PLANES = np.zeros((0, 3))
 _NO_OFFSETS = np.zeros(0)
-_NO_PLANES.setflags(write=False)
-_NO_OFFSETS.setflags(write=False)
+_NO_BOXES = np.zeros((0, 3))
+_NO_BOX_AXES = np.zeros((0, 3, 3))
+for _empty in (_NO_PLANES, _NO_OFFSETS, _NO_BOXES, _NO_BOX_AXES):
+    _empty.setflags(write=False)
 
 
 def _plain(arr, shape: tuple[int, ...]) -> bool:
@@ -89,7 +91,7 @@ class FusedRows:
         # apart: a second specialisation); the kernel never writes it.
         self._zeros = np.zeros(self.n)
         self._j_max = _per_joint(_J_MAX, self.n)
-        self._plane_layouts: dict = {}  # ``_with_planes``
+        self._env_layouts: dict = {}  # ``_with_environment``
 
     @property
     def available(self) -> bool:
@@ -115,20 +117,19 @@ class FusedRows:
             if not isinstance(dt, (int, float, np.floating)) or isinstance(dt, bool):
                 return None
             dt = float(dt)
-        if environment is None or not environment.planes:
-            if environment is not None and environment.boxes:
-                return None  # static boxes: their rows are NumPy's (environment.Environment.rows)
-            normals, offsets = _NO_PLANES, _NO_OFFSETS
-        elif environment.boxes:
-            return None
-        else:
-            normals, offsets = environment._plane_arrays()
+        normals, offsets = _NO_PLANES, _NO_OFFSETS
+        centers, halves, box_axes = _NO_BOXES, _NO_BOXES, _NO_BOX_AXES
+        if environment is not None:
+            if environment.planes:
+                normals, offsets = environment._plane_arrays()
+            if environment.boxes:
+                centers, halves, box_axes = environment._box_arrays()
         cfg = filt.config
         gamma, aware, any_aware, level_of_row = filt._row_layout(obstacles.priorities, self.parts)
         out = kernels.step_rows(
             q, qdot_perf, self._zeros if dq is None else dq, window, dt if window else 0.0, P, V, Ro, gamma, aware,
             any_aware, float(cfg.epsilon), float(cfg.braking_fraction), self._j_max, float(gamma_q), normals, offsets,
-            float(cfg.environment_gamma), *self.constants)
+            centers, halves, box_axes, GOLDEN_ITERATIONS, INV_PHI, float(cfg.environment_gamma), *self.constants)
         return (out, level_of_row) if out[0] else None
 
     def __call__(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float,
@@ -138,32 +139,32 @@ class FusedRows:
         if answer is None:
             return None
         out, level_of_row = answer
-        _, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated, violated, plane_h, planes = out
+        _, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated, violated, env_h, owner = out
         k, m = h.shape
         obstacle_of_row = _obstacle_of_row(k, m)
         env_rows = None
-        if plane_h.size:  # the static planes' rows follow the body rows, as filter._solve appends them
+        if env_h.size:  # the static obstacles' rows follow the body rows, as filter._solve appends them
             body = k * m
-            env_rows = EnvironmentRows(C[body:], lower[body:], plane_h, planes, actuated[body:])
-            obstacle_of_row, level_of_row = self._with_planes(obstacle_of_row, level_of_row, plane_h.size)
+            env_rows = EnvironmentRows(C[body:], lower[body:], env_h, owner, actuated[body:])
+            obstacle_of_row, level_of_row = self._with_environment(obstacle_of_row, level_of_row, env_h.size)
         rows = BarrierRows(C, lower, h, dist, normal, obstacle_of_row, actuated)
         return self.filter._after_fast_check(rows, level_of_row, working, q_clip, unactuated, violated, qdot_perf,
                                              lo, hi, obstacles, env_rows, t0)
 
-    def _with_planes(self, obstacle_of_row: np.ndarray, level_of_row: np.ndarray, count: int):
-        """The rows' obstacles and levels with ``count`` plane rows appended (obstacle -1, level
+    def _with_environment(self, obstacle_of_row: np.ndarray, level_of_row: np.ndarray, count: int):
+        """The rows' obstacles and levels with ``count`` static rows appended (obstacle -1, level
         ``ENVIRONMENT_LEVEL``), cached per layout (read-only). Keyed by the layout arrays' identity:
         the entry holds them, so an id cannot be reused while it is cached."""
         key = (id(obstacle_of_row), id(level_of_row), count)
-        entry = self._plane_layouts.get(key)
+        entry = self._env_layouts.get(key)
         if entry is None or entry[0] is not obstacle_of_row or entry[1] is not level_of_row:
-            if len(self._plane_layouts) > 256:
-                self._plane_layouts.clear()
+            if len(self._env_layouts) > 256:
+                self._env_layouts.clear()
             owners = np.concatenate([obstacle_of_row, np.full(count, -1)])
             levels = np.concatenate([level_of_row, np.full(count, ENVIRONMENT_LEVEL)])
             owners.setflags(write=False)
             levels.setflags(write=False)
-            entry = self._plane_layouts[key] = (obstacle_of_row, level_of_row, owners, levels)
+            entry = self._env_layouts[key] = (obstacle_of_row, level_of_row, owners, levels)
         return entry[2], entry[3]
 
     def agrees(self, gamma_q: float) -> bool:
@@ -184,10 +185,13 @@ class FusedRows:
         model, filt, n = self.model, self.filter, self.n
         cfg = filt.config
         rng = np.random.default_rng(7)
-        # Two planes the probes' primitives are near (one tilted), for the environment's rows.
+        # Two planes the probes' primitives are near (one tilted) and a turned box, for the
+        # environment's rows.
         planes = Environment.from_config([
             {"type": "plane", "name": "probe-floor", "normal": [0, 0, 1], "point": [0, 0, 0.2]},
-            {"type": "plane", "name": "probe-wall", "normal": [0.6, 0.8, 0], "point": [0, -0.3, 0]}])
+            {"type": "plane", "name": "probe-wall", "normal": [0.6, 0.8, 0], "point": [0, -0.3, 0]},
+            {"type": "box", "name": "probe-box", "center": [0.4, 0.1, 0.4], "half_extents": [0.1, 0.15, 0.2],
+             "axes": [[0.8, 0.6, 0], [-0.6, 0.8, 0], [0, 0, 1]]}])
         for probe in range(4):
             environment = planes if probe % 2 else None
             q = model.q_mid + rng.uniform(-0.5, 0.5, n) * (model.q_max - model.q_min) * 0.8

@@ -36,8 +36,8 @@ polish's KKT test of its optimum or the Farkas test of its certificate, in one c
 :func:`working_set` - a stage's working-set rounds in one call while they need no ProxSuite
 solve (``filter._solve_working_set``).
 
-:func:`environment_planes` - the static planes' rows (``environment.Environment.rows`` is the
-reference).
+:func:`environment_planes` / :func:`environment_boxes` - the static planes' and boxes' rows
+(``environment.Environment.rows`` is the reference).
 
 :func:`most_imminent` - the secondary stage's most imminent obstacle
 (``filter.HierarchicalCBFFilter._most_imminent`` is the reference).
@@ -65,7 +65,7 @@ from shared.robot.kernels import points as _points
 from shared.robot.kernels import velocity_bounds as _velocity_bounds
 
 __all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved",
-           "environment_planes", "farkas", "fast_check", "fill_qp", "geometry_finite", "guess_multipliers",
+           "environment_boxes", "environment_planes", "farkas", "fast_check", "fill_qp", "geometry_finite", "guess_multipliers",
            "guessed", "keep_active", "level_violation", "min_per_owner", "most_imminent", "out_of_reach",
            "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout",
            "stage_lower_bound", "step_rows", "tight_multipliers", "vectors_ok", "violations", "working_set"]
@@ -1229,6 +1229,150 @@ def environment_planes(kind, A, B, R, Jc, Jw, axes, half, normals, offsets, gamm
 
 
 @_jit
+def _box_closest(x, y, z, center, half, box_axes, out):  # pragma: no cover - compiled
+    """``environment._box_closest`` for one point: writes the closest box point to ``out`` and
+    returns the signed distance (negative inside: minus the gap to the nearest face)."""
+    px, py, pz = x - center[0], y - center[1], z - center[2]
+    l0 = px * box_axes[0, 0] + py * box_axes[0, 1] + pz * box_axes[0, 2]
+    l1 = px * box_axes[1, 0] + py * box_axes[1, 1] + pz * box_axes[1, 2]
+    l2 = px * box_axes[2, 0] + py * box_axes[2, 1] + pz * box_axes[2, 2]
+    e0, e1, e2 = half[0], half[1], half[2]
+    inside = abs(l0) < e0 and abs(l1) < e1 and abs(l2) < e2
+    gap = 0.0
+    if inside:  # the nearest face (first of equals), the point projected onto it
+        g0, g1, g2 = e0 - abs(l0), e1 - abs(l1), e2 - abs(l2)
+        face, gap = 0, g0
+        if g1 < gap:
+            face, gap = 1, g1
+        if g2 < gap:
+            face, gap = 2, g2
+        if face == 0:
+            l0 = (1.0 if l0 + (1.0 if l0 == 0.0 else 0.0) > 0.0 else -1.0) * e0
+        elif face == 1:
+            l1 = (1.0 if l1 + (1.0 if l1 == 0.0 else 0.0) > 0.0 else -1.0) * e1
+        else:
+            l2 = (1.0 if l2 + (1.0 if l2 == 0.0 else 0.0) > 0.0 else -1.0) * e2
+    else:
+        l0 = min(max(l0, -e0), e0)
+        l1 = min(max(l1, -e1), e1)
+        l2 = min(max(l2, -e2), e2)
+    for c in range(3):
+        out[c] = center[c] + (l0 * box_axes[0, c] + l1 * box_axes[1, c] + l2 * box_axes[2, c])
+    if inside:
+        return -gap
+    dx, dy, dz = x - out[0], y - out[1], z - out[2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@_jit
+def environment_boxes(kind, A, B, R, Jc, Jw, axes, half, centers, halves, box_axes, gamma, eps, first_owner,
+                      iterations, inv_phi):  # pragma: no cover - compiled
+    """The static boxes' rows (``services.safety.environment.Environment.rows``, whose NumPy code
+    is the reference): per box, one row per primitive, its core a segment (a robot box: the
+    capsule that encloses it, along its longest half extent); the witness ``w`` on it minimising
+    the signed distance to the box (golden-section search of ``iterations`` steps, then the
+    better of it and the two ends), ``q`` the box point closest to ``w``, ``h = d - R - eps``,
+    ``n = (w - q) / |w - q|`` (the nearest face's normal when ``w`` is on the surface; negated
+    inside), ``C = n^T J_c + ((w - a) x n)^T J_w``, ``lower = -gamma h``. Returns ``(C, lower, h,
+    owner = first_owner + box, actuated)``."""
+    m = A.shape[0]
+    n = Jc.shape[2]
+    boxes = centers.shape[0]
+    sa = np.empty((m, 3))
+    sb = np.empty((m, 3))
+    sr = np.empty(m)
+    for j in range(m):  # environment._core_segments
+        if kind[j] == 2:
+            k = 0
+            for c in range(1, 3):
+                if half[j, c] > half[j, k]:
+                    k = c
+            r2 = 0.0
+            for c in range(3):
+                if c != k:
+                    r2 += half[j, c] * half[j, c]
+            sr[j] = np.sqrt(r2)
+            for c in range(3):
+                sa[j, c] = A[j, c] - half[j, k] * axes[j, k, c]
+                sb[j, c] = A[j, c] + half[j, k] * axes[j, k, c]
+        else:
+            sr[j] = R[j]
+            for c in range(3):
+                sa[j, c] = A[j, c]
+                sb[j, c] = B[j, c]
+    rows = boxes * m
+    C = np.empty((rows, n))
+    lower = np.empty(rows)
+    h = np.empty(rows)
+    owner = np.empty(rows, dtype=np.int64)
+    actuated = np.empty(rows, dtype=np.bool_)
+    q = np.empty(3)
+    for i in range(boxes):
+        ctr, hx, ax = centers[i], halves[i], box_axes[i]
+        for j in range(m):
+            a0, a1, a2 = sa[j, 0], sa[j, 1], sa[j, 2]
+            s0, s1, s2 = sb[j, 0] - a0, sb[j, 1] - a1, sb[j, 2] - a2
+            lo, hi = 0.0, 1.0
+            x1 = hi - inv_phi * (hi - lo)
+            x2 = lo + inv_phi * (hi - lo)
+            f1 = _box_closest(a0 + x1 * s0, a1 + x1 * s1, a2 + x1 * s2, ctr, hx, ax, q)
+            f2 = _box_closest(a0 + x2 * s0, a1 + x2 * s1, a2 + x2 * s2, ctr, hx, ax, q)
+            for _ in range(iterations):
+                # The point kept is the other's old point, so its value is known (the reference
+                # evaluates both again: the same numbers, twice the work).
+                if f1 < f2:
+                    hi = x2
+                    x1, x2, f2 = hi - inv_phi * (hi - lo), x1, f1
+                    f1 = _box_closest(a0 + x1 * s0, a1 + x1 * s1, a2 + x1 * s2, ctr, hx, ax, q)
+                else:
+                    lo = x1
+                    x1, x2, f1 = x2, lo + inv_phi * (hi - lo), f2
+                    f2 = _box_closest(a0 + x2 * s0, a1 + x2 * s1, a2 + x2 * s2, ctr, hx, ax, q)
+            mid = 0.5 * (lo + hi)
+            best, sbest = _box_closest(a0, a1, a2, ctr, hx, ax, q), 0.0  # the ends too (first minimum wins)
+            v = _box_closest(a0 + mid * s0, a1 + mid * s1, a2 + mid * s2, ctr, hx, ax, q)
+            if v < best:
+                best, sbest = v, mid
+            v = _box_closest(a0 + s0, a1 + s1, a2 + s2, ctr, hx, ax, q)
+            if v < best:
+                best, sbest = v, 1.0
+            wx, wy, wz = a0 + sbest * s0, a1 + sbest * s1, a2 + sbest * s2
+            d = _box_closest(wx, wy, wz, ctr, hx, ax, q)
+            r = i * m + j
+            hv = d - sr[j] - eps
+            h[r] = hv
+            lower[r] = -gamma * hv
+            owner[r] = first_owner + i
+            dx, dy, dz = wx - q[0], wy - q[1], wz - q[2]
+            norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if norm > 1e-12:
+                nx, ny, nz = dx / norm, dy / norm, dz / norm
+            else:  # on the surface: the nearest face's outward normal (environment._face_normal)
+                face = 0
+                gap = 0.0
+                sign = 1.0
+                for k in range(3):
+                    lk = (wx - ctr[0]) * ax[k, 0] + (wy - ctr[1]) * ax[k, 1] + (wz - ctr[2]) * ax[k, 2]
+                    g = hx[k] - abs(lk)
+                    if k == 0 or g < gap:
+                        gap, face = g, k
+                        sign = 1.0 if lk >= 0.0 else -1.0
+                nx, ny, nz = ax[face, 0] * sign, ax[face, 1] * sign, ax[face, 2] * sign
+            if d < 0:
+                nx, ny, nz = -nx, -ny, -nz
+            lx, ly, lz = wx - A[j, 0], wy - A[j, 1], wz - A[j, 2]
+            cx, cy, cz = ly * nz - lz * ny, lz * nx - lx * nz, lx * ny - ly * nx
+            norm1 = 0.0
+            for c in range(n):
+                val = (nx * Jc[j, 0, c] + ny * Jc[j, 1, c] + nz * Jc[j, 2, c]) \
+                    + (cx * Jw[j, 0, c] + cy * Jw[j, 1, c] + cz * Jw[j, 2, c])
+                C[r, c] = val
+                norm1 += abs(val)
+            actuated[r] = norm1 > _UNACTUATED
+    return C, lower, h, owner, actuated
+
+
+@_jit
 def min_per_owner(h, owner):  # pragma: no cover - compiled
     """Each owner's smallest ``h`` (``filter._finish``'s per static obstacle ``h``): the owners
     that have rows, ascending (``np.unique``), and their minima. Owners are small indices >= 0."""
@@ -1258,7 +1402,7 @@ def min_per_owner(h, owner):  # pragma: no cover - compiled
 
 @_jit
 def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, eps, fraction, j_max, gamma_q,
-              plane_normals, plane_offsets, env_gamma,
+              plane_normals, plane_offsets, box_centers, box_halves, box_axes, golden_iterations, inv_phi, env_gamma,
               parents, placements, joint_axes, idx_v, out_ids, body, offsets, mask, sphere_only, axes_body, eye,
               kind, radius, half, zero_jw, q_min, q_max, v_max, a_max, rate_limits, rl_lower, rl_upper, rl_offset,
               rl_gain):  # pragma: no cover - compiled
@@ -1266,10 +1410,11 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
     ``RobotModel.compute`` (``chain``, ``points``, ``angular``, ``box_axes``), ``velocity_bounds``,
     ``step.acceleration_window`` when ``window`` (``dq`` and ``dt`` given), ``rows``, ``braking``
     (with ``dq``, zero when not ``window`` and not given: the caller passes zeros) when
-    ``any_aware``, the static planes' rows (:func:`environment_planes`, after the body rows, as
-    ``filter._solve`` appends them), ``fast_check`` over both. Returns ``(ok, lo, hi, C, lower, h,
-    dist, normal, actuated, q_clip, working, unactuated, violated, plane_h, plane_of_row)``
-    (``C``, ``lower``, ``actuated``, ``working``: body rows then plane rows); ``ok`` is False when
+    ``any_aware``, the static obstacles' rows (:func:`environment_planes`, :func:`environment_boxes`:
+    after the body rows, as ``filter._solve`` appends ``Environment.rows``), ``fast_check`` over
+    all. Returns ``(ok, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated,
+    violated, env_h, env_owner)`` (``C``, ``lower``, ``actuated``, ``working``: body rows, then the
+    planes', then the boxes'); ``ok`` is False when
     ``q``, ``qdot_perf`` or ``dq`` is not finite, or the geometry or the box is not (the caller then
     takes the separate calls, whose checks name what is wrong). The arguments after
     ``env_gamma`` are ``RobotModel.kernel_constants()``."""
@@ -1308,20 +1453,31 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
                                                sphere_only)
     if any_aware:
         braking(C, lower, normal, V, dq, a_max, j_max, v_max, fraction, actuated, aware, gamma)
-    Ce, le, he, oe, ae = environment_planes(kind, A, B, radius, Jc, Jw, axes, half, plane_normals, plane_offsets,
+    Cp, lp, hp, op, ap = environment_planes(kind, A, B, radius, Jc, Jw, axes, half, plane_normals, plane_offsets,
                                             env_gamma, eps)
-    if Ce.shape[0]:
-        body = C.shape[0]
-        total = body + Ce.shape[0]
+    Cb, lb, hb, ob, ab = environment_boxes(kind, A, B, radius, Jc, Jw, axes, half, box_centers, box_halves, box_axes,
+                                           env_gamma, eps, plane_normals.shape[0], golden_iterations, inv_phi)
+    body, npl, nbx = C.shape[0], Cp.shape[0], Cb.shape[0]
+    he = np.empty(npl + nbx)
+    oe = np.empty(npl + nbx, dtype=np.int64)
+    he[:npl] = hp
+    he[npl:] = hb
+    oe[:npl] = op
+    oe[npl:] = ob
+    if npl + nbx:  # planes, then boxes, after the body rows (Environment.rows, filter._solve)
+        total = body + npl + nbx
         C_all = np.empty((total, n))
         lower_all = np.empty(total)
         actuated_all = np.empty(total, dtype=np.bool_)
         C_all[:body] = C
-        C_all[body:] = Ce
+        C_all[body:body + npl] = Cp
+        C_all[body + npl:] = Cb
         lower_all[:body] = lower
-        lower_all[body:] = le
+        lower_all[body:body + npl] = lp
+        lower_all[body + npl:] = lb
         actuated_all[:body] = actuated
-        actuated_all[body:] = ae
+        actuated_all[body:body + npl] = ap
+        actuated_all[body + npl:] = ab
     else:
         C_all, lower_all, actuated_all = C, lower, actuated
     q_clip = np.empty(n)

@@ -262,12 +262,27 @@ def test_fused_equals_the_separate_calls_with_static_planes(label: str) -> None:
 
 
 @needs_kernels
-def test_static_boxes_go_to_the_separate_calls() -> None:
+def test_fused_equals_the_separate_calls_with_static_boxes() -> None:
+    """Planes and turned boxes, some primitives inside a box: the same result as the separate
+    calls (which compute the same rows with the same kernels), environment_h included."""
     model = RobotModel(geometry="fr3_hand")
-    step = SafetyStep(model, environment=Environment.from_config(
-        [*PLANES, {"type": "box", "name": "fixture", "center": [0.5, 0.3, 0.1], "half_extents": [0.1, 0.1, 0.1]}]))
-    taken = []
-    real = step.fused.rows
-    step.fused.rows = lambda *a: taken.append(real(*a) is not None) or real(*a)
-    res = step(model.q_mid, np.zeros(7), SphereObstacles.empty())
-    assert taken == [False] and set(res.environment_h) == {"table", "wall", "fixture"}
+    rng = np.random.default_rng(8)
+    step = SafetyStep(model)
+    assert step.fused is not None
+    inside = 0
+    for i in range(60):
+        q = model.random_configuration(rng, margin=0.1)
+        g = model.compute(q).geometry
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        step.environment = Environment.from_config([*PLANES, {
+            "type": "box", "name": "fixture", "center": list(g.a[rng.integers(len(g))] + rng.normal(scale=0.1, size=3)),
+            "half_extents": list(rng.uniform(0.03, 0.2, 3)), "axes": R.tolist()}])
+        k = int(rng.integers(0, 4))
+        obstacles = SphereObstacles(g.a[rng.integers(0, len(g), size=k)] + 0.1, rng.normal(size=(k, 3)),
+                                    np.full(k, 0.05), rng.integers(0, 3, size=k))
+        a, b = _both(step, q, rng.normal(scale=0.5, size=7), obstacles, dq=rng.normal(scale=0.2, size=7),
+                     dt=0.004 if i % 2 else None)
+        assert _same(a, b) and a.environment_h == b.environment_h, i
+        assert set(a.environment_h) == {"table", "wall", "fixture"}
+        inside += a.environment_h["fixture"] < 0
+    assert inside

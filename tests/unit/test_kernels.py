@@ -255,3 +255,31 @@ def test_min_per_owner_equals_the_reference() -> None:
         expected = {int(i): float(h[owner == i].min()) for i in np.unique(owner).tolist()}
         assert dict(zip(owners.tolist(), lowest.tolist())) == expected
         assert owners.tolist() == sorted(expected)
+
+
+@pytest.mark.parametrize("geometry", ["paper", "fr3_hand", load_collision_model("fr3_flange", TOOL)])
+def test_environment_boxes_equal_the_reference(geometry) -> None:
+    """The static boxes' compiled rows give the NumPy reference's: h and lower to rounding, the
+    rows' C to the witness search's accuracy (its final bracket, 0.618^40 of the segment: the
+    witness to ~1e-8 m, C to ~1e-8; where the distance along a segment is nearly flat, any
+    point of the flat part is a witness, ~3e-7 seen), the same rows, owners and actuation."""
+    from services.safety.environment import Environment
+
+    model = RobotModel(geometry=geometry)
+    rng = np.random.default_rng(5)
+    inside = 0
+    for _ in range(60):
+        g = model.compute(model.random_configuration(rng)).geometry
+        boxes = [{"type": "box", "name": f"b{i}", "center": list(g.a[rng.integers(len(g))] + rng.normal(scale=0.15, size=3)),
+                  "half_extents": list(rng.uniform(0.02, 0.2, 3)),
+                  "axes": np.linalg.qr(rng.normal(size=(3, 3)))[0].tolist()} for i in range(int(rng.integers(1, 3)))]
+        env = Environment.from_config([{"type": "plane", "name": "floor", "normal": [0, 0, 1]}, *boxes])
+        a = env.rows(g, 1.3, 0.02)
+        b = env.rows(g, 1.3, 0.02, reference=True)
+        np.testing.assert_allclose(a.h, b.h, atol=1e-12)
+        np.testing.assert_allclose(a.lower, b.lower, atol=1e-12)
+        np.testing.assert_allclose(a.C, b.C, atol=1e-6)
+        np.testing.assert_array_equal(a.obstacle_of_row, b.obstacle_of_row)
+        np.testing.assert_array_equal(a.actuated, b.actuated)
+        inside += int((a.h[a.obstacle_of_row > 0] < -0.02).any())
+    assert inside  # some primitives' cores inside a box (the signed distance's inner branch)
