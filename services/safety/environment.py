@@ -73,6 +73,12 @@ class EnvironmentRows:
         return out
 
 
+def _writable(arr: np.ndarray) -> np.ndarray:
+    """``arr`` as a writable C-contiguous array (a copy only if needed): the kernels see one array
+    type whatever the geometry (a sphere-only model's axes are a read-only broadcast)."""
+    return arr if arr.flags.c_contiguous and arr.flags.writeable else np.array(arr)
+
+
 def _vec(raw: dict, key: str, where: str) -> np.ndarray:
     v = raw.get(key)
     if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(
@@ -149,7 +155,7 @@ class Environment:
             normals, offsets = self._plane_arrays()
             C, low, h, owner, act = kernels.environment_planes(
                 geometry.kind, geometry.a, geometry.b, geometry.radius, geometry.Jc, geometry.Jw,
-                np.ascontiguousarray(geometry.axes), geometry.half, normals, offsets, float(gamma), float(epsilon))
+                _writable(geometry.axes), geometry.half, normals, offsets, float(gamma), float(epsilon))
             Cs.append(C), lows.append(low), hs.append(h), owners.append(owner), actuated.append(act)
         elif self.planes:
             X, src, r = _core_vertices(geometry)
@@ -162,7 +168,7 @@ class Environment:
             centers, halves, box_axes = self._box_arrays()
             C, low, h, owner, act = kernels.environment_boxes(
                 geometry.kind, geometry.a, geometry.b, geometry.radius, geometry.Jc, geometry.Jw,
-                np.ascontiguousarray(geometry.axes), geometry.half, centers, halves, box_axes, float(gamma),
+                _writable(geometry.axes), geometry.half, centers, halves, box_axes, float(gamma),
                 float(epsilon), len(self.planes), GOLDEN_ITERATIONS, INV_PHI)
             Cs.append(C), lows.append(low), hs.append(h), owners.append(owner), actuated.append(act)
         elif self.boxes:

@@ -258,7 +258,7 @@ class RobotModel:
         m = self._m
         return (
             *self._chain, self._point_body, self._point_offset, self._point_mask, self._sphere_only,
-            self._axes_body, np.ascontiguousarray(np.broadcast_to(np.eye(3), (m, 3, 3))), self.primitive_kinds,
+            self._axes_body, np.tile(np.eye(3), (m, 1, 1)), self.primitive_kinds,  # (a writable copy for any m)
             self.sphere_radii, self._half, self._zero_jw,
             self.q_min, self.q_max, self.v_max, self.a_max,
             bool(self.fr3_rate_limits), limits._RL_LOWER_STOP, limits._RL_UPPER_STOP, limits._RL_OFFSET,

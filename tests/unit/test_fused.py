@@ -230,6 +230,12 @@ def test_one_compiled_signature_serves_every_call_it_takes() -> None:
     assert all(taken) and len(taken) == 25
     assert set(kernels.step_rows.signatures) == before
     step.environment = Environment()
+    # A model of one primitive (numba would type a read-only constant apart) and the paper's.
+    from shared.robot.model import SphereSpec
+
+    for other in (RobotModel(spheres=[SphereSpec("s", "fr3_link4", (0.0, 0.0, 0.0), 0.1)]), RobotModel()):
+        SafetyStep(other)(other.q_mid, np.zeros(7), SphereObstacles.empty())
+        assert set(kernels.step_rows.signatures) == before
     frozen = model.q_mid.copy()
     frozen.setflags(write=False)
     taken.clear()
