@@ -10,6 +10,9 @@ Cases (random states from a fixed seed, each timed call being one full ``SafetyS
 * ``large``: 3 people x 20 body spheres against 7 link spheres (420 CBF rows + box). Each person
   is a standing body (head priority 0, hands priority 2, the rest priority 1) placed 0.35-1.0 m
   from the robot's base axis, facing it, with the hands reaching towards the robot.
+* ``fr3_hand`` / ``fr3_hand_active``: ``paper`` / ``paper_active`` with the services' default
+  geometry (12 capsules); ``fr3_hand_table``: ``fr3_hand`` with a static plane 0.1 m below the
+  base (24 strict environment rows: a cell's table).
 
 Every case runs the services' default filter mode (``services.safety.config.FilterSection``);
 the other modes are extra cases ``<case>:<mode>`` on the same states (``paper_active``,
@@ -36,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.safety.barrier import SphereObstacles
+from services.safety.environment import Environment
 from services.safety.filter import MODES
 from services.safety.step import SafetyStep
 from shared.robot.model import DEFAULT_LINK_RADII, RobotModel, fr3_link_spheres
@@ -49,6 +53,8 @@ class Case:
     force_active: bool
     people: bool = False
     mode: str | None = None  # None: the services' default
+    #: Static obstacles (``services.safety.environment`` config entries); none by default.
+    environment: tuple = ()
 
     @property
     def label(self) -> str:
@@ -120,7 +126,7 @@ def build(case: Case, samples: int, seed: int) -> tuple[SafetyStep, list]:
     cfg = FilterSection().to_filter_config()
     if case.mode is not None:
         cfg.mode = case.mode
-    step = SafetyStep(case.model, cfg)
+    step = SafetyStep(case.model, cfg, environment=Environment.from_config(list(case.environment)))
     states = []
     while len(states) < samples:
         if case.people:
@@ -240,6 +246,9 @@ def run_case(case: Case, samples: int, seed: int) -> dict:
     }
 
 
+TABLE = ({"type": "plane", "name": "table", "normal": [0, 0, 1], "point": [0, 0, -0.1]},)
+
+
 def all_cases() -> list[Case]:
     """Every case: the services' default mode, then the other modes as extra cases."""
     from services.safety.config import FilterSection
@@ -254,13 +263,16 @@ def all_cases() -> list[Case]:
         # The services' default geometry (12 capsules: Franka's coarse FR3 + hand model).
         Case("fr3_hand", RobotModel(geometry="fr3_hand"), 3, False),
         Case("fr3_hand_active", RobotModel(geometry="fr3_hand"), 3, True),
+        # The same with a static plane 0.1 m below the base: what a cell's table costs (the
+        # demo's table is at z = 0, where the base stands; this one the arm reaches below).
+        Case("fr3_hand_table", RobotModel(geometry="fr3_hand"), 3, False, environment=TABLE),
     ]
     default = FilterSection().mode
     for base in [c for c in cases if c.name in ("paper_active", "fr3_hand_active", "large")]:
         for mode in MODES:
             if mode != default:
                 cases.append(Case(base.name, base.model, base.obstacles_per_state, base.force_active,
-                                  base.people, mode))
+                                  base.people, mode, base.environment))
     return cases
 
 

@@ -18,7 +18,8 @@ generator is unchanged (``differing_states`` shows it when not).
 Output per case: each version's ``median_us`` / ``p99_us`` / ``max_us`` and per stage (the stage
 this checkout's step ended in), ``ratio`` (this / other: median, p99, and the fallback states'
 total), and ``differing_states``: states whose stage, status or point (beyond 1e-9 rad/s) differ
-between the versions (0 when the change is meant to keep every answer).
+between the versions (0 when the change is meant to keep every answer). ``not_in_other`` lists
+this checkout's cases the other does not have (a case added since): they are left out.
 """
 
 from __future__ import annotations
@@ -99,11 +100,14 @@ def compare(path: str | os.PathLike, samples: int = 2000, seed: int = 0, cases: 
 
     if rounds < 1:
         raise ValueError("rounds must be >= 1")
-    others = load_other(path, cases, samples, seed)
+    others = {label: (other, states) for label, other, states in load_other(path, cases, samples, seed)}
     out = []
-    for case, (label, other, other_states) in zip(select(cases), others):
-        if case.label != label:
-            raise AgainstError(f"--against {path}: its cases differ ({label} where this checkout has {case.label})")
+    missing = []  # this checkout's cases the other does not have (a case added since)
+    for case in select(cases):
+        if case.label not in others:
+            missing.append(case.label)
+            continue
+        other, other_states = others[case.label]
         step, states = build(case, samples, seed)
         step.filter.warm_up()
         versions = ((step, states), (other, other_states))
@@ -140,4 +144,4 @@ def compare(path: str | os.PathLike, samples: int = 2000, seed: int = 0, cases: 
         out.append(entry)
     return {"machine": machine_info(), "against": str(Path(path).resolve()), "rounds": rounds,
             "timing": "each state's fastest of `rounds` calls per version, alternating state by state",
-            "cases": out}
+            "cases": out, "not_in_other": missing}

@@ -59,8 +59,8 @@ def _fake_checkout(root: Path, offset: float) -> Path:
             def __call__(self, q, qdot_perf, obstacles):
                 return SimpleNamespace(stage="primary", status="ok", qdot=qdot_perf + {offset})
 
-        def select(cases):
-            return [SimpleNamespace(label=c) for c in cases]
+        def select(cases):  # this old checkout has no fr3_hand_table case
+            return [SimpleNamespace(label=c) for c in cases if c != "fr3_hand_table"]
 
         def build(case, samples, seed):
             rng = np.random.default_rng(seed)
@@ -91,6 +91,10 @@ def test_differing_answers_are_counted(tmp_path, monkeypatch):
     assert far["cases"][0]["differing_states"] == 12
     assert near["cases"][0]["differing_states"] == 0
     assert far["cases"][0]["ratio"]["fallback_total"] is None  # every state in "primary"
+    # A case the other checkout does not have (added since) is left out and listed.
+    both = compare(_fake_checkout(tmp_path / "old", 0.0), samples=4, seed=0, cases=["paper", "fr3_hand_table"],
+                   rounds=1)
+    assert [c["name"] for c in both["cases"]] == ["paper"] and both["not_in_other"] == ["fr3_hand_table"]
     assert sys.modules["hcbf.bench.filter"] is ours
 
 
