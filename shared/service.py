@@ -37,10 +37,10 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
 
 from shared.bus import Bus, BusError, DropKind, Gate, Received, install_signal_handlers
-from shared.parent_watch import stop_with_parent
 from shared.health import Health, rss_mb
 from shared.cli_support import ArgumentParser, add_log_level_argument, configure_logging, exit_missing_extra
 from shared.config import ConfigError, add_config_arguments, config_from_args, dump_config
+from shared.parent_watch import stop_with_parent
 from shared.wire import Keys, WireError, decode
 from shared.wire.limits import limit_for
 

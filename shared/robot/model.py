@@ -250,9 +250,11 @@ class RobotModel:
 
     def kernel_constants(self) -> tuple | None:
         """The model's constants in the order ``services.safety.kernels.step_rows`` takes them
-        after its per-cycle arguments (the kinematics of ``compute``'s compiled path, then
-        ``velocity_bounds``'s limits, then ``a_max``), or None where ``compute`` does not run the
-        compiled chain (kernels off, or a joint that is not revolute about a fixed axis)."""
+        after its per-cycle arguments (those of ``compute``'s compiled path: the chain, the points,
+        the primitives; then the joint limits and ``a_max``; then ``velocity_bounds``'s rate
+        limits), or None where ``compute`` does not run the compiled chain (kernels off, or a
+        joint that is not revolute about a fixed axis). Taken once: the arrays are the model's
+        own, so a change of their values is seen, a new array assigned in their place is not."""
         if not self.use_kernels or self._chain is None:
             return None
         m = self._m
