@@ -1158,6 +1158,28 @@ def fast_check(C, lower, actuated, qdot_perf, lo, hi, q_clip, working):  # pragm
 
 
 @_jit
+def _static_rows(rows, n):  # pragma: no cover - compiled
+    """A static obstacle kernel's outputs: ``C``, ``lower``, ``h``, the owner and actuation per row."""
+    return (np.empty((rows, n)), np.empty(rows), np.empty(rows), np.empty(rows, dtype=np.int64),
+            np.empty(rows, dtype=np.bool_))
+
+
+@_jit
+def _material_row(C, r, j, x, y, z, nx, ny, nz, A, Jc, Jw):  # pragma: no cover - compiled
+    """Row ``r`` of a static obstacle: ``C[r] = n^T J_c + ((x - a) x n)^T J_w`` for the material
+    point ``x`` of primitive ``j`` (``environment._rows_at``); True if a joint moves it."""
+    lx, ly, lz = x - A[j, 0], y - A[j, 1], z - A[j, 2]
+    cx, cy, cz = ly * nz - lz * ny, lz * nx - lx * nz, lx * ny - ly * nx
+    norm1 = 0.0
+    for c in range(Jc.shape[2]):
+        val = (nx * Jc[j, 0, c] + ny * Jc[j, 1, c] + nz * Jc[j, 2, c]) \
+            + (cx * Jw[j, 0, c] + cy * Jw[j, 1, c] + cz * Jw[j, 2, c])
+        C[r, c] = val
+        norm1 += abs(val)
+    return norm1 > _UNACTUATED
+
+
+@_jit
 def environment_planes(kind, A, B, R, Jc, Jw, axes, half, normals, offsets, gamma, eps):  # pragma: no cover
     """The static planes' rows (``services.safety.environment.Environment.rows``, whose NumPy code
     is the reference): per plane ``i`` (unit normal ``n``, offset ``d``), one row per core vertex
@@ -1172,11 +1194,7 @@ def environment_planes(kind, A, B, R, Jc, Jw, axes, half, normals, offsets, gamm
         per += 2 if kind[j] == 1 else (8 if kind[j] == 2 else 1)
     planes = normals.shape[0]
     rows = planes * per
-    C = np.empty((rows, n))
-    lower = np.empty(rows)
-    h = np.empty(rows)
-    owner = np.empty(rows, dtype=np.int64)
-    actuated = np.empty(rows, dtype=np.bool_)
+    C, lower, h, owner, actuated = _static_rows(rows, n)
     X = np.empty((per, 3))
     src = np.empty(per, dtype=np.int64)
     rad = np.empty(per)
@@ -1215,15 +1233,7 @@ def environment_planes(kind, A, B, R, Jc, Jw, axes, half, normals, offsets, gamm
             h[r] = hv
             lower[r] = -gamma * hv
             owner[r] = i
-            lx, ly, lz = x - A[j, 0], y - A[j, 1], z - A[j, 2]
-            cx, cy, cz = ly * nz - lz * ny, lz * nx - lx * nz, lx * ny - ly * nx
-            norm1 = 0.0
-            for c in range(n):
-                val = (nx * Jc[j, 0, c] + ny * Jc[j, 1, c] + nz * Jc[j, 2, c]) \
-                    + (cx * Jw[j, 0, c] + cy * Jw[j, 1, c] + cz * Jw[j, 2, c])
-                C[r, c] = val
-                norm1 += abs(val)
-            actuated[r] = norm1 > _UNACTUATED
+            actuated[r] = _material_row(C, r, j, x, y, z, nx, ny, nz, A, Jc, Jw)
             r += 1
     return C, lower, h, owner, actuated
 
@@ -1301,11 +1311,7 @@ def environment_boxes(kind, A, B, R, Jc, Jw, axes, half, centers, halves, box_ax
                 sa[j, c] = A[j, c]
                 sb[j, c] = B[j, c]
     rows = boxes * m
-    C = np.empty((rows, n))
-    lower = np.empty(rows)
-    h = np.empty(rows)
-    owner = np.empty(rows, dtype=np.int64)
-    actuated = np.empty(rows, dtype=np.bool_)
+    C, lower, h, owner, actuated = _static_rows(rows, n)
     q = np.empty(3)
     for i in range(boxes):
         ctr, hx, ax = centers[i], halves[i], box_axes[i]
@@ -1360,15 +1366,7 @@ def environment_boxes(kind, A, B, R, Jc, Jw, axes, half, centers, halves, box_ax
                 nx, ny, nz = ax[face, 0] * sign, ax[face, 1] * sign, ax[face, 2] * sign
             if d < 0:
                 nx, ny, nz = -nx, -ny, -nz
-            lx, ly, lz = wx - A[j, 0], wy - A[j, 1], wz - A[j, 2]
-            cx, cy, cz = ly * nz - lz * ny, lz * nx - lx * nz, lx * ny - ly * nx
-            norm1 = 0.0
-            for c in range(n):
-                val = (nx * Jc[j, 0, c] + ny * Jc[j, 1, c] + nz * Jc[j, 2, c]) \
-                    + (cx * Jw[j, 0, c] + cy * Jw[j, 1, c] + cz * Jw[j, 2, c])
-                C[r, c] = val
-                norm1 += abs(val)
-            actuated[r] = norm1 > _UNACTUATED
+            actuated[r] = _material_row(C, r, j, wx, wy, wz, nx, ny, nz, A, Jc, Jw)
     return C, lower, h, owner, actuated
 
 
