@@ -187,38 +187,35 @@ class Environment:
         if not Cs:
             z = np.zeros(0)
             return EnvironmentRows(np.zeros((0, n)), z, z, np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
-        if len(Cs) == 1:  # the kernel's arrays (planes only): this call's own, no copy needed
+        if len(Cs) == 1:  # one block (one kernel's arrays, or one obstacle's): this call's own, no copy
             return EnvironmentRows(Cs[0], lows[0], hs[0], owners[0], actuated[0])
         return EnvironmentRows(np.vstack(Cs), np.concatenate(lows), np.concatenate(hs), np.concatenate(owners),
                                np.concatenate(actuated))
 
     def _box_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The boxes' centres ``(B, 3)``, half extents ``(B, 3)`` and axes ``(B, 3, 3)``, built
-        once (read-only; like ``_plane_arrays``)."""
-        boxes = self.boxes
-        cached = self.__dict__.get("_boxes_cache")
-        if cached is None or len(cached[0]) != len(boxes) or any(a is not b for a, b in zip(cached[0], boxes)):
-            arrays = (np.array([b.center for b in boxes], dtype=float).reshape(-1, 3),
-                      np.array([b.half_extents for b in boxes], dtype=float).reshape(-1, 3),
-                      np.array([b.axes for b in boxes], dtype=float).reshape(-1, 3, 3))
-            for arr in arrays:
-                arr.setflags(write=False)
-            cached = self.__dict__["_boxes_cache"] = (tuple(boxes), *arrays)
-        return cached[1], cached[2], cached[3]
+        """The boxes' centres ``(B, 3)``, half extents ``(B, 3)`` and axes ``(B, 3, 3)`` (cached)."""
+        return self._arrays("_boxes_cache", self.boxes, lambda boxes: (
+            np.array([b.center for b in boxes], dtype=float).reshape(-1, 3),
+            np.array([b.half_extents for b in boxes], dtype=float).reshape(-1, 3),
+            np.array([b.axes for b in boxes], dtype=float).reshape(-1, 3, 3)))
 
     def _plane_arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """The planes' unit normals ``(P, 3)`` and offsets ``(P,)``, built once (read-only)."""
-        planes = self.planes
-        cached = self.__dict__.get("_planes_cache")  # (the planes it was built from, normals, offsets)
-        if cached is None or len(cached[0]) != len(planes) or any(a is not b for a, b in zip(cached[0], planes)):
-            normals = np.array([p.normal for p in planes], dtype=float).reshape(-1, 3)
-            offsets = np.array([p.offset for p in planes], dtype=float)
-            normals.setflags(write=False)
-            offsets.setflags(write=False)
-            # The planes are frozen and held here, so identity tells whether the list changed.
-            cached = self.__dict__["_planes_cache"] = (tuple(planes), normals, offsets)
-        return cached[1], cached[2]
+        """The planes' unit normals ``(P, 3)`` and offsets ``(P,)`` (cached)."""
+        return self._arrays("_planes_cache", self.planes, lambda planes: (
+            np.array([p.normal for p in planes], dtype=float).reshape(-1, 3),
+            np.array([p.offset for p in planes], dtype=float)))
 
+    def _arrays(self, slot: str, items: list, build) -> tuple[np.ndarray, ...]:
+        """``build(items)``'s arrays, read-only, built again only when ``items`` changed. The
+        obstacles are frozen and the cache holds them, so their identity tells whether the list
+        changed (an edit in place included)."""
+        cached = self.__dict__.get(slot)  # (the obstacles it was built from, its arrays)
+        if cached is None or len(cached[0]) != len(items) or any(a is not b for a, b in zip(cached[0], items)):
+            arrays = build(items)
+            for arr in arrays:
+                arr.setflags(write=False)
+            cached = self.__dict__[slot] = (tuple(items), arrays)
+        return cached[1]
 
 def _rows_at(geometry: GeometryState, src: np.ndarray, X: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """``n^T J(x)`` for material points ``X`` of primitives ``src`` with normals ``normal``."""

@@ -195,6 +195,7 @@ from services.safety.barrier import (
     FilterInputError,
     SphereObstacles,
     _finite_array,
+    _obstacle_of_row,
     geometry_rows,
 )
 from services.safety.environment import EnvironmentRows
@@ -474,6 +475,7 @@ class HierarchicalCBFFilter:
         self._relaxed_levels: dict[bytes, list[int]] = {}  # obstacles' levels -> the relaxed ones, sorted
         #: (obstacles' levels, parts) -> each obstacle's gamma and braking flag, any flag, each row's level
         self._row_layouts: dict = {}
+        self._env_layouts: dict = {}  # ``_environment_layout``
         # rows -> the lexicographic strict stage: (its guess-only first try, its full solve)
         self._strict_problems: dict[int, tuple[_Problem, _Problem]] = {}
         self._viol_of: tuple = _NO_VIOLATIONS  # (qdot, its ``_violations``) of the last call
@@ -666,6 +668,23 @@ class HierarchicalCBFFilter:
             layout = self._row_layouts[key] = (gamma, aware_obstacle, bool(aware_obstacle.any()), level_of_row)
         return layout
 
+    def _environment_layout(self, shape: tuple[int, int], level_of_row: np.ndarray,
+                            count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The obstacle and the level of each row when ``count`` static rows follow the ``(k, m)``
+        body rows (obstacle -1, level ``ENVIRONMENT_LEVEL``): cached per layout, read-only like
+        the body layout's (so the kernels that take ``level_of_row`` see one type)."""
+        key = (shape, level_of_row.tobytes(), count)
+        layout = self._env_layouts.get(key)
+        if layout is None:
+            if len(self._env_layouts) > 256:
+                self._env_layouts.clear()
+            owners = np.concatenate([_obstacle_of_row(*shape), np.full(count, -1)])
+            levels = np.concatenate([level_of_row, np.full(count, ENVIRONMENT_LEVEL)])
+            owners.setflags(write=False)
+            levels.setflags(write=False)
+            layout = self._env_layouts[key] = (owners, levels)
+        return layout
+
     def _solve(self, qdot_perf, geometry: GeometryState, obstacles, qdot_lo, qdot_hi, environment, t0: int,
                dq=None, a_max=_A_MAX, j_max=_J_MAX, v_max=_V_MAX) -> FilterResult:
         n = self.n
@@ -686,17 +705,17 @@ class HierarchicalCBFFilter:
         rows, level_of_row = self.cycle_rows(geometry, obstacles, dq, a_max, j_max, v_max)
         if environment is not None and environment.lower.size:
             # Static obstacles: appended after the body rows, level ENVIRONMENT_LEVEL (strict).
+            obstacle_of_row, level_of_row = self._environment_layout(rows.h.shape, level_of_row,
+                                                                     environment.lower.size)
             rows = BarrierRows(
                 C=np.vstack([rows.C, environment.C]),
                 lower=np.concatenate([rows.lower, environment.lower]),
                 h=rows.h,
                 distance=rows.distance,
                 normal=rows.normal,
-                obstacle_of_row=np.concatenate([rows.obstacle_of_row, np.full(environment.lower.size, -1)]),
+                obstacle_of_row=obstacle_of_row,
                 actuated=np.concatenate([rows.actuated, environment.actuated]),
             )
-            level_of_row = np.concatenate([level_of_row, np.full(environment.lower.size, ENVIRONMENT_LEVEL)])
-            level_of_row.setflags(write=False)  # as the layout's own: one type for the kernels that take it
         # Rows no joint velocity changes never enter the QP (a violated one would only make every
         # stage infeasible); counted so the status can say so. Fast path: the clipped
         # performance command already satisfies every row.
@@ -1504,7 +1523,7 @@ class HierarchicalCBFFilter:
 
         ``min delta_k`` over ``[qdot; delta]`` s.t. the stage's rows (``C_i qdot + delta_g(i) >=
         l_i``, strict rows without ``delta``), the fixed levels' ``0 <= delta_g <= cap_g``, the
-        box. HiGHS (``services.safety.stage_lp``, ~0.4-0.5 ms here): only for a stage its
+        box. HiGHS (``services.safety.stage_lp``, ~0.4-0.9 ms here): only for a stage its
         re-centred passes did not certify (~0.5 % of the bench's stages); a pass centred at this
         point then leaves an excess of order ``mu`` over the optimum."""
         n = self.n

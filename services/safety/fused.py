@@ -51,7 +51,7 @@ import numpy as np
 from services.safety import kernels
 from services.safety.barrier import BarrierRows, SphereObstacles, _obstacle_of_row
 from services.safety.environment import GOLDEN_ITERATIONS, INV_PHI, Environment, EnvironmentRows
-from services.safety.filter import _J_MAX, ENVIRONMENT_LEVEL, FilterResult, HierarchicalCBFFilter, _exact, _per_joint
+from services.safety.filter import _J_MAX, FilterResult, HierarchicalCBFFilter, _exact, _per_joint
 from shared.robot.model import RobotModel
 
 log = logging.getLogger(__name__)
@@ -91,7 +91,6 @@ class FusedRows:
         # apart: a second specialisation); the kernel never writes it.
         self._zeros = np.zeros(self.n)
         self._j_max = _per_joint(_J_MAX, self.n)
-        self._env_layouts: dict = {}  # ``_with_environment``
 
     @property
     def available(self) -> bool:
@@ -146,26 +145,10 @@ class FusedRows:
         if env_h.size:  # the static obstacles' rows follow the body rows, as filter._solve appends them
             body = k * m
             env_rows = EnvironmentRows(C[body:], lower[body:], env_h, owner, actuated[body:])
-            obstacle_of_row, level_of_row = self._with_environment(obstacle_of_row, level_of_row, env_h.size)
+            obstacle_of_row, level_of_row = self.filter._environment_layout(h.shape, level_of_row, env_h.size)
         rows = BarrierRows(C, lower, h, dist, normal, obstacle_of_row, actuated)
         return self.filter._after_fast_check(rows, level_of_row, working, q_clip, unactuated, violated, qdot_perf,
                                              lo, hi, obstacles, env_rows, t0)
-
-    def _with_environment(self, obstacle_of_row: np.ndarray, level_of_row: np.ndarray, count: int):
-        """The rows' obstacles and levels with ``count`` static rows appended (obstacle -1, level
-        ``ENVIRONMENT_LEVEL``), cached per layout (read-only). Keyed by the layout arrays' identity:
-        the entry holds them, so an id cannot be reused while it is cached."""
-        key = (id(obstacle_of_row), id(level_of_row), count)
-        entry = self._env_layouts.get(key)
-        if entry is None or entry[0] is not obstacle_of_row or entry[1] is not level_of_row:
-            if len(self._env_layouts) > 256:
-                self._env_layouts.clear()
-            owners = np.concatenate([obstacle_of_row, np.full(count, -1)])
-            levels = np.concatenate([level_of_row, np.full(count, ENVIRONMENT_LEVEL)])
-            owners.setflags(write=False)
-            levels.setflags(write=False)
-            entry = self._env_layouts[key] = (obstacle_of_row, level_of_row, owners, levels)
-        return entry[2], entry[3]
 
     def agrees(self, gamma_q: float) -> bool:
         """True if the fused call gives the separate calls' arrays bit for bit on probe states
@@ -223,9 +206,10 @@ class FusedRows:
                         violated, np.zeros(0) if env is None else env.h,
                         np.zeros(0, dtype=np.int64) if env is None else env.obstacle_of_row)
             if env is not None and not env.h.size:
-                return False  # the probe planes must give rows
+                return False  # the probe environment must give rows
             for name, a, b in zip(("lo", "hi", "C", "lower", "h", "distance", "normal", "actuated", "q_clip",
-                                   "working", "unactuated", "violated", "plane h", "plane of row"), fused, separate):
+                                   "working", "unactuated", "violated", "environment h", "environment owner"),
+                                  fused, separate):
                 if not np.array_equal(np.asarray(a), np.asarray(b)):
                     log.warning("safety: the fused step's %s differs from the separate calls' (probe %d): "
                                 "a stale numba cache? Using the separate calls.", name, probe)
