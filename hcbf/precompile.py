@@ -5,8 +5,9 @@ and cached beside their modules (``cache=True``). In a fresh environment that fi
 safety service's start-up warm-up, which then takes seconds: ``hcbf up``'s first run would show
 no safety status for its first ~9 s. ``scripts/setup-venv.sh`` runs this module once after
 installing, so that cost is paid while the environment is created. It builds the services'
-filter and controller objects with their default configuration (the same types the services
-pass, hence the same cached signatures) and opens no session.
+filter, controller and robot bridge (with the simulated arm) objects with their default
+configuration (the same types the services pass, hence the same cached signatures) and opens
+no session.
 """
 
 from __future__ import annotations
@@ -22,8 +23,15 @@ def main() -> int:
     from services.safety.config import SafetyServiceConfig
     from services.safety.service import SafetyService
 
+    from services.robot_bridge.backends.sim import SimBackend
+    from services.robot_bridge.config import RobotBridgeConfig
+    from services.robot_bridge.service import RobotBridgeService
+
     SafetyService(SafetyServiceConfig())  # its warm-up runs the fast path and one QP cycle
     ControllerService(ControllerConfig())
+    bridge = RobotBridgeService(RobotBridgeConfig(), backend=SimBackend(RobotBridgeConfig().q0))  # the shaper's kernels
+    bridge.backend.start()  # the simulated arm's kernels
+    bridge.backend.stop()
     print(f"hcbf precompile: kernels compiled and cached in {time.monotonic() - t0:.1f} s", file=sys.stderr)
     return 0
 

@@ -43,6 +43,7 @@ velocity limits against it), starting from the measured position at :meth:`reset
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import ruckig
@@ -92,9 +93,9 @@ class ShapingLimits:
         return float(np.max(braking.stop_time(self.v_max, 0.0, self.a_max, self.j_max)))
 
 
-@dataclass(frozen=True)
-class ShapedSample:
-    """One period of the shaped stream (copies)."""
+class ShapedSample(NamedTuple):
+    """One period of the shaped stream (its own arrays, not the shaper's). A named tuple: a
+    frozen dataclass's ``__init__`` costs ~9 us here, at 1 kHz."""
 
     velocity: np.ndarray  # the command for this period (rad/s)
     acceleration: np.ndarray  # rad/s^2
@@ -143,7 +144,16 @@ class MotionShaper:
         #: Skip ruckig when the state already is the target (the result is that same state).
         self.hold_fast_path = True
         if self.use_kernels:
-            self.target_bounds()  # compile (or load the cache) now, not in the first period
+            self._warm_up()  # compile (or load the cache) now, not in the first period
+
+    def _warm_up(self) -> None:
+        zero = np.zeros(self.n)
+        self.target_bounds()
+        kernels.shaping_target(zero, zero, zero, zero, self._a_max, self._j_max, self._v_max, 0.0, True,
+                               limits.Q_MIN, limits.Q_MAX, limits.V_MAX, limits._RL_LOWER_STOP,
+                               limits._RL_UPPER_STOP, limits._RL_OFFSET, limits._RL_GAIN, np.empty(self.n))
+        kernels.shaping_settle(zero, zero, zero, zero, self.dt, np.empty((7, self.n)))
+        kernels.finite(zero)
 
     def reset(self, q: np.ndarray, velocity: np.ndarray | None = None, acceleration: np.ndarray | None = None) -> None:
         """Restart from the measured position ``q`` (at rest unless ``velocity`` is given)."""
@@ -194,6 +204,55 @@ class MotionShaper:
     # -- the period ------------------------------------------------------------------------
     def step(self, target: np.ndarray | None) -> ShapedSample:
         """Advance one period towards ``target`` (``None``, wrong shape or non-finite: zero)."""
+        if not self.use_kernels:
+            return self.step_reference(target)
+        t_in = self._zero if target is None else np.asarray(target, dtype=float)
+        if t_in.shape != (self.n,):
+            t_in = self._zero
+        elif not (t_in.flags.c_contiguous and t_in.flags.writeable):
+            t_in = t_in.copy()  # a decoded (read-only) command: one compiled signature
+        t = np.empty(self.n)
+        lim = self.limits
+        hold, _ = kernels.shaping_target(
+            t_in, self.position, self.velocity, self.acceleration, self._a_max, self._j_max, self._v_max,
+            float(lim.velocity_margin), bool(lim.position_limits), limits.Q_MIN, limits.Q_MAX,
+            limits.V_MAX, limits._RL_LOWER_STOP, limits._RL_UPPER_STOP, limits._RL_OFFSET, limits._RL_GAIN, t,
+        )
+        if self.hold_fast_path and hold:
+            self.holds += 1
+            v, a = t, self._zero  # settled below to exactly (t, 0), as in the reference
+        else:
+            v, a, t = self._profile(t)
+        out = np.empty((7, self.n))
+        kernels.shaping_settle(v, a, t, self.position, self.dt, out)
+        self.velocity, self.acceleration, self.position = out[0], out[1], out[2]
+        self.steps += 1
+        return ShapedSample(out[3], out[4], out[5], out[6])
+
+    def _profile(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ruckig's next ``(v, a)`` towards ``t``, or the braking profile's towards zero (then
+        ``t`` is zero) when ruckig fails or returns a non-finite value; float64 arrays."""
+        inp = self._inp
+        inp.current_position = self.position.tolist()
+        inp.current_velocity = self.velocity.tolist()
+        inp.current_acceleration = self.acceleration.tolist()
+        inp.target_velocity = t.tolist()
+        try:
+            result = self._otg.update(inp, self._out)
+            ok = result in (ruckig.Result.Working, ruckig.Result.Finished)
+            v = np.array(self._out.new_velocity, dtype=float)
+            a = np.array(self._out.new_acceleration, dtype=float)
+        except Exception:  # ruckig raises for invalid input; never let that stop the stream
+            ok = False
+        if ok and kernels.finite(v) and kernels.finite(a):
+            return v, a, t
+        self.fallbacks += 1
+        profile = braking.stop_profile(self.velocity, self.acceleration, self._a_max, self._j_max)
+        _, v, a = profile.evaluate(self.dt)
+        return np.array(v, dtype=float), np.array(a, dtype=float), self._zero.copy()
+
+    def step_reference(self, target: np.ndarray | None) -> ShapedSample:
+        """:meth:`step` in NumPy around ruckig (the reference the kernels are tested against)."""
         t = self._zero if target is None else np.asarray(target, dtype=float)
         if t.shape != (self.n,) or not np.isfinite(t).all():
             t = self._zero

@@ -12,6 +12,10 @@ compiles for a few seconds, later imports load the cache).
   (what Pinocchio's ``computeJointJacobians`` gives) for a tree of revolute joints;
 * :func:`box_axes` - each primitive's axes in the world frame, ``axes_body R^T`` of its body;
 * :func:`velocity_bounds` - the joint-velocity box of ``shared.robot.limits.velocity_bounds``;
+* :func:`shaping_bounds`, :func:`shaping_target`, :func:`shaping_settle` - the robot bridge's
+  jerk-limited shaping stage around its ruckig call (``services.robot_bridge.shaping``);
+* :func:`arm_step`, :func:`command_violations` - the simulated arm's period and the simulated
+  backend's command checks (``shared.robot.kinematic``, ``services.robot_bridge.backends.sim``);
 * :func:`finite` - ``np.isfinite(x).all()`` of a joint vector, without the ufunc's and the
   reduction's fixed cost (two of them per cycle).
 
@@ -167,6 +171,107 @@ def shaping_bounds(position, velocity, acceleration, a_max, j_max, v_max, margin
         lo[i] = low
         hi[i] = h
     return lo, hi
+
+
+@_jit
+def shaping_target(target, position, velocity, acceleration, a_max, j_max, v_max, margin, position_limits,
+                   q_min, q_max, rl_vmax, rl_lower, rl_upper, rl_offset, rl_gain, out):  # pragma: no cover
+    """The first half of ``MotionShaper.step`` (``services.robot_bridge.shaping``): ``target``
+    (zeros when any entry is not finite) clipped into :func:`shaping_bounds`' box, written to
+    ``out``. Returns ``(hold, valid)``: ``hold`` when the acceleration is zero and the clipped
+    target equals the velocity (the period holds without ruckig), ``valid`` False when the
+    target was replaced by zeros. The clip is ``np.minimum(np.maximum(t, lo), hi)``'s."""
+    n = position.shape[0]
+    lo, hi = shaping_bounds(position, velocity, acceleration, a_max, j_max, v_max, margin, position_limits,
+                            q_min, q_max, rl_vmax, rl_lower, rl_upper, rl_offset, rl_gain)
+    valid = True
+    for i in range(n):
+        if not np.isfinite(target[i]):
+            valid = False
+    hold = True
+    for i in range(n):
+        t = target[i] if valid else 0.0
+        m = t if t >= lo[i] else lo[i]
+        c = m if m <= hi[i] else hi[i]
+        out[i] = c
+        if acceleration[i] != 0.0 or c != velocity[i]:
+            hold = False
+    return hold, valid
+
+
+@_jit
+def shaping_settle(v, a, t, position, dt, out):  # pragma: no cover - compiled
+    """The second half of ``MotionShaper.step``: snap an exact arrival (``|v - t| < 1e-12`` and
+    ``|a| < 1e-9``: velocity ``t``, acceleration 0) and integrate ``position + v dt``. Writes the
+    result twice into ``out`` (7 x n): rows 0-2 the shaper's new ``(v, a, position)``, rows 3-6
+    the sample's ``(v, a, position, t)``, so both own their arrays without a copy each (numba
+    boxes every returned array: ~3 us apiece here)."""
+    n = v.shape[0]
+    for i in range(n):
+        vi = v[i]
+        ai = a[i]
+        ti = t[i]
+        if abs(vi - ti) < 1e-12 and abs(ai) < 1e-9:
+            vi = ti
+            ai = 0.0
+        p = position[i] + vi * dt
+        out[0, i] = vi
+        out[1, i] = ai
+        out[2, i] = p
+        out[3, i] = vi
+        out[4, i] = ai
+        out[5, i] = p
+        out[6, i] = ti
+
+
+@_jit
+def arm_step(q, dq, cmd, q_min, q_max, v_max, a_max, dt, out):  # pragma: no cover - compiled
+    """``KinematicArm.step`` (``shared.robot.kinematic``): the command (zeros when any entry is
+    not finite) clipped to ``v_max`` and rate-limited to ``a_max dt`` around ``dq``; ``q``
+    integrates it and is clamped to the limits, a clamped joint's velocity set to 0. Writes the
+    new ``q`` and ``dq`` into ``out[0]`` and ``out[1]`` (``out`` may not alias the inputs) and
+    returns ``(hit, valid)``; the reference's operations in its order."""
+    n = q.shape[0]
+    valid = True
+    for i in range(n):
+        if not np.isfinite(cmd[i]):
+            valid = False
+    q_out = out[0]
+    dq_out = out[1]
+    hit = False
+    for i in range(n):
+        c = cmd[i] if valid else 0.0
+        vm = v_max[i]
+        c = c if c >= -vm else -vm
+        c = c if c <= vm else vm
+        step = a_max[i] * dt
+        low = dq[i] - step
+        c = c if c >= low else low
+        high = dq[i] + step
+        c = c if c <= high else high
+        x = q[i] + c * dt
+        y = x if x >= q_min[i] else q_min[i]
+        y = y if y <= q_max[i] else q_max[i]
+        q_out[i] = y
+        if y != x:  # clamped: that joint stops
+            hit = True
+            c = 0.0
+        dq_out[i] = c
+    return hit, valid
+
+
+@_jit
+def command_violations(cmd, previous, v_max, a_max, period_s, scale):  # pragma: no cover - compiled
+    """``SimBackend.write``'s two checks, as a bit mask: 1 when ``|cmd| > v_max scale`` for a
+    joint (velocity limit), 2 when ``|cmd - previous| > a_max period_s scale + 1e-12``
+    (velocity discontinuity); the reference's expressions in their order."""
+    mask = 0
+    for i in range(cmd.shape[0]):
+        if abs(cmd[i]) > v_max[i] * scale:
+            mask |= 1
+        if abs(cmd[i] - previous[i]) > a_max[i] * period_s * scale + 1e-12:
+            mask |= 2
+    return mask
 
 
 @_jit

@@ -4,6 +4,10 @@ Used by the simulated robot bridge and the in-process simulation. Each step the 
 clipped to the velocity limits and rate-limited to the acceleration limit (what libfranka's
 rate limiter and the FR3 itself impose), then ``q`` integrates the applied velocity. Joint
 positions are clamped to the limits and a hit is counted (a real FR3 would fault there).
+
+``step`` runs a compiled kernel (``shared.robot.kernels.arm_step``, the reference's operations
+in its order: the same numbers bit for bit); ``step_reference`` is the NumPy code it is tested
+against (``tests/unit/test_kinematic.py``). The simulated bridge steps it every millisecond.
 """
 
 from __future__ import annotations
@@ -11,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from shared.robot import kernels
 
 
 @dataclass
@@ -23,6 +29,8 @@ class KinematicArm:
     dq: np.ndarray = field(default=None)  # type: ignore[assignment]
     limit_hits: int = 0
     non_finite_commands: int = 0
+    #: The compiled ``step`` (False: ``step_reference``, NumPy).
+    use_kernels: bool = kernels.ENABLED
 
     def __post_init__(self) -> None:
         self.q = np.array(self.q, dtype=float)
@@ -52,6 +60,25 @@ class KinematicArm:
 
     def step(self, qdot_cmd: np.ndarray, dt: float) -> np.ndarray:
         """Advance by ``dt`` under ``qdot_cmd``; returns the new joint positions."""
+        if not self.use_kernels:
+            return self.step_reference(qdot_cmd, dt)
+        cmd = np.asarray(qdot_cmd, dtype=float)
+        if cmd.shape != self.dq.shape:
+            cmd = np.full(self.dq.shape, np.nan)  # counted and treated as a stop, as in the reference
+        elif not (cmd.flags.c_contiguous and cmd.flags.writeable):
+            cmd = cmd.copy()  # one compiled signature
+        out = np.empty((2, self.dq.shape[0]))
+        hit, valid = kernels.arm_step(self.q, self.dq, cmd, self.q_min, self.q_max, self.v_max, self.a_max,
+                                      float(dt), out)
+        self.q, self.dq = out[0], out[1]
+        if not valid:
+            self.non_finite_commands += 1
+        if hit:
+            self.limit_hits += 1
+        return self.q
+
+    def step_reference(self, qdot_cmd: np.ndarray, dt: float) -> np.ndarray:
+        """:meth:`step` in NumPy (the reference of the compiled kernel)."""
         self.dq = self.applied_velocity(qdot_cmd, dt)
         q = self.q + self.dq * dt
         clamped = np.minimum(np.maximum(q, self.q_min), self.q_max)

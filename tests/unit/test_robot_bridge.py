@@ -29,6 +29,7 @@ from services.robot_bridge.backends import (
 from services.robot_bridge.config import DEFAULT_Q0, RobotBridgeConfig
 from services.robot_bridge.service import RobotBridgeService
 from shared.config import ConfigError, load_config
+from shared.robot import limits
 from shared.robot.model import RobotModel
 from shared.service import Inbound
 from shared.wire import NEVER_COMMANDED_AGE_S, JointVelocityCommand, RobotState, decode, encode, make_header
@@ -130,9 +131,11 @@ def test_sim_backend_drops_clock_jumps_beyond_the_catch_up_limit():
     np.testing.assert_allclose(q, Q0 + 0.01 * 0.02)
 
 
-def test_sim_backend_counts_contract_violations_and_strict_mode_raises():
+@pytest.mark.parametrize("use_kernels", [True, False])
+def test_sim_backend_counts_contract_violations_and_strict_mode_raises(use_kernels):
     clock = FakeClock()
     b = sim(clock)
+    b.use_kernels = use_kernels
     b.start()
     b.write(np.full(7, 0.5))  # a jump from rest
     assert b.violations == {"velocity_discontinuity": 1}
@@ -149,12 +152,42 @@ def test_sim_backend_counts_contract_violations_and_strict_mode_raises():
     np.testing.assert_array_equal(strict.command, np.zeros(7))  # the bad command was not taken
 
 
+@pytest.mark.parametrize("use_kernels", [True, False])
 @pytest.mark.parametrize("bad", [np.full(7, np.nan), np.zeros(6), np.array([0, 0, 0, 0, 0, 0, np.inf])])
-def test_sim_backend_refuses_garbage(bad):
+def test_sim_backend_refuses_garbage(bad, use_kernels):
     b = sim(FakeClock())
+    b.use_kernels = use_kernels
     b.start()
     with pytest.raises(BackendError):
         b.write(bad)
+
+
+def test_sim_backend_compiled_checks_count_what_the_numpy_checks_count():
+    """Commands at, just inside and just beyond both limits (the 1e-9 relative slack and the
+    1e-12 absolute one), on a manual clock: the same violations and the same arm, bit for bit."""
+    rng = np.random.default_rng(5)
+    backends = []
+    for use_kernels in (True, False):
+        b = sim(FakeClock())
+        b.use_kernels = use_kernels
+        b.start()
+        backends.append(b)
+    dv = limits.A_MAX * 1e-3
+    prev = np.zeros(7)
+    for k in range(3000):
+        scale = 1.0 + rng.choice([-2e-9, 0.0, 5e-10, 2e-9, 1e-3])
+        if k % 3 == 0:
+            cmd = rng.choice([-1.0, 1.0], 7) * limits.V_MAX * scale
+        else:
+            cmd = prev + rng.choice([-1.0, 1.0], 7) * dv * scale
+        for b in backends:
+            b.clock.advance(MS)
+            b.write(cmd)
+        prev = cmd
+    fast, ref = backends
+    assert fast.violations == ref.violations
+    assert fast.violations["velocity_limit"] > 100 and fast.violations["velocity_discontinuity"] > 100
+    assert fast.read()[0].tobytes() == ref.read()[0].tobytes()
 
 
 def test_sim_backend_start_outside_the_limits_fails():

@@ -134,3 +134,56 @@ def test_a_shaper_with_a_non_positive_or_non_finite_limit_is_refused_at_construc
         kw = {"v_max": LIM.v_max, "a_max": LIM.a_max, "j_max": LIM.j_max, field: bad}
         with pytest.raises(ValueError, match=field):
             MotionShaper(ShapingLimits(**kw))
+
+
+class _BrokenRuckig:
+    """ruckig that raises, then answers non-finite values, then a state that is not its own."""
+
+    def __init__(self, otg) -> None:
+        self.otg = otg
+        self.calls = 0
+
+    def update(self, inp, out):
+        self.calls += 1
+        if self.calls % 3 == 1:
+            raise RuntimeError("ruckig: invalid input")
+        result = self.otg.update(inp, out)
+        if self.calls % 3 == 2:
+            out.new_velocity = [float("nan")] * 7
+        return result
+
+
+def test_a_failing_ruckig_falls_back_to_the_braking_profile_as_the_reference_does():
+    fast, ref = _pair()
+    ref.hold_fast_path = True  # the same periods call ruckig, so both see the same failures
+    fast._otg, ref._otg = _BrokenRuckig(fast._otg), _BrokenRuckig(ref._otg)
+    targets = [np.full(7, 0.4)] * 60 + [np.full(7, -0.3)] * 60 + [None] * 200
+    for t in targets:
+        a, b = fast.step(t), ref.step(t)
+        for name in ("velocity", "acceleration", "position", "target"):
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+        assert np.all(np.isfinite(a.velocity))
+    assert fast.fallbacks == ref.fallbacks > 50
+
+
+@pytest.mark.skipif(not MotionShaper(LIM).use_kernels, reason="numba kernels disabled (HCBF_KERNELS=0 or no numba)")
+def test_decoded_and_odd_targets_give_the_reference_stream_with_one_compiled_signature():
+    from shared.robot import kernels
+
+    ro = np.full(7, 0.3)
+    ro.flags.writeable = False  # as a zero-copy decoded array would be
+    wide = np.linspace(-0.5, 0.5, 14)
+    odd = [ro] * 50 + [wide[::2]] * 50 + [[0.2] * 7] * 50 + [np.ones(3)] * 50 + [np.full(7, np.inf)] * 20
+    _same_stream(odd + [None] * 300)
+    for kernel in (kernels.shaping_target, kernels.shaping_settle):
+        assert len(kernel.signatures) == 1, (kernel, kernel.signatures)
+
+
+def test_a_sample_owns_its_arrays():
+    shaper = MotionShaper(LIM)
+    shaper.reset(Q0)
+    s = shaper.step(np.full(7, 0.5))
+    v = shaper.velocity.copy()
+    s.velocity[:] = 99.0
+    s.position[:] = 99.0
+    assert np.array_equal(shaper.velocity, v) and not np.any(shaper.position == 99.0)

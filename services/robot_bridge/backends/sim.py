@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from services.robot_bridge.backends.base import Backend, BackendError
-from shared.robot import limits
+from shared.robot import kernels, limits
 from shared.robot.kinematic import KinematicArm
 
 __all__ = ["SimBackend"]
@@ -74,6 +74,8 @@ class SimBackend(Backend):
         self.dropped_s = 0.0
         #: ``stop`` found the arm still moving and had to brake it itself.
         self.stopped_while_moving = 0
+        #: The compiled arm step and command checks (``shared.robot.kernels``; False: NumPy).
+        self.use_kernels = kernels.ENABLED
 
     # -- Backend -----------------------------------------------------------------------
     @property
@@ -90,8 +92,13 @@ class SimBackend(Backend):
             raise BackendError(f"sim: start configuration must be {self.n_joints} finite angles, got {q0!r}")
         if np.any(q < self.q_min) or np.any(q > self.q_max):
             raise BackendError(f"sim: start configuration {q.tolist()} is outside the joint limits")
-        self.arm = KinematicArm(q, self.q_min, self.q_max, self.v_max, self.a_max)
+        self.arm = KinematicArm(q, self.q_min, self.q_max, self.v_max, self.a_max, use_kernels=self.use_kernels)
         self._command = np.zeros(self.n_joints)
+        if self.use_kernels:  # compile (or load the cache) now, not in the first period
+            kernels.arm_step(q, self._command, self._command, self.q_min, self.q_max, self.v_max, self.a_max,
+                             self._period_s, np.empty((2, self.n_joints)))
+            kernels.command_violations(self._command, self._command, self.v_max, self.a_max, self._period_s, 1 + _REL_TOL)
+            kernels.finite(self._command)
         self._t_ns = self.clock()
 
     def read(self) -> tuple[np.ndarray, np.ndarray]:
@@ -104,12 +111,18 @@ class SimBackend(Backend):
         cmd = np.array(qdot, dtype=float)
         if cmd.shape != (self.n_joints,):
             raise BackendError(f"sim: command must have shape ({self.n_joints},), got {cmd.shape}")
-        if not np.isfinite(cmd).all():
+        if not (kernels.finite(cmd) if self.use_kernels else np.isfinite(cmd).all()):
             raise BackendError(f"sim: non-finite command {cmd.tolist()}")
         self._advance()  # the previous command holds until now
-        if (np.abs(cmd) > self.v_max * (1 + _REL_TOL)).any():
+        if self.use_kernels:
+            # |cmd| > v_max (1 + tol) and |cmd - previous| > a_max dt (1 + tol) + 1e-12, compiled
+            broken = kernels.command_violations(cmd, self._command, self.v_max, self.a_max, self._period_s, 1 + _REL_TOL)
+        else:
+            broken = int((np.abs(cmd) > self.v_max * (1 + _REL_TOL)).any())
+            broken |= 2 * int((np.abs(cmd - self._command) > self.a_max * self._period_s * (1 + _REL_TOL) + 1e-12).any())
+        if broken & 1:
             self._violation("velocity_limit", cmd)
-        if (np.abs(cmd - self._command) > self.a_max * self._period_s * (1 + _REL_TOL) + 1e-12).any():
+        if broken & 2:
             self._violation("velocity_discontinuity", cmd)
         self._command = cmd
 
