@@ -7,8 +7,15 @@ Properties (hypothesis, derandomized), on the FR3 with random body spheres at le
 * level by level: the largest violation of level 1 is the LP minimum given level 0 (within the
   mode's tolerance), and that of level 2 the LP minimum given level 0 and level 1 held at its
   optimum (+ tolerance);
-* it never gives up level 1 by more than the paper's weighted filter (``hcbf``) does;
+* it never gives up level 1 by more than the paper's weighted filter (``hcbf``) does, beyond the
+  level's tolerance ``tol_1 = lexicographic_tolerance + 1e-3 delta_1*`` (the filter may spend
+  ``tol_1`` of level 1 on level 2: ``services/safety/filter.py``);
 * with nothing to relax (Eq. 14 feasible) it is the plain CBF's answer.
+
+"Derandomized" fixes the examples for one set of loaded modules only: Hypothesis (6.177 here)
+also draws constants it finds in the project's imported non-test modules, so
+running a file alone and in the whole suite can test different examples. Every example must
+pass either way (a selection that imported ``hcbf.bench.filter`` found the ``tol_1`` case above).
 
 Plus hand-made cases: the staged answer where the weighted one relaxes a hand it could keep; a
 failing later stage keeps the earlier answer (status ``degraded``); caps; environment rows.
@@ -206,7 +213,7 @@ def test_lexicographic_levels_match_the_lp_optimum_level_by_level(scenario):
     # Never gives up level 1 by more than the weighted filter does.
     hc = HCBF(q, qdot_perf, obs, kin=kin)
     if hc.stage in ("fast", "primary"):
-        assert v1 <= violation(C, lower, level, hc.qdot, 1) + 2 * LEX_TOL + 1e-6
+        assert v1 <= violation(C, lower, level, hc.qdot, 1) + 2 * LEX_TOL + 1e-3 * d1 + 1e-6
 
 
 @settings(max_examples=80, **SETTINGS)
