@@ -47,6 +47,9 @@ from shared.wire.limits import limit_for
 M = TypeVar("M")
 log = logging.getLogger("hcbf")
 
+#: Longest idle wait done as a plain sleep rather than on the stop event (``Service.idle``).
+SHORT_IDLE_S = 0.002
+
 
 class BadMessages:
     """Counts rejected messages per input and logs the first of each burst.
@@ -207,8 +210,15 @@ class Service:
         """Called once after the loop ends, before the bus closes (e.g. a last stop command)."""
 
     def idle(self, timeout_s: float) -> None:
-        """Wait until the next cycle. Override to wake early on an input (event-driven)."""
-        self.stop_event.wait(timeout_s)
+        """Wait until the next cycle. Override to wake early on an input (event-driven).
+
+        A wait of at most ``SHORT_IDLE_S`` is a plain sleep (the loop sees the stop event at its
+        next tick, within that time): ``Event.wait`` costs ~45 us of CPU a call on the 2-core
+        VM against ~25 us for ``time.sleep``, which at the bridge's 1 kHz is 2 % of a core."""
+        if timeout_s <= SHORT_IDLE_S:
+            time.sleep(timeout_s)
+        else:
+            self.stop_event.wait(timeout_s)
 
     # -- helpers -----------------------------------------------------------------------
     def next_seq(self, stream: str) -> int:

@@ -89,6 +89,23 @@ def test_paced_loop_counts_a_tick_that_starts_more_than_one_period_late(monkeypa
     assert h.deadline_misses == 2 and h.ticks == svc.ticks and h.service == "fake"
 
 
+def test_a_short_idle_sleeps_and_a_long_one_ends_on_the_stop_event(monkeypatch):
+    """Service.idle: up to SHORT_IDLE_S a plain sleep (cheaper than Event.wait at 1 kHz; the loop
+    sees the stop event at its next tick); longer waits end as soon as the stop event is set."""
+    import shared.service as service_mod
+    from shared.service import SHORT_IDLE_S, Service
+
+    svc = Service.__new__(Service)
+    svc.stop_event = threading.Event()
+    slept, waited = [], []
+    monkeypatch.setattr(service_mod.time, "sleep", slept.append)
+    monkeypatch.setattr(svc.stop_event, "wait", waited.append)
+    svc.idle(0.001)
+    svc.idle(SHORT_IDLE_S)
+    svc.idle(0.004)
+    assert slept == [0.001, SHORT_IDLE_S] and waited == [0.004]
+
+
 def test_sequence_guard_detects_a_second_publisher_and_allows_a_restart_after_a_new_instance():
     g = SequenceGuard()
     assert all(g.admit(s, 0) for s in (0, 1, 2))
