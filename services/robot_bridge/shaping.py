@@ -27,14 +27,17 @@ few microseconds here (``hcbf bench bridge``). Should it ever return an error or
 value, the stage falls back to the analytic braking profile towards zero (counted in
 ``fallbacks``): never a jump, never a non-finite command.
 
-Cost per period (issue 13): the box of step 1 is computed by a compiled kernel
-(``shared.robot.kernels.shaping_bounds``: the NumPy reference's operations in the same order,
-bit for bit the same numbers, ~2 us instead of ~100-130 us of small-array NumPy), and a period
-that is already at its target with zero acceleration is *held* without calling ruckig (ruckig
-would return that very state; the arrival snap in ``step`` makes it exact). Both are checked against the
-reference path (``use_kernels = False``, ``hold_fast_path = False``) bit for bit in
-``tests/unit/test_shaping.py``; the box is still evaluated every period, so a target that
-the shrinking box cuts is never held.
+Cost per period (issue 13): everything around the ruckig call is compiled
+(``shared.robot.kernels``, the NumPy reference's operations in the same order, bit for bit the
+same numbers): ``shaping_target`` (the target's check, the box of step 1 by ``shaping_bounds``,
+the clip, the hold test) before it and ``shaping_settle`` (the arrival snap, the integration
+of ``position``, the sample's arrays) after it. A period that is already at its target with
+zero acceleration is *held* without calling ruckig (ruckig would return that very state; the
+arrival snap makes it exact). ``step_reference`` is the NumPy path; both are checked against it
+(``use_kernels = False``, ``hold_fast_path = False``) bit for bit in
+``tests/unit/test_shaping.py``, a failing ruckig included. The box is still evaluated every
+period, so a target that the shrinking box cuts is never held. A period with ruckig costs
+~30 us here (was ~77 us with the NumPy around it).
 
 ``position`` integrates the commanded velocity (libfranka's ``q_d``: the robot checks its
 velocity limits against it), starting from the measured position at :meth:`reset`.
