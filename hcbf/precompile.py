@@ -20,18 +20,18 @@ def main() -> int:
     t0 = time.monotonic()
     from services.controller.config import ControllerConfig
     from services.controller.service import ControllerService
-    from services.safety.config import SafetyServiceConfig
-    from services.safety.service import SafetyService
-
     from services.robot_bridge.backends.sim import SimBackend
     from services.robot_bridge.config import RobotBridgeConfig
     from services.robot_bridge.service import RobotBridgeService
+    from services.safety.config import SafetyServiceConfig
+    from services.safety.service import SafetyService
 
     SafetyService(SafetyServiceConfig())  # its warm-up runs the fast path and one QP cycle
     ControllerService(ControllerConfig())
-    bridge = RobotBridgeService(RobotBridgeConfig(), backend=SimBackend(RobotBridgeConfig().q0))  # the shaper's kernels
-    bridge.backend.start()  # the simulated arm's kernels
-    bridge.backend.stop()
+    sim = SimBackend(RobotBridgeConfig().q0)
+    RobotBridgeService(RobotBridgeConfig(), backend=sim)  # the shaping stage's kernels
+    sim.start()  # the simulated arm's kernels
+    sim.stop()
     print(f"hcbf precompile: kernels compiled and cached in {time.monotonic() - t0:.1f} s", file=sys.stderr)
     return 0
 
