@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.safety.barrier import SphereObstacles, _finite_array
+from services.safety.barrier import SphereObstacles, _finite_array, owned
 from services.safety.environment import Environment
 from services.safety.filter import FilterConfig, FilterResult, HierarchicalCBFFilter
 from services.safety.fused import FusedRows
@@ -89,6 +89,9 @@ class SafetyStep:
         dt: float | None = None,
     ) -> FilterResult:
         result = None
+        # A read-only or strided q, qdot_perf or dq is copied, not compiled for (``owned``).
+        q, qdot_perf = owned(q), owned(qdot_perf)
+        dq = None if dq is None else owned(dq)
         if kin is None and self.fused is not None:
             result = self.fused(q, qdot_perf, obstacles, dq, dt, self.gamma_q, self.environment)
         if result is None:

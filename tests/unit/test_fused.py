@@ -97,8 +97,9 @@ def test_fused_answers_no_obstacles_and_a_fast_cycle() -> None:
 
 @needs_kernels
 def test_inputs_the_fused_call_does_not_take_go_to_the_separate_calls() -> None:
-    """Strided, integer and list inputs, a ``kin`` given, an environment: the separate calls
-    answer (the same numbers); bad inputs raise the separate calls' named errors."""
+    """Integer and list inputs, a ``kin`` given, an environment: the separate calls answer (the
+    same numbers); strided and read-only arrays are copied and taken (``barrier.owned``); bad
+    inputs raise the separate calls' named errors."""
     model = RobotModel(geometry="fr3_hand")
     step = SafetyStep(model)
     kin = model.compute(model.q_mid)
@@ -117,8 +118,11 @@ def test_inputs_the_fused_call_does_not_take_go_to_the_separate_calls() -> None:
     reference = step(q, perf, obstacles, dq=dq, dt=0.004)
     assert calls == [True]
     strided_q = np.repeat(q, 2)[::2]
+    read_only_perf = perf.copy()
+    read_only_perf.flags.writeable = False
     for args, kwargs, taken in (
-        ((strided_q, perf, obstacles), {"dq": dq, "dt": 0.004}, False),
+        ((strided_q, perf, obstacles), {"dq": dq, "dt": 0.004}, True),
+        ((q, read_only_perf, obstacles), {"dq": np.broadcast_to(dq, (7,)), "dt": 0.004}, True),
         ((q, list(perf), obstacles), {"dq": dq, "dt": 0.004}, False),
         ((q, perf, obstacles), {"dq": dq.astype(np.float32), "dt": 0.004}, False),
         ((q, perf, obstacles), {"dq": dq, "dt": np.float64(0.004)}, True),
@@ -209,7 +213,7 @@ def test_one_compiled_signature_serves_every_call_it_takes() -> None:
     """A new argument type would compile another specialisation of ``step_rows`` (~10 s) inside
     the control loop: after the start-up check, the calls the fused path takes (with and
     without dq, the window, decoded messages' arrays, any obstacle count) add no signature,
-    and read-only arrays (typed apart by numba) are left to the separate calls."""
+    and read-only or strided arrays (typed apart by numba) are copied first, on either path."""
     model = RobotModel(geometry="fr3_hand")
     step = SafetyStep(model)
     before = set(kernels.step_rows.signatures)
@@ -240,8 +244,29 @@ def test_one_compiled_signature_serves_every_call_it_takes() -> None:
     frozen.setflags(write=False)
     taken.clear()
     res = step(frozen, np.zeros(7), SphereObstacles.empty())
-    assert taken == [False] and res.stage == "fast"
+    assert taken == [True] and res.stage == "fast"
     assert set(kernels.step_rows.signatures) == before
+    # The separate calls (no fused call) with read-only and strided inputs and obstacles: the
+    # model's and the rows' kernels compile nothing new either.
+    from shared.robot import kernels as robot_kernels
+
+    def signatures():
+        return {name: set(getattr(mod, name).signatures) for mod in (kernels, robot_kernels)
+                for name in dir(mod) if hasattr(getattr(mod, name), "signatures")}
+
+    step.fused = None
+    kin = model.compute(model.q_mid)
+    near = kin.geometry.a[[1, 4]] + 0.05
+    step(model.q_mid, np.full(7, 0.3), SphereObstacles(near, np.full((2, 3), -0.2), np.full(2, 0.05), np.array([0, 1])),
+         dq=np.zeros(7), dt=0.004)
+    seen = signatures()
+    positions = np.repeat(near, 2, axis=0)[::2]
+    velocities = np.broadcast_to(np.array([-0.2, -0.2, -0.2]), (2, 3))
+    radii = np.full(2, 0.05)
+    radii.setflags(write=False)
+    res = step(frozen, np.broadcast_to(0.3, (7,)), SphereObstacles(positions, velocities, radii, np.array([0, 1])),
+               dq=np.zeros(14)[::2], dt=0.004)
+    assert res.stage != "fast" and signatures() == seen
 
 
 PLANES = [{"type": "plane", "name": "table", "normal": [0, 0, 1], "point": [0, 0, 0]},
