@@ -272,23 +272,7 @@ class MotionShaper:
             self.velocity, self.acceleration = v, a
             self.steps += 1
             return ShapedSample(v.copy(), a.copy(), self.position.copy(), t.copy())
-        inp = self._inp
-        inp.current_position = self.position.tolist()
-        inp.current_velocity = self.velocity.tolist()
-        inp.current_acceleration = self.acceleration.tolist()
-        inp.target_velocity = t.tolist()
-        try:
-            result = self._otg.update(inp, self._out)
-            ok = result in (ruckig.Result.Working, ruckig.Result.Finished)
-            v = np.array(self._out.new_velocity)
-            a = np.array(self._out.new_acceleration)
-        except Exception:  # ruckig raises for invalid input; never let that stop the stream
-            ok = False
-        if not ok or not (np.isfinite(v).all() and np.isfinite(a).all()):
-            self.fallbacks += 1
-            t = self._zero
-            profile = braking.stop_profile(self.velocity, self.acceleration, self._a_max, self._j_max)
-            _, v, a = profile.evaluate(self.dt)
+        v, a, t = self._profile(t)  # ruckig, or the braking profile (then t is zero)
         # Snap exact arrival (ruckig leaves ~1e-16 residues): "at rest" means exactly zero.
         arrived = (np.abs(v - t) < 1e-12) & (np.abs(a) < 1e-9)
         v = np.where(arrived, t, v)
