@@ -133,22 +133,29 @@ class SphereObstacles:
 
     @classmethod
     def from_body_parts(
-        cls, msg: BodyParts, positions: np.ndarray | None = None, radii: np.ndarray | None = None
+        cls, msg: BodyParts, positions: np.ndarray | None = None, radii: np.ndarray | None = None,
+        checked: bool = False,
     ) -> "SphereObstacles":
         """The spheres of a decoded (so valid) message, without checking them again.
 
         The codec guarantees what ``__init__`` would check: float64 ``(k, 3)`` and ``(k,)``
         arrays, all finite, radii >= 0, int64 priorities in 0..MAX_LEVEL, ``k`` names. Only
         ``positions`` and ``radii`` given in place of the message's (derived from it, e.g. by the
-        separation margin) are checked here. The arrays are shared with ``msg``, not copied.
+        separation margin) are checked here, unless ``checked``: they come from
+        ``separation.separate_checked``'s kernel, which made them float64 of those shapes and
+        returned that they are finite with radii >= 0. The arrays are shared with ``msg``, not
+        copied.
         """
         k = msg.k
         obstacles = object.__new__(cls)
-        obstacles.positions = (
-            msg.positions if positions is None else _finite_array("obstacles.positions", positions, (k, 3))
-        )
+        if checked and positions is not None and radii is not None:
+            obstacles.positions, obstacles.radii = positions, radii
+        else:
+            obstacles.positions = (
+                msg.positions if positions is None else _finite_array("obstacles.positions", positions, (k, 3))
+            )
+            obstacles.radii = msg.radii if radii is None else _radii(radii, k)
         obstacles.velocities = msg.velocities
-        obstacles.radii = msg.radii if radii is None else _radii(radii, k)
         obstacles.priorities = msg.priorities
         obstacles.names = list(msg.names)
         return obstacles

@@ -45,6 +45,9 @@ solve (``filter._solve_working_set``).
 :func:`violations` - an answer's largest row violation and each level's relaxation, for its
 status and result (``filter.HierarchicalCBFFilter._violations`` is the reference).
 
+:func:`separation` - the reaction-time separation of the service's body parts
+(``services.safety.separation.separate`` is the reference).
+
 :func:`step_rows` - a safety step up to the filter's first pass in one call: the robot model's
 kernels (``shared.robot.kernels``: kinematics, points, joint box), the acceleration window, then
 :func:`rows`, :func:`braking` and :func:`fast_check` (``services.safety.fused``; the step's
@@ -64,7 +67,7 @@ from shared.robot.kernels import finite as _finite
 from shared.robot.kernels import points as _points
 from shared.robot.kernels import velocity_bounds as _velocity_bounds
 
-__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved",
+__all__ = ["ENABLED", "answer_qp", "braking", "separation", "check_answer", "dual_active_set", "dual_solved",
            "environment_boxes", "environment_planes", "farkas", "fast_check", "fill_qp", "geometry_finite", "guess_multipliers",
            "guessed", "keep_active", "level_violation", "min_per_owner", "most_imminent", "out_of_reach",
            "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout",
@@ -1482,3 +1485,31 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
     working = np.empty(C_all.shape[0], dtype=np.bool_)
     unactuated, violated = fast_check(C_all, lower_all, actuated_all, qdot_perf, lo, hi, q_clip, working)
     return ok, lo, hi, C_all, lower_all, h, dist, normal, actuated_all, q_clip, working, unactuated, violated, he, oe
+
+
+@_jit
+def separation(P, V, R, T, vh, out_p, out_r, out_m):  # pragma: no cover - compiled
+    """``separation.separate`` (its NumPy code is the reference, same operations in the same
+    order: the same numbers bit for bit) into ``out_p`` (k, 3), ``out_r`` and ``out_m`` (k,), for
+    per-part reaction times ``T`` and approach speeds ``vh``. Returns True when every output is
+    finite and every radius >= 0 (what ``barrier.SphereObstacles`` checks of them)."""
+    ok = True
+    for i in range(P.shape[0]):
+        t = T[i]
+        if t < 0.0:  # np.maximum(T, 0) (NaN stays NaN, as there)
+            t = 0.0
+        v = vh[i]
+        norm = np.sqrt(V[i, 0] * V[i, 0] + V[i, 1] * V[i, 1] + V[i, 2] * V[i, 2])
+        scale = v / norm if norm > v else 1.0
+        m = v * t
+        for a in range(3):
+            x = P[i, a] + (V[i, a] * scale) * t
+            out_p[i, a] = x
+            if not np.isfinite(x):
+                ok = False
+        r = R[i] + m
+        out_r[i] = r
+        out_m[i] = m
+        if not (np.isfinite(r) and r >= 0.0 and np.isfinite(m)):
+            ok = False
+    return ok

@@ -26,7 +26,7 @@ import numpy as np
 from services.safety.barrier import SphereObstacles
 from services.safety.config import SafetyServiceConfig
 from services.safety.environment import Environment
-from services.safety.separation import separate
+from services.safety.separation import separate_checked
 from services.safety.staleness import assess
 from services.safety.step import SafetyStep
 from shared.robot.braking import settle_reach
@@ -91,6 +91,19 @@ class SafetyService(Service):
         self.commands = 0
         self.stops = 0
         self.parts_guard = SequenceGuard()
+        self._speed_cache: dict[tuple[str, ...], np.ndarray] = {}
+
+    def _speeds(self, names: list[str]) -> np.ndarray:
+        """Each part's approach speed (``SeparationConfig.speeds``), cached per name list (the
+        names rarely change between messages; the string matching cost ~20 us a cycle). The
+        array is shared: nothing writes it."""
+        key = tuple(names)
+        speeds = self._speed_cache.get(key)
+        if speeds is None:
+            if len(self._speed_cache) > 64:
+                self._speed_cache.clear()
+            speeds = self._speed_cache[key] = self.config.separation.speeds(names)
+        return speeds
 
     def _warm_up(self) -> None:
         """Filter calls before the loop starts: compile (or load) the numba kernels and create
@@ -100,6 +113,7 @@ class SafetyService(Service):
         self.step.filter.warm_up()
         q = self.model.q_mid
         last = self.model.compute(q).sphere_positions[-1:]
+        separate_checked(last, np.zeros((1, 3)), np.array([0.05]), np.array([0.01]), np.array([1.6]))  # compile/load
         for offset in (0.3, 0.0):
             probe = SphereObstacles(last + offset, np.zeros((1, 3)), np.array([0.05]), np.array([0]), ["warm-up"])
             self.step(q, np.zeros(self.model.n), probe, dq=np.zeros(self.model.n), dt=0.004)
@@ -173,15 +187,17 @@ class SafetyService(Service):
             return self._stop_command(decision.stop_reason, state, parts, perf, decision.stale, want_status)
         st: RobotState = state.message
         margins = np.zeros(0)
-        if msg is not None and msg.k:
-            # Separation over the reaction time (services/safety/separation.py).
-            speeds = cfg.separation.speeds(msg.names)
-            positions, radii, margins = separate(msg.positions, msg.velocities, msg.radii, decision.reaction_s, speeds)
-            obstacles = SphereObstacles.from_body_parts(msg, positions, radii)  # decoded: checked once, there
-        else:
-            obstacles = SphereObstacles.empty()
         qdot_perf = np.zeros(self.model.n) if decision.zero_task else perf.message.qdot
         try:
+            if msg is not None and msg.k:
+                # Separation over the reaction time (services/safety/separation.py). Decoded
+                # parts are checked once, by the codec; the separated spheres by the kernel, else
+                # here (a non-finite one: a named FilterInputError, a stop below).
+                positions, radii, margins, checked = separate_checked(msg.positions, msg.velocities, msg.radii,
+                                                                      decision.reaction_s, self._speeds(msg.names))
+                obstacles = SphereObstacles.from_body_parts(msg, positions, radii, checked=checked)
+            else:
+                obstacles = SphereObstacles.empty()
             if st.q.shape != (self.model.n,) or qdot_perf.shape != (self.model.n,):
                 raise ValueError(f"expected {self.model.n} joints, got q {st.q.shape}, qdot_perf {qdot_perf.shape}")
             window = self._window_dt

@@ -305,3 +305,35 @@ def test_decoded_messages_take_the_fused_first_pass(service):
         service.step.fused = fused
     assert cmd.status == again.status and cmd.status != "ok"  # the head in the way: the stages ran
     np.testing.assert_array_equal(cmd.qdot, again.qdot)
+
+
+def test_separated_spheres_from_the_kernel_are_the_checked_reference(service, monkeypatch):
+    """Decoded messages take the compiled separation (flagged checked, so the obstacles skip
+    their checks); the same cycle with the NumPy separation, checked by the obstacles, gives the
+    same command bit for bit. A separated sphere that is not finite is refused by name: a stop."""
+    from services.safety import separation
+    from services.safety import service as service_module
+    from shared.wire import decode
+
+    now = time.time_ns()
+    wire = [decode(encode(m)) for m in (
+        _state(now), _parts(now, [EE + [0.15, 0, 0], EE + [0, 0.3, 0]], velocities=[[-0.3, 0, 0], [0, 0, 3.0]],
+                            names=["head", "right_hand"], priorities=[0, 2], ages=[0.01, 0.02]),
+        _perf(now, np.full(7, 0.3)))]
+    mono, wall = time.monotonic_ns(), time.time_ns()
+    inbound = [Inbound(m, mono) for m in wire]
+    flags = []
+    real = service_module.separate_checked
+    monkeypatch.setattr(service_module, "separate_checked", lambda *a: flags.append(real(*a)[3]) or real(*a))
+    cmd, status = service.cycle(mono, wall, *inbound)
+    assert flags == [separation.kernels.ENABLED]
+    monkeypatch.setattr(service_module, "separate_checked", lambda *a: (*separation.separate(*a), False))
+    again, status_again = service.cycle(mono, wall, *inbound)
+    assert cmd.status == again.status and cmd.status != "ok"
+    np.testing.assert_array_equal(cmd.qdot, again.qdot)
+    assert status.margins == status_again.margins and status.margins["right_hand"] > status.margins["head"] > 0
+    monkeypatch.setattr(service_module, "separate_checked",
+                        lambda *a: (np.full((2, 3), np.nan), *separation.separate(*a)[1:], False))
+    stop, stop_status = service.cycle(mono, wall, *inbound)
+    assert stop.status == "stop" and not stop.qdot.any()
+    assert stop_status.stop_reason.startswith("filter error") and "obstacles.positions" in stop_status.stop_reason

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hcbf.sim import run_simulation
-from services.safety.separation import SeparationConfig, separate
+from services.safety.separation import SeparationConfig, separate, separate_checked
 from services.scenario import ScenarioError, parse_scenario
 
 
@@ -63,3 +63,40 @@ def test_perception_keys_are_checked() -> None:
     raw = _scenario("sometimes", 0.05)
     with pytest.raises(ScenarioError, match="perception.margin"):
         parse_scenario(raw)
+
+
+def test_compiled_separation_is_the_reference_bit_for_bit() -> None:
+    """``separate_checked`` (the service's path, ``kernels.separation``) gives :func:`separate`'s
+    numbers exactly: capped and uncapped velocities, zero velocity, negative reaction times
+    (clipped to 0), no parts; its flag says the outputs are finite with radii >= 0."""
+    rng = np.random.default_rng(7)
+    for k in (0, 1, 3, 18, 60):
+        P = rng.normal(size=(k, 3))
+        V = rng.normal(size=(k, 3)) * rng.choice([0.0, 0.5, 3.0], size=(k, 1))  # some at rest, some capped
+        R = rng.uniform(0.0, 0.2, k)
+        T = rng.uniform(-0.01, 0.3, k)
+        vh = rng.choice([1.6, 2.0], k)
+        expected = separate(P, V, R, T, vh)
+        *got, ok = separate_checked(P, V, R, T, vh)
+        assert ok
+        for e, g in zip(expected, got):
+            assert e.dtype == g.dtype and e.shape == g.shape and e.tobytes() == g.tobytes()
+
+
+def test_compiled_separation_flags_what_the_obstacles_would_refuse() -> None:
+    """A non-finite output or a negative radius is flagged (the caller then checks and names it),
+    and inputs the kernel is not compiled for go to the reference, unflagged."""
+    P, V, R, vh = np.zeros((2, 3)), np.ones((2, 3)), np.array([0.1, 0.05]), np.array([1.6, 2.0])
+    for T, radii in ((np.array([0.1, np.inf]), R), (np.array([0.1, np.nan]), R), (np.array([0.1, 0.1]), np.array([0.1, -1.0]))):
+        *_, ok = separate_checked(P, V, radii, T, vh)
+        assert not ok
+    frozen = R.copy()
+    frozen.setflags(write=False)
+    strided = np.zeros((2, 6))[:, ::2]
+    for args in ((P, V, frozen, np.array([0.1, 0.2]), vh), (P, V, R, 0.1, vh), (strided, V, R, np.array([0.1, 0.2]), vh),
+                 (list(P), V, R, np.array([0.1, 0.2]), vh), (P, V, R, np.array([0.1, 0.2]), np.array([1, 2]))):
+        *_, ok = separate_checked(*args)
+        assert not ok
+    *got, ok = separate_checked(P, V, frozen, np.array([0.1, 0.2]), vh)
+    for e, g in zip(separate(P, V, frozen, np.array([0.1, 0.2]), vh), got):
+        np.testing.assert_array_equal(e, g)
