@@ -277,7 +277,7 @@ def test_two_publishers_on_body_parts_stop_until_the_hold_passes(service):
 
 
 def test_decoded_messages_take_the_fused_first_pass(service):
-    """What the service hands its step from decoded wire messages (read-only float64 arrays, the
+    """What the service hands its step from decoded wire messages (float64 arrays, the
     separation margin's positions and radii) is what the fused first pass takes
     (services.safety.fused), so the service's cycles run it; the same cycle through the
     separate calls gives the same command."""
