@@ -67,10 +67,10 @@ from shared.robot.kernels import finite as _finite
 from shared.robot.kernels import points as _points
 from shared.robot.kernels import velocity_bounds as _velocity_bounds
 
-__all__ = ["ENABLED", "answer_qp", "braking", "separation", "check_answer", "dual_active_set", "dual_solved",
+__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved",
            "environment_boxes", "environment_planes", "farkas", "fast_check", "fill_qp", "geometry_finite", "guess_multipliers",
            "guessed", "keep_active", "level_violation", "min_per_owner", "most_imminent", "out_of_reach",
-           "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "stage_layout",
+           "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "separation", "stage_layout",
            "stage_lower_bound", "step_rows", "tight_multipliers", "vectors_ok", "violations", "working_set"]
 
 _MIN_DISTANCE = 1e-9
