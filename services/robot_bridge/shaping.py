@@ -210,10 +210,8 @@ class MotionShaper:
         if not self.use_kernels:
             return self.step_reference(target)
         t_in = self._zero if target is None else np.asarray(target, dtype=float)
-        if t_in.shape != (self.n,):
-            t_in = self._zero
-        elif not (t_in.flags.c_contiguous and t_in.flags.writeable):
-            t_in = t_in.copy()  # a decoded (read-only) command: one compiled signature
+        # A decoded (read-only) or strided command is copied: one compiled signature.
+        t_in = self._zero if t_in.shape != (self.n,) else kernels.owned(t_in)
         t = np.empty(self.n)
         lim = self.limits
         hold, _ = kernels.shaping_target(

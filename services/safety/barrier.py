@@ -35,6 +35,7 @@ import numpy as np
 
 from services.safety import kernels
 from shared.robot.geometry import GeometryState
+from shared.robot.kernels import owned
 from shared.wire import MAX_PRIORITY, BodyParts
 
 #: Largest priority level accepted (0 is the highest priority, e.g. the head): the wire's, so
@@ -52,20 +53,10 @@ class FilterInputError(ValueError):
         self.field = field
 
 
-def owned(value):
-    """``value`` itself, or a copy when it is a float64 ndarray that is read-only or strided
-    (a broadcast, a slice, a buffer view): numba types those apart from a plain array, so each
-    would compile another specialisation of the kernels (~10 s, inside the control loop)."""
-    if type(value) is np.ndarray and value.dtype == np.float64:
-        flags = value.flags
-        if not (flags.c_contiguous and flags.writeable):
-            return np.array(value, order="C")
-    return value
-
-
 def _finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a checked float64 array of ``shape`` (``None``: any length), writable and
-    C-contiguous (:func:`owned`); :class:`FilterInputError` naming ``name`` otherwise."""
+    C-contiguous (``shared.robot.kernels.owned``); :class:`FilterInputError` naming ``name``
+    otherwise."""
     if type(value) is np.ndarray and value.dtype == np.float64:
         arr = owned(value)  # the hot path: no conversion
     else:

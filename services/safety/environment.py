@@ -34,6 +34,7 @@ import numpy as np
 from services.safety import kernels
 from shared.config_errors import check_keys
 from shared.robot.geometry import BOX, CAPSULE, GeometryState
+from shared.robot.kernels import owned
 
 #: Golden-section iterations for segment-vs-box witnesses: 0.618^40 * |segment| < 1e-8 m.
 GOLDEN_ITERATIONS = 40
@@ -71,12 +72,6 @@ class EnvironmentRows:
             sel = self.obstacle_of_row == i
             out[name] = float(self.h[sel].min()) if sel.any() else math.inf
         return out
-
-
-def _writable(arr: np.ndarray) -> np.ndarray:
-    """``arr`` as a writable C-contiguous array (a copy only if needed): the kernels see one array
-    type whatever the geometry (a sphere-only model's axes are a read-only broadcast)."""
-    return arr if arr.flags.c_contiguous and arr.flags.writeable else np.array(arr)
 
 
 def _vec(raw: dict, key: str, where: str) -> np.ndarray:
@@ -153,9 +148,10 @@ class Environment:
         actuated = []
         if self.planes and kernels.ENABLED and not reference:
             normals, offsets = self._plane_arrays()
+            # owned: a sphere-only model's axes are a read-only broadcast (one compiled signature).
             C, low, h, owner, act = kernels.environment_planes(
                 geometry.kind, geometry.a, geometry.b, geometry.radius, geometry.Jc, geometry.Jw,
-                _writable(geometry.axes), geometry.half, normals, offsets, float(gamma), float(epsilon))
+                owned(geometry.axes), geometry.half, normals, offsets, float(gamma), float(epsilon))
             Cs.append(C), lows.append(low), hs.append(h), owners.append(owner), actuated.append(act)
         elif self.planes:
             X, src, r = _core_vertices(geometry)
@@ -168,7 +164,7 @@ class Environment:
             centers, halves, box_axes = self._box_arrays()
             C, low, h, owner, act = kernels.environment_boxes(
                 geometry.kind, geometry.a, geometry.b, geometry.radius, geometry.Jc, geometry.Jw,
-                _writable(geometry.axes), geometry.half, centers, halves, box_axes, float(gamma),
+                owned(geometry.axes), geometry.half, centers, halves, box_axes, float(gamma),
                 float(epsilon), len(self.planes), GOLDEN_ITERATIONS, INV_PHI)
             Cs.append(C), lows.append(low), hs.append(h), owners.append(owner), actuated.append(act)
         elif self.boxes:

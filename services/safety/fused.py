@@ -51,7 +51,8 @@ import numpy as np
 from services.safety import kernels
 from services.safety.barrier import BarrierRows, SphereObstacles, _obstacle_of_row
 from services.safety.environment import GOLDEN_ITERATIONS, INV_PHI, Environment, EnvironmentRows
-from services.safety.filter import _J_MAX, FilterResult, HierarchicalCBFFilter, _exact, _per_joint
+from services.safety.filter import _J_MAX, FilterResult, HierarchicalCBFFilter, _per_joint
+from shared.robot.kernels import plain
 from shared.robot.model import RobotModel
 
 log = logging.getLogger(__name__)
@@ -64,16 +65,6 @@ _NO_BOXES = np.zeros((0, 3))
 _NO_BOX_AXES = np.zeros((0, 3, 3))
 for _empty in (_NO_PLANES, _NO_OFFSETS, _NO_BOXES, _NO_BOX_AXES):
     _empty.setflags(write=False)
-
-
-def _plain(arr, shape: tuple[int, ...]) -> bool:
-    """A writable C-contiguous float64 ndarray of this shape: the one array type ``step_rows`` is
-    compiled for (numba types a read-only or strided array apart: another type would compile
-    another specialisation, ~10 s, in the control loop)."""
-    if not _exact(arr, shape):
-        return False
-    flags = arr.flags
-    return flags.c_contiguous and flags.writeable
 
 
 class FusedRows:
@@ -104,12 +95,12 @@ class FusedRows:
         filt = self.filter
         if not (filt.use_kernels and self.model.use_kernels):  # the NumPy reference selected since
             return None
-        if not (type(obstacles) is SphereObstacles and _plain(q, (n,)) and _plain(qdot_perf, (n,))
-                and (dq is None or _plain(dq, (n,)))):
+        if not (type(obstacles) is SphereObstacles and plain(q, (n,)) and plain(qdot_perf, (n,))
+                and (dq is None or plain(dq, (n,)))):
             return None
         P, V, Ro = obstacles.positions, obstacles.velocities, obstacles.radii
         k = P.shape[0]
-        if not (_plain(P, (k, 3)) and _plain(V, (k, 3)) and _plain(Ro, (k,))):
+        if not (plain(P, (k, 3)) and plain(V, (k, 3)) and plain(Ro, (k,))):
             return None
         window = dq is not None and dt is not None
         if window and type(dt) is not float:

@@ -23,6 +23,7 @@ import numpy as np
 
 from services.safety import kernels
 from shared.config_fields import bounded, check_bounds
+from shared.robot.kernels import plain
 
 #: ISO 13855 approach speeds (m/s).
 BODY_APPROACH_SPEED = 1.6
@@ -85,18 +86,10 @@ def separate_checked(
     ``(k, 3)`` and ``(k,)`` arrays (a decoded message's, per-part reaction times: the service's
     cycle), else :func:`separate` with ``False`` (unchecked: the caller checks)."""
     k = positions.shape[0] if type(positions) is np.ndarray else -1
-    if (kernels.ENABLED and k >= 0 and _plain(positions, (k, 3)) and _plain(velocities, (k, 3))
-            and _plain(radii, (k,)) and _plain(reaction_s, (k,)) and _plain(speeds, (k,))):
+    if (kernels.ENABLED and k >= 0 and plain(positions, (k, 3)) and plain(velocities, (k, 3))
+            and plain(radii, (k,)) and plain(reaction_s, (k,)) and plain(speeds, (k,))):
         out_p, out_r, out_m = np.empty((k, 3)), np.empty(k), np.empty(k)
         ok = bool(kernels.separation(positions, velocities, radii, reaction_s, speeds, out_p, out_r, out_m))
         return out_p, out_r, out_m, ok
     return (*separate(positions, velocities, radii, reaction_s, speeds), False)
 
-
-def _plain(value, shape: tuple[int, ...]) -> bool:
-    """A writable C-contiguous float64 ndarray of ``shape``: the one argument type the kernel is
-    compiled for (numba types read-only and strided arrays apart: another ~s compile)."""
-    if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != shape:
-        return False
-    flags = value.flags
-    return flags.c_contiguous and flags.writeable

@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.safety.barrier import SphereObstacles, _finite_array, owned
+from services.safety.barrier import SphereObstacles, _finite_array
 from services.safety.environment import Environment
 from services.safety.filter import FilterConfig, FilterResult, HierarchicalCBFFilter
 from services.safety.fused import FusedRows
+from shared.robot.kernels import owned
 from shared.robot.model import Kinematics, RobotModel
 
 
@@ -89,7 +90,7 @@ class SafetyStep:
         dt: float | None = None,
     ) -> FilterResult:
         result = None
-        # A read-only or strided q, qdot_perf or dq is copied, not compiled for (``owned``).
+        # A read-only or strided q, qdot_perf or dq is copied, not compiled for (``kernels.owned``).
         q, qdot_perf = owned(q), owned(qdot_perf)
         dq = None if dq is None else owned(dq)
         if kin is None and self.fused is not None:

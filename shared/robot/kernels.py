@@ -19,6 +19,9 @@ compiles for a few seconds, later imports load the cache).
 * :func:`finite` - ``np.isfinite(x).all()`` of a joint vector, without the ufunc's and the
   reduction's fixed cost (two of them per cycle).
 
+:func:`plain` and :func:`owned` (plain Python) are the callers' side of the one compiled signature:
+whether an array has the type the kernels are compiled for, and a copy into that type.
+
 ``ENABLED`` is False when numba is missing or ``HCBF_KERNELS=0``: callers then use the NumPy
 reference, and ``tests/unit/test_kernels.py`` checks both give the same numbers.
 """
@@ -39,6 +42,27 @@ ENABLED: bool = numba is not None and os.environ.get("HCBF_KERNELS", "1") != "0"
 
 def _jit(fn):
     return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
+
+
+def plain(value, shape: tuple[int, ...]) -> bool:
+    """A writable C-contiguous float64 ndarray of ``shape``: the one array type the kernels are
+    compiled for (numba types a read-only or strided array apart: another type would compile
+    another specialisation, seconds, inside the control loop)."""
+    if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != shape:
+        return False
+    flags = value.flags
+    return flags.c_contiguous and flags.writeable
+
+
+def owned(value):
+    """``value`` itself, or a C-ordered copy when it is a float64 ndarray that is read-only or
+    strided (a broadcast, a slice, a frozen buffer): the array type :func:`plain` asks for, at the
+    cost of a copy rather than of another compiled specialisation."""
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        flags = value.flags
+        if not (flags.c_contiguous and flags.writeable):
+            return np.array(value, order="C")
+    return value
 
 
 @_jit

@@ -65,8 +65,8 @@ class KinematicArm:
         cmd = np.asarray(qdot_cmd, dtype=float)
         if cmd.shape != self.dq.shape:
             cmd = np.full(self.dq.shape, np.nan)  # counted and treated as a stop, as in the reference
-        elif not (cmd.flags.c_contiguous and cmd.flags.writeable):
-            cmd = cmd.copy()  # one compiled signature
+        else:
+            cmd = kernels.owned(cmd)  # one compiled signature
         out = np.empty((2, self.dq.shape[0]))
         hit, valid = kernels.arm_step(self.q, self.dq, cmd, self.q_min, self.q_max, self.v_max, self.a_max,
                                       float(dt), out)

@@ -98,7 +98,7 @@ def test_fused_answers_no_obstacles_and_a_fast_cycle() -> None:
 @needs_kernels
 def test_inputs_the_fused_call_does_not_take_go_to_the_separate_calls() -> None:
     """Integer and list inputs, a ``kin`` given, an environment: the separate calls answer (the
-    same numbers); strided and read-only arrays are copied and taken (``barrier.owned``); bad
+    same numbers); strided and read-only arrays are copied and taken (``shared.robot.kernels.owned``); bad
     inputs raise the separate calls' named errors."""
     model = RobotModel(geometry="fr3_hand")
     step = SafetyStep(model)
