@@ -177,6 +177,17 @@ cycles is built once: the compiled solvers' constants and settings (taken when t
 built), the rows' levels and gains per obstacle layout, a lexicographic stage's problem per
 layout (posed with the cycle's caps); an answer's status and ``deltas`` come from one compiled
 pass over its rows (``kernels.violations``).
+
+The staged solves of ``lexicographic`` mode run in one compiled call too
+(``kernels.lexicographic``: stage 0, the relaxed stages with their re-centred passes and lower
+bounds, the deferred strict stage, tracking), with the Python driver
+(``_lexicographic_python``) as its reference: the same stages, attempts, counts and points bit
+for bit (``tests/unit/test_lexicographic_kernel.py``). A stage that needs ProxSuite or the exact
+LP point hands the cycle back to the Python driver, which starts it again from the state the
+call was given (the call undoes what it wrote: working set, previous active set, QP tally); on
+the bench's states 2-3 of ~1500 calls in the ``fr3_hand`` cases (their ``lex<k>:lp`` cycles),
+none in the others.
+``compiled_lexicographic = False`` selects the Python driver.
 """
 
 from __future__ import annotations
@@ -411,17 +422,19 @@ class _Problem:
     guess_only: bool = False
 
     def __post_init__(self) -> None:
-        # Read-only: a problem may be shared between cycles (layouts), and the kernels then see
-        # one argument type whatever built it (one compiled signature, warmed up once).
-        for arr in (self.group_of_row, self.group_weight, self.group_cap, self.active):
-            if arr is not None and arr.flags.writeable:
-                arr.setflags(write=False)
+        # Writable and C-contiguous, whatever built it: the kernels then see one argument type,
+        # the one ``kernels.lexicographic`` passes for the stages it builds itself (numba types a
+        # read-only array apart: a second compiled version of every solver kernel). A problem may
+        # be shared between cycles (layouts): no kernel writes to it.
+        for name in ("group_of_row", "group_weight", "group_cap", "active"):
+            arr = getattr(self, name)
+            if arr is not None and not (arr.flags.writeable and arr.flags.c_contiguous):
+                setattr(self, name, np.array(arr, order="C"))
 
     def with_caps(self, caps: np.ndarray) -> _Problem:
-        """This problem with other caps (made read-only), without ``__init__``: the lexicographic
-        stages pose one per stage and cycle from a cached layout, and a dataclass's ``__init__``
-        and ``__post_init__`` cost more than the rest of that."""
-        caps.setflags(write=False)
+        """This problem with other caps (a new writable array), without ``__init__``: the
+        lexicographic stages pose one per stage and cycle from a cached layout, and a dataclass's
+        ``__init__`` and ``__post_init__`` cost more than the rest of that."""
         problem = _Problem.__new__(_Problem)
         problem.__dict__.update(self.__dict__)
         problem.group_cap = caps
@@ -519,6 +532,11 @@ class HierarchicalCBFFilter:
             dual_active_set.DEPENDENT_TOLERANCE, dual_active_set.RATE_TOLERANCE)
         #: A working-set answer's rows violated by more than this join the working set.
         self._grow_tolerance = cfg.check_tolerance * 0.1
+        #: The staged solves in one compiled call (``_lexicographic``; False: the Python driver,
+        #: which ``kernels.lexicographic`` is compared against), its attempts and their names.
+        self.compiled_lexicographic = True
+        self._lex_attempts = np.zeros((3 * (MAX_LEVEL + 1) + 4, 2), dtype=np.int64)
+        self._attempt_names: dict[tuple[int, int], str] = {}
         self._working_set_tail = (
             cfg.working_set_rounds, cfg.polish and cfg.polish_guess, cfg.polish and cfg.dual_active_set,
             self._prev_rows, self._prev_state, self._prev_lam, *self._solver_constants, self._grow_tolerance,
@@ -814,7 +832,40 @@ class HierarchicalCBFFilter:
     def _lexicographic(self, rows: BarrierRows, level_of_row: np.ndarray, working: np.ndarray,
                        qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str],
                        levels: np.ndarray):
-        """The staged solves of ``lexicographic`` mode (module doc).
+        """The staged solves of ``lexicographic`` mode (module doc), as ``_lexicographic_python``
+        returns them: by ``kernels.lexicographic`` in one compiled call while no stage needs
+        ProxSuite or the exact LP point (the bench's states: all but 2-3 of ~1500 a case), else by
+        the Python driver (the reference, also the NumPy path's), from the same state."""
+        if self.use_kernels and self.compiled_lexicographic:
+            cfg = self.config
+            out = np.empty(self.n)
+            outcome, stage, degraded, same_strict, proven, polished, count = kernels.lexicographic(
+                rows.C, rows.lower, level_of_row, working, qdot_perf, lo, hi, levels, rows.h.size,
+                bool(cfg.lexicographic_defer and cfg.polish and cfg.polish_guess), cfg.performance_weight,
+                cfg.relaxed_tolerance, cfg.lexicographic_tolerance, cfg.lexicographic_ratio,
+                cfg.lexicographic_passes, self._cap_table, self._beta_table, self._last_polished,
+                *self._working_set_tail, out, self._lex_attempts)
+            if outcome != kernels.LEX_PYTHON:
+                self._proven_infeasible = proven
+                self._last_polished = polished
+                self._pairs_tested = False
+                names = self._attempt_names
+                for kind, level in self._lex_attempts[:count].tolist():
+                    name = names.get((kind, level))
+                    if name is None:
+                        name = names[(kind, level)] = kernels.LEX_ATTEMPTS[kind].format(level)
+                    attempts.append(name)
+                if outcome == kernels.LEX_NONE:
+                    return None, "", "", 0, 0, same_strict
+                name = kernels.LEX_STAGES[stage]
+                status = "degraded" if degraded else self._status(name, rows, level_of_row, out)
+                return out, name, status, 0, 0, False
+        return self._lexicographic_python(rows, level_of_row, working, qdot_perf, lo, hi, attempts, levels)
+
+    def _lexicographic_python(self, rows: BarrierRows, level_of_row: np.ndarray, working: np.ndarray,
+                              qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str],
+                              levels: np.ndarray):
+        """The staged solves of ``lexicographic`` mode (module doc): the Python driver.
 
         Returns ``(qdot, stage, status, iterations, qp_ns, same_strict)``; ``qdot`` is None when
         the first relaxed stage fails (level 0 infeasible), and the caller runs the fallback chain.
@@ -1228,13 +1279,13 @@ class HierarchicalCBFFilter:
         return self._no_answer, False, iterations, qp_ns
 
     def _all_rows(self, count: int) -> np.ndarray:
-        """A read-only all-True mask of ``count`` rows (cached: the kernels take a mask)."""
+        """An all-True mask of ``count`` rows (cached: the kernels take a mask; writable, the
+        type of the masks ``kernels.lexicographic`` builds, and no kernel writes to it)."""
         mask = self._ones.get(count)
         if mask is None:
             if len(self._ones) > 64:
                 self._ones.clear()
             mask = self._ones[count] = np.ones(count, dtype=bool)
-            mask.flags.writeable = False
         return mask
 
     def _solve_qp(
@@ -1745,12 +1796,19 @@ _SCALAR_LIMITS: dict[tuple[float, int], np.ndarray] = {}
 def _exercise_kernels(config: FilterConfig) -> None:
     """Run a 3-joint point robot (identity Jacobian, at rest; velocity-level barrier, no margin,
     so the cases below reach the stages they name) through every stage of the filter once, in
-    lexicographic and hcbf mode (``HierarchicalCBFFilter.warm_up``). The rows and braking
+    lexicographic mode (its compiled and its Python driver) and hcbf mode
+    (``HierarchicalCBFFilter.warm_up``). The rows and braking
     kernels also see the real geometry in the service's own warm-up cycles."""
     from dataclasses import replace
 
     plain = replace(config, acceleration_aware={}, epsilon=0.0)
-    filters = [HierarchicalCBFFilter(3, replace(plain, mode=mode)) for mode in ("lexicographic", "hcbf")]
+    modes = ("lexicographic", "lexicographic", "hcbf")
+    filters = [HierarchicalCBFFilter(3, replace(plain, mode=mode)) for mode in modes]
+    # The second runs the Python driver of the staged solves, which the compiled one hands the
+    # stages that need ProxSuite or the exact LP point: otherwise the first such cycle would
+    # make the driver's own kernel calls' first calls from Python inside the loop (measured: a
+    # 12-13 ms cycle).
+    filters[1].compiled_lexicographic = False
     geometry = GeometryState.spheres(np.zeros((1, 3)), np.eye(3)[None], np.array([0.05]))
     box = np.ones(3)
     x, y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])

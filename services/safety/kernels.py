@@ -34,7 +34,9 @@ ended with, or the set an iterate holds tight), tried before / beside ProxSuite'
 polish's KKT test of its optimum or the Farkas test of its certificate, in one call;
 :func:`answer_qp` - a QP's fill, guesses and dual method in one call (``filter._solve_qp``);
 :func:`working_set` - a stage's working-set rounds in one call while they need no ProxSuite
-solve (``filter._solve_working_set``).
+solve (``filter._solve_working_set``); :func:`lexicographic` - the staged solves of
+``lexicographic`` mode in one call while no stage needs ProxSuite or the exact LP point
+(``filter.HierarchicalCBFFilter._lexicographic_python`` is the reference).
 
 :func:`environment_planes` / :func:`environment_boxes` - the static planes' and boxes' rows
 (``environment.Environment.rows`` is the reference).
@@ -68,10 +70,11 @@ from shared.robot.kernels import points as _points
 from shared.robot.kernels import velocity_bounds as _velocity_bounds
 
 __all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved",
-           "environment_boxes", "environment_planes", "farkas", "fast_check", "fill_qp", "geometry_finite", "guess_multipliers",
-           "guessed", "keep_active", "level_violation", "min_per_owner", "most_imminent", "out_of_reach",
-           "pair_out_of_reach", "polish", "polished_iterate", "previous_multipliers", "rows", "separation", "stage_layout",
-           "stage_lower_bound", "step_rows", "tight_multipliers", "vectors_ok", "violations", "working_set"]
+           "environment_boxes", "environment_planes", "farkas", "fast_check", "fill_qp", "geometry_finite",
+           "guess_multipliers", "guessed", "keep_active", "level_violation", "lexicographic", "min_per_owner",
+           "most_imminent", "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate",
+           "previous_multipliers", "rows", "separation", "stage_layout", "stage_lower_bound", "step_rows",
+           "tight_multipliers", "vectors_ok", "violations", "working_set"]
 
 _MIN_DISTANCE = 1e-9
 #: ``polish.ROUNDING``, as a literal: numba compiles a global in as a constant, and its cache
@@ -1051,6 +1054,305 @@ def working_set(Crows, lower_rows, group_of_row, active, working, weights, caps,
         if not grew:
             return (1 if strict_min >= -check_tol else 2), r
     return 6, rounds
+
+
+#: ``lexicographic``'s outcomes: hand the cycle to the Python driver (nothing it did is kept), an
+#: answer (in ``out``), no answer (the first relaxed stage failed: the hcbf chain's turn).
+LEX_PYTHON, LEX_ANSWER, LEX_NONE = 0, 1, 2
+#: ``lexicographic``'s stages of an answer, as ``filter._lexicographic`` names them.
+LEX_STAGES = ("primary", "lexicographic", "lexicographic_partial")
+#: ``lexicographic``'s attempts (``attempts[a] = (kind, level)``), as ``filter._lexicographic`` names them.
+LEX_ATTEMPTS = ("primary:solved", "primary:not-solved", "primary:deferred", "lex{}:kept", "lex{}:cap-infeasible",
+                "lex{}:not-solved", "lex{}:solved", "tracking:solved", "tracking:not-solved")
+_PRIMARY_SOLVED, _PRIMARY_NOT_SOLVED, _PRIMARY_DEFERRED, _KEPT, _CAP_INFEASIBLE, _NOT_SOLVED, _SOLVED, \
+    _TRACKING_SOLVED, _TRACKING_NOT_SOLVED = range(9)
+
+
+@_jit
+def _stage_solve(Crows, lower_rows, groups, active, working, weights, caps, perf, qdot_perf, lo, hi, polished, rounds,
+                 guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds,
+                 polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups,
+                 tally):  # pragma: no cover - compiled
+    """``filter._solve_working_set`` on the kernel path: ``(python, solved, qdot, proven,
+    polished)``; ``python`` when the stage needs ProxSuite (``working_set``'s code 0), ``proven``
+    its strict rows proven infeasible, ``polished`` the filter's ``_last_polished`` after it."""
+    qdot = np.empty(lo.shape[0])
+    code, _ = working_set(Crows, lower_rows, groups, active, working, weights, caps, perf, qdot_perf, lo, hi, rounds,
+                          guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds,
+                          polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, qdot)
+    if code == 0:
+        return True, False, qdot, False, polished
+    if code == 3:  # a strict row out of reach: the last polished answer stays what it was
+        return False, False, qdot, True, polished
+    return False, code == 1, qdot, code == 4, code != 4 and code != 5
+
+
+@_jit
+def _strict_stage(Crows, lower_rows, strict_groups, all_rows, working, perf, qdot_perf, lo, hi, polished, rounds, guess,
+                  dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds,
+                  polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, attempts,
+                  na):  # pragma: no cover - compiled
+    """``filter._lexicographic``'s ``strict_solve``: the deferred strict stage, its attempt in
+    ``attempts[na]`` (unless handed back); ``_stage_solve``'s outputs."""
+    none = np.zeros(0)
+    python, solved, qdot, proven, polished = _stage_solve(
+        Crows, lower_rows, strict_groups, all_rows, working, none, none, perf, qdot_perf, lo, hi, polished, rounds,
+        guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds,
+        steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
+    if not python:
+        attempts[na, 0], attempts[na, 1] = (_PRIMARY_SOLVED if solved else _PRIMARY_NOT_SOLVED), 0
+    return python, solved, qdot, proven, polished
+
+
+@_jit
+def _bound(Crows, lower_rows, groups, weights, caps, perf, stage_group, lo, hi, polished, prev_rows,
+           prev_lam):  # pragma: no cover - compiled
+    """``filter._stage_lower_bound`` on the kernel path."""
+    if not polished or prev_rows[0] <= 0 or stage_group < 0:
+        return 0.0
+    return stage_lower_bound(Crows, lower_rows, prev_rows, prev_lam, groups, weights, caps, perf, stage_group, lo, hi)
+
+
+@_jit
+def _stage_run(Crows, lower_rows, level_of_row, groups, active, working, weights, caps, perf, qdot_perf, lo, hi,
+               refine, stage_group, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state,
+               prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol,
+               rate_tol, grow_tol, check_tol, no_groups, tally):  # pragma: no cover - compiled
+    """``filter._lexicographic``'s ``run``: a stage's solve, then (``refine``: its level, else -1)
+    the re-centred passes until a lower bound certifies its delta. ``(python, solved, qdot, proven,
+    polished)``; ``python`` also when the passes do not certify it (the exact LP point is the
+    Python driver's)."""
+    python, solved, qdot, proven, polished = _stage_solve(
+        Crows, lower_rows, groups, active, working, weights, caps, perf, qdot_perf, lo, hi, polished, rounds, guess,
+        dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps,
+        vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
+    if python or not solved or refine < 0:
+        return python, solved, qdot, proven, polished
+    v = level_violation(Crows, lower_rows, level_of_row, refine, qdot)
+    certified = False
+    for _ in range(passes - 1):
+        if v <= relaxed_tol or v - _bound(Crows, lower_rows, groups, weights, caps, perf, stage_group, lo, hi, polished,
+                                          prev_rows, prev_lam) <= lex_tol + 1e-3 * v:
+            certified = True
+            break
+        python, ok, again, proven, polished = _stage_solve(
+            Crows, lower_rows, groups, active, working, weights, caps, perf, qdot, lo, hi, polished, rounds, guess,
+            dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds,
+            steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
+        if python:
+            return True, False, qdot, proven, polished
+        if not ok:
+            break
+        qdot = again
+        v = level_violation(Crows, lower_rows, level_of_row, refine, qdot)
+    if not certified and v > relaxed_tol and \
+            v - _bound(Crows, lower_rows, groups, weights, caps, perf, stage_group, lo, hi, polished, prev_rows,
+                       prev_lam) > lex_tol + 1e-3 * v:
+        return True, False, qdot, proven, polished
+    return False, True, qdot, proven, polished
+
+
+@_jit
+def lexicographic(Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, levels, body, defer, perf_weight,
+                  relaxed_tol, lex_tol, ratio, passes, cap_table, beta_table, polished, rounds, guess, dual, prev_rows,
+                  prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol,
+                  dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, out, attempts):  # pragma: no cover
+    """``filter._lexicographic`` on the kernel path, in one call (the Python driver is the
+    reference, and takes over for a stage that needs ProxSuite or the exact LP point).
+
+    Returns ``(outcome, stage, degraded, same_strict, proven, polished, count)``: ``outcome``
+    ``LEX_ANSWER`` (``out`` the answer, ``stage`` its index in ``LEX_STAGES``, ``degraded`` its
+    status), ``LEX_NONE`` (``same_strict`` as the Python driver's), or ``LEX_PYTHON``: ``working``,
+    the previous active set and ``tally`` are then as they were, and nothing else was written but
+    ``attempts``. ``attempts[:count]`` are the stages tried, ``(kind, level)`` (``LEX_ATTEMPTS``);
+    ``proven`` and ``polished`` the filter's ``_proven_infeasible`` and ``_last_polished`` after."""
+    rows_total = Crows.shape[0]
+    working0 = working.copy()
+    prev_rows0 = prev_rows.copy()
+    prev_state0 = prev_state.copy()
+    prev_lam0 = prev_lam.copy()
+    tally0 = tally.copy()
+    strict_groups = np.full(rows_total, -1, dtype=np.int64)
+    all_rows = np.ones(rows_total, dtype=np.bool_)
+    none = np.zeros(0)
+    na = 0
+    # Stage 0 (every row strict); its deferred solve is the same call (the guess-only first try
+    # differs only where ProxSuite would be called, which hands the cycle back).
+    python, solved, qdot, proven, polished = _stage_solve(
+        Crows, lower_rows, strict_groups, all_rows, working, none, none, perf_weight, qdot_perf, lo, hi, polished,
+        rounds, guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds,
+        polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
+    while True:  # one pass: ``break`` hands the cycle to the Python driver
+        if python:
+            break
+        if solved:
+            attempts[na, 0], attempts[na, 1] = _PRIMARY_SOLVED, 0
+            out[:] = qdot
+            return LEX_ANSWER, 0, False, False, proven, polished, na + 1
+        deferred = defer and not proven
+        attempts[na, 0], attempts[na, 1] = (_PRIMARY_DEFERRED if deferred else _PRIMARY_NOT_SOLVED), 0
+        na += 1
+        present = np.zeros(cap_table.shape[0], dtype=np.bool_)
+        in_range = True
+        for o in range(levels.shape[0]):
+            lv = levels[o]
+            if lv >= cap_table.shape[0]:
+                in_range = False
+            elif lv > 0:
+                present[lv] = True
+        if not in_range:
+            break
+        relaxed_levels = np.flatnonzero(present)
+        # Nothing to relax: only the deferred strict stage below, then no answer (the weighted
+        # primary would be the strict stage again).
+        nothing = relaxed_levels.shape[0] == 0 or body == 0
+        nrel = 0 if nothing else relaxed_levels.shape[0]
+        fixed_level = np.empty(nrel, dtype=np.int64)  # in the order fixed (the Python driver's dict)
+        fixed_delta = np.empty(nrel)
+        nf = 0
+        best = qdot
+        have_best = partial = degraded = False
+        reg = 1.0
+        top = reg * ratio
+        groups = np.empty(rows_total, dtype=np.int64)
+        active = np.empty(rows_total, dtype=np.bool_)
+        answered = False  # the deferred strict stage solved: its answer in ``qdot``
+        for a in range(nrel):
+            k = relaxed_levels[a]
+            if have_best and level_violation(Crows, lower_rows, level_of_row, k, best) <= relaxed_tol:
+                fixed_level[nf], fixed_delta[nf] = k, 0.0  # already kept: it stays strict
+                nf += 1
+                attempts[na, 0], attempts[na, 1] = _KEPT, k
+                na += 1
+                continue
+            # The stage's levels (the fixed ones, then k) and its relaxed ones (not kept at 0).
+            levels_in = np.empty(nf + 1, dtype=np.int64)
+            relaxed = np.empty(nf + 1, dtype=np.int64)
+            weights = np.empty(nf + 1)
+            caps = np.empty(nf + 1)
+            nr = 0
+            for b in range(nf):
+                levels_in[b] = fixed_level[b]
+                if fixed_delta[b] != 0.0:
+                    d = fixed_delta[b]
+                    relaxed[nr], weights[nr], caps[nr] = fixed_level[b], reg, d + (lex_tol + 1e-3 * d)
+                    nr += 1
+            levels_in[nf] = k
+            cap_k = cap_table[k]
+            relaxed[nr], weights[nr], caps[nr] = k, top, cap_k
+            nr += 1
+            weights = weights[:nr].copy()
+            caps = caps[:nr].copy()
+            stage_layout(level_of_row, relaxed[:nr], levels_in, groups, active)
+            python, solved, qdot, proven, polished = _stage_run(
+                Crows, lower_rows, level_of_row, groups, active, working, weights, caps, reg, qdot_perf, lo, hi, k,
+                nr - 1, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state, prev_lam,
+                ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol,
+                grow_tol, check_tol, no_groups, tally)
+            if python:
+                break
+            if not solved and np.isfinite(cap_k):
+                attempts[na, 0], attempts[na, 1] = _CAP_INFEASIBLE, k
+                na += 1
+                caps[nr - 1] = np.inf
+                python, solved, qdot, proven, polished = _stage_run(
+                    Crows, lower_rows, level_of_row, groups, active, working, weights, caps, reg, qdot_perf, lo, hi,
+                    k, nr - 1, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state,
+                    prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol,
+                    rate_tol, grow_tol, check_tol, no_groups, tally)
+                if python:
+                    break
+                degraded = degraded or solved
+            if not solved:
+                attempts[na, 0], attempts[na, 1] = _NOT_SOLVED, k
+                na += 1
+                same_strict = proven  # this stage's strict rows: the strict stage's too
+                if deferred and not proven:
+                    deferred = False
+                    python, solved, qdot, proven, polished = _strict_stage(
+                        Crows, lower_rows, strict_groups, all_rows, working, perf_weight, qdot_perf, lo, hi, polished,
+                        rounds, guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol,
+                        guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups,
+                        tally, attempts, na)
+                    if python:
+                        break
+                    na += 1
+                    if solved:
+                        answered = True
+                        break
+                if not have_best:
+                    return LEX_NONE, 0, False, same_strict, proven, polished, na
+                partial = True
+                break
+            attempts[na, 0], attempts[na, 1] = _SOLVED, k
+            na += 1
+            best = qdot
+            have_best = True
+            v = level_violation(Crows, lower_rows, level_of_row, k, qdot)
+            fixed_level[nf], fixed_delta[nf] = k, (v if v > relaxed_tol else 0.0)
+            nf += 1
+            if deferred and v > relaxed_tol and \
+                    _bound(Crows, lower_rows, groups, weights, caps, reg, nr - 1, lo, hi, polished, prev_rows,
+                           prev_lam) > relaxed_tol:
+                # Every velocity of the box that keeps the stage's strict rows breaks a row of
+                # level k (weak duality): the strict stage is infeasible, its solve not needed.
+                deferred = False
+        if python:
+            break
+        if answered:
+            out[:] = qdot
+            return LEX_ANSWER, 0, False, False, proven, polished, na
+        if deferred:
+            python, solved, qdot, proven, polished = _strict_stage(
+                Crows, lower_rows, strict_groups, all_rows, working, perf_weight, qdot_perf, lo, hi, polished, rounds,
+                guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds,
+                polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, attempts, na)
+            if python:
+                break
+            na += 1
+            if solved:
+                out[:] = qdot
+                return LEX_ANSWER, 0, False, False, proven, polished, na
+        if nothing:
+            return LEX_NONE, 0, False, True, proven, polished, na
+        if not partial:
+            # Tracking: the levels kept at 0 strict, the others capped at delta* + tol.
+            relaxed = np.empty(nf, dtype=np.int64)
+            weights = np.empty(nf)
+            caps = np.empty(nf)
+            nr = 0
+            for b in range(nf):
+                if fixed_delta[b] != 0.0:
+                    d = fixed_delta[b]
+                    relaxed[nr], weights[nr], caps[nr] = fixed_level[b], beta_table[fixed_level[b]], \
+                        d + (lex_tol + 1e-3 * d)
+                    nr += 1
+            weights = weights[:nr].copy()
+            caps = caps[:nr].copy()
+            stage_layout(level_of_row, relaxed[:nr], fixed_level[:nf], groups, active)
+            python, solved, qdot, proven, polished = _stage_run(
+                Crows, lower_rows, level_of_row, groups, active, working, weights, caps, perf_weight, qdot_perf, lo,
+                hi, -1, -1, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state,
+                prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol,
+                rate_tol, grow_tol, check_tol, no_groups, tally)
+            if python:
+                break
+            if solved:
+                attempts[na, 0], attempts[na, 1] = _TRACKING_SOLVED, 0
+                best = qdot
+            else:
+                attempts[na, 0], attempts[na, 1] = _TRACKING_NOT_SOLVED, 0
+                partial = True
+            na += 1
+        out[:] = best
+        return LEX_ANSWER, 2 if partial else 1, partial or degraded, False, proven, polished, na
+    # The Python driver's turn: undo what this call wrote.
+    working[:] = working0
+    prev_rows[:] = prev_rows0
+    prev_state[:] = prev_state0
+    prev_lam[:] = prev_lam0
+    tally[:] = tally0
+    return LEX_PYTHON, 0, False, False, False, False, 0
 
 
 @_jit

@@ -117,6 +117,7 @@ def test_stage_lower_bound_never_exceeds_the_stage_lp_optimum(scenario):
     q, kin, obs, qdot_perf = scenario
     step = SafetyStep(MODEL, FilterConfig(mode="lexicographic"))
     filt = step.filter
+    filt.compiled_lexicographic = False  # the Python driver, whose bound calls are recorded
     seen = []
     bound_of = filt._stage_lower_bound
 
@@ -280,6 +281,7 @@ def test_failing_later_stage_keeps_the_earlier_answer(monkeypatch):
                           [0, 1, 2])
     box = np.ones(3)
     f = HierarchicalCBFFilter(3, FilterConfig(mode="lexicographic", **VELOCITY_LEVEL))
+    f.compiled_lexicographic = False  # the Python driver, whose stage solves are patched
     real = f._solve_working_set
 
     def failing_after_lex1(problem, *args):
