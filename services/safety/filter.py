@@ -836,7 +836,9 @@ class HierarchicalCBFFilter:
         returns them: by ``kernels.lexicographic`` in one compiled call while no stage needs
         ProxSuite or the exact LP point (the bench's states: all but 2-3 of ~1500 a case), else by
         the Python driver (the reference, also the NumPy path's), from the same state."""
-        if self.use_kernels and self.compiled_lexicographic:
+        tail = self._working_set_tail
+        # Without the guesses and the dual method every stage needs ProxSuite: straight to Python.
+        if self.use_kernels and self.compiled_lexicographic and (tail[1] or tail[2]):
             cfg = self.config
             out = np.empty(self.n)
             outcome, stage, degraded, same_strict, proven, polished, count = kernels.lexicographic(
@@ -844,7 +846,7 @@ class HierarchicalCBFFilter:
                 bool(cfg.lexicographic_defer and cfg.polish and cfg.polish_guess), cfg.performance_weight,
                 cfg.relaxed_tolerance, cfg.lexicographic_tolerance, cfg.lexicographic_ratio,
                 cfg.lexicographic_passes, self._cap_table, self._beta_table, self._last_polished,
-                *self._working_set_tail, out, self._lex_attempts)
+                *tail, out, self._lex_attempts)
             if outcome != kernels.LEX_PYTHON:
                 self._proven_infeasible = proven
                 self._last_polished = polished

@@ -146,3 +146,18 @@ def test_the_compiled_driver_keeps_one_signature() -> None:
     for state in states:
         step(*state)
     assert set(kernels.lexicographic.signatures) == before
+
+
+@needs_kernels
+def test_without_guesses_and_dual_method_the_python_driver_runs_alone(monkeypatch) -> None:
+    # Every stage would need ProxSuite: the compiled call, which would hand every cycle back,
+    # is not made.
+    model = RobotModel()
+    step = SafetyStep(model, FilterConfig(mode="lexicographic", polish_guess=False, dual_active_set=False))
+    outcomes = _Outcomes(monkeypatch)
+    rng = np.random.default_rng(3)
+    stages = set()
+    for _ in range(60):
+        q, kin, qdot_perf, obstacles = _random_state(rng, model, 3)
+        stages.add(step(q, qdot_perf, obstacles, kin=kin).stage)
+    assert "primary" in stages and sum(outcomes.counts.values()) == 0
