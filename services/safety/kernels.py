@@ -1059,9 +1059,9 @@ def working_set(Crows, lower_rows, group_of_row, active, working, weights, caps,
 #: ``lexicographic``'s outcomes: hand the cycle to the Python driver (nothing it did is kept), an
 #: answer (in ``out``), no answer (the first relaxed stage failed: the hcbf chain's turn).
 LEX_PYTHON, LEX_ANSWER, LEX_NONE = 0, 1, 2
-#: ``lexicographic``'s stages of an answer, as ``filter._lexicographic`` names them.
+#: ``lexicographic``'s stages of an answer, as the Python driver (``filter._lexicographic_python``) names them.
 LEX_STAGES = ("primary", "lexicographic", "lexicographic_partial")
-#: ``lexicographic``'s attempts (``attempts[a] = (kind, level)``), as ``filter._lexicographic`` names them.
+#: ``lexicographic``'s attempts (``attempts[a] = (kind, level)``), named as the Python driver names them.
 LEX_ATTEMPTS = ("primary:solved", "primary:not-solved", "primary:deferred", "lex{}:kept", "lex{}:cap-infeasible",
                 "lex{}:not-solved", "lex{}:solved", "tracking:solved", "tracking:not-solved")
 _PRIMARY_SOLVED, _PRIMARY_NOT_SOLVED, _PRIMARY_DEFERRED, _KEPT, _CAP_INFEASIBLE, _NOT_SOLVED, _SOLVED, \
@@ -1092,7 +1092,7 @@ def _strict_stage(Crows, lower_rows, strict_groups, all_rows, working, perf, qdo
                   dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds,
                   polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, attempts,
                   na):  # pragma: no cover - compiled
-    """``filter._lexicographic``'s ``strict_solve``: the deferred strict stage, its attempt in
+    """``filter._lexicographic_python``'s ``strict_solve``: the deferred strict stage, its attempt in
     ``attempts[na]`` (unless handed back); ``_stage_solve``'s outputs."""
     none = np.zeros(0)
     python, solved, qdot, proven, polished = _stage_solve(
@@ -1118,7 +1118,7 @@ def _stage_run(Crows, lower_rows, level_of_row, groups, active, working, weights
                refine, stage_group, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state,
                prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol,
                rate_tol, grow_tol, check_tol, no_groups, tally):  # pragma: no cover - compiled
-    """``filter._lexicographic``'s ``run``: a stage's solve, then (``refine``: its level, else -1)
+    """``filter._lexicographic_python``'s ``run``: a stage's solve, then (``refine``: its level, else -1)
     the re-centred passes until a lower bound certifies its delta. ``(python, solved, qdot, proven,
     polished)``; ``python`` also when the passes do not certify it (the exact LP point is the
     Python driver's)."""
@@ -1404,7 +1404,7 @@ def violations(C, lower, level_of_row, body, qdot, per_level):  # pragma: no cov
 @_jit
 def level_violation(C, lower, level_of_row, level, qdot):  # pragma: no cover - compiled
     """``max(0, max_i lower_i - C_i qdot)`` over the rows of ``level`` with a finite bound
-    (``filter._lexicographic``'s ``violation``; its NumPy code is the reference)."""
+    (``filter._lexicographic_python``'s ``violation``; its NumPy code is the reference)."""
     n = qdot.shape[0]
     worst = 0.0
     for i in range(C.shape[0]):
@@ -1420,7 +1420,7 @@ def level_violation(C, lower, level_of_row, level, qdot):  # pragma: no cover - 
 
 @_jit
 def stage_layout(level_of_row, relaxed, levels_in, groups, active):  # pragma: no cover - compiled
-    """A lexicographic stage's rows (``filter._lexicographic``'s ``problem_for``; its NumPy code is
+    """A lexicographic stage's rows (``filter._lexicographic_python``'s ``problem_for``; its NumPy code is
     the reference): ``groups`` the relaxation group of each row (the index of its level in
     ``relaxed``; -1 strict: the environment, level 0 and kept levels), ``active`` the rows taking
     part (the environment, level 0 and ``levels_in``)."""
