@@ -843,7 +843,7 @@ class HierarchicalCBFFilter:
             out = np.empty(self.n)
             outcome, stage, degraded, same_strict, proven, polished, count = kernels.lexicographic(
                 rows.C, rows.lower, level_of_row, working, qdot_perf, lo, hi, levels, rows.h.size,
-                bool(cfg.lexicographic_defer and cfg.polish and cfg.polish_guess), cfg.performance_weight,
+                self._defers_strict_stage(), cfg.performance_weight,
                 cfg.relaxed_tolerance, cfg.lexicographic_tolerance, cfg.lexicographic_ratio,
                 cfg.lexicographic_passes, self._cap_table, self._beta_table, self._last_polished,
                 *tail, out, self._lex_attempts)
@@ -863,6 +863,12 @@ class HierarchicalCBFFilter:
                 status = "degraded" if degraded else self._status(name, rows, level_of_row, out)
                 return out, name, status, 0, 0, False
         return self._lexicographic_python(rows, level_of_row, working, qdot_perf, lo, hi, attempts, levels)
+
+    def _defers_strict_stage(self) -> bool:
+        """Whether stage 0's ProxSuite solve is deferred (module doc): only with the guesses,
+        which give it a first try without ProxSuite. One rule for both drivers."""
+        cfg = self.config
+        return bool(cfg.lexicographic_defer and cfg.polish and cfg.polish_guess)
 
     def _lexicographic_python(self, rows: BarrierRows, level_of_row: np.ndarray, working: np.ndarray,
                               qdot_perf: np.ndarray, lo: np.ndarray, hi: np.ndarray, attempts: list[str],
@@ -886,7 +892,7 @@ class HierarchicalCBFFilter:
         # Stage 0 first (the common case: it solves, and nothing below is needed). Its ProxSuite
         # solve is deferred (module doc): most strict stages the guesses do not answer are
         # infeasible, which the first relaxed stage usually proves on its way.
-        defer = cfg.lexicographic_defer and cfg.polish and cfg.polish_guess
+        defer = self._defers_strict_stage()
         qdot, solved, iterations, qp_ns = self._solve_working_set(first_try if defer else strict, rows, working,
                                                                   qdot_perf, lo, hi)
         if solved:
@@ -984,7 +990,7 @@ class HierarchicalCBFFilter:
             kept = [lv for lv in levels_in if lv in fixed and fixed[lv] == 0.0]
             relaxed = [lv for lv in levels_in if lv not in kept]
             # The problem but its caps (the fixed levels' optima) depends on the cycle's layout and
-            # the stage's levels only: cached (read-only), posed with this cycle's caps.
+            # the stage's levels only: cached (no kernel writes to it), posed with this cycle's caps.
             wkey = tuple(weights[lv] for lv in relaxed)
             skey = (layout_key, tuple(levels_in), tuple(relaxed), wkey, stage, perf, staged, farkas)
             template = self._stage_layouts.get(skey)
@@ -1092,7 +1098,8 @@ class HierarchicalCBFFilter:
         if len(top) > 1 or (len(top) >= 1 and has_caps):
             imminent = (int(kernels.most_imminent(rows.h, rows.normal, obstacles.velocities, top))
                         if self.use_kernels else self._most_imminent(rows, obstacles, top))
-            # The problem depends on the layout and the imminent obstacle only: cached (read-only).
+            # The problem depends on the layout and the imminent obstacle only: cached (no kernel
+            # writes to it).
             skey = (key, rows.h.shape[1], imminent)
             secondary = self._secondaries.get(skey)
             if secondary is None:
