@@ -841,12 +841,13 @@ class HierarchicalCBFFilter:
         if self.use_kernels and self.compiled_lexicographic and (tail[1] or tail[2]):
             cfg = self.config
             out = np.empty(self.n)
-            outcome, stage, degraded, same_strict, proven, polished, count = kernels.lexicographic(
-                rows.C, rows.lower, level_of_row, working, qdot_perf, lo, hi, levels, rows.h.size,
+            body = rows.h.size
+            outcome, stage, degraded, same_strict, proven, polished, count, worst = kernels.lexicographic(
+                rows.C, rows.lower, level_of_row, working, qdot_perf, lo, hi, levels, body,
                 self._defers_strict_stage(), cfg.performance_weight,
                 cfg.relaxed_tolerance, cfg.lexicographic_tolerance, cfg.lexicographic_ratio,
                 cfg.lexicographic_passes, self._cap_table, self._beta_table, self._last_polished,
-                *tail, out, self._lex_attempts)
+                *tail, out, self._per_level, self._lex_attempts)
             if outcome != kernels.LEX_PYTHON:
                 self._proven_infeasible = proven
                 self._last_polished = polished
@@ -860,6 +861,9 @@ class HierarchicalCBFFilter:
                 if outcome == kernels.LEX_NONE:
                     return None, "", "", 0, 0, same_strict
                 name = kernels.LEX_STAGES[stage]
+                # The answer's violations came with it (``_violations``'s, cached for ``_result``).
+                answer = (worst, self._deltas(level_of_row, body, rows.h.shape[1]))
+                self._viol_of = (out, answer)
                 status = "degraded" if degraded else self._status(name, rows, level_of_row, out)
                 return out, name, status, 0, 0, False
         return self._lexicographic_python(rows, level_of_row, working, qdot_perf, lo, hi, attempts, levels)
@@ -1743,10 +1747,8 @@ class HierarchicalCBFFilter:
         k, m = rows.h.shape
         body = k * m
         if self.use_kernels and _exact(qdot, (self.n,)):  # one compiled pass
-            per_level = self._per_level
-            worst = float(kernels.violations(rows.C, rows.lower, level_of_row, body, qdot, per_level))
-            values = per_level.tolist()
-            deltas = {lv: values[lv] for lv in level_of_row[:body:m].tolist()} if body else {}
+            worst = float(kernels.violations(rows.C, rows.lower, level_of_row, body, qdot, self._per_level))
+            deltas = self._deltas(level_of_row, body, m)
         else:
             viol = rows.lower - rows.C @ qdot
             worst = float(viol.max()) if viol.size else -np.inf
@@ -1759,6 +1761,14 @@ class HierarchicalCBFFilter:
         answer = (worst, deltas)
         self._viol_of = (qdot, answer)
         return answer
+
+    def _deltas(self, level_of_row: np.ndarray, body: int, m: int) -> dict[int, float]:
+        """Each level's relaxation from ``kernels.violations``'s ``per_level`` output (level
+        order: the obstacles' order, as ``_violations``'s NumPy code gives it)."""
+        if not body:
+            return {}
+        values = self._per_level.tolist()
+        return {lv: values[lv] for lv in level_of_row[:body:m].tolist()}
 
     def _result(
         self,

@@ -1156,16 +1156,38 @@ def _stage_run(Crows, lower_rows, level_of_row, groups, active, working, weights
 def lexicographic(Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, levels, body, defer, perf_weight,
                   relaxed_tol, lex_tol, ratio, passes, cap_table, beta_table, polished, rounds, guess, dual, prev_rows,
                   prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol,
-                  dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, out, attempts):  # pragma: no cover
+                  dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, out, per_level,
+                  attempts):  # pragma: no cover - compiled
     """``filter._lexicographic`` on the kernel path, in one call (the Python driver is the
     reference, and takes over for a stage that needs ProxSuite or the exact LP point).
 
-    Returns ``(outcome, stage, degraded, same_strict, proven, polished, count)``: ``outcome``
+    Returns ``(outcome, stage, degraded, same_strict, proven, polished, count, worst)``: ``outcome``
     ``LEX_ANSWER`` (``out`` the answer, ``stage`` its index in ``LEX_STAGES``, ``degraded`` its
     status), ``LEX_NONE`` (``same_strict`` as the Python driver's), or ``LEX_PYTHON``: ``working``,
     the previous active set and ``tally`` are then as they were, and nothing else was written but
     ``attempts``. ``attempts[:count]`` are the stages tried, ``(kind, level)`` (``LEX_ATTEMPTS``);
-    ``proven`` and ``polished`` the filter's ``_proven_infeasible`` and ``_last_polished`` after."""
+    ``proven`` and ``polished`` the filter's ``_proven_infeasible`` and ``_last_polished`` after.
+    With an answer, ``worst`` and ``per_level`` are :func:`violations` of it (what the filter's
+    status and deltas need: one dispatch fewer a cycle); else ``worst`` is -inf and ``per_level``
+    unwritten."""
+    outcome, stage, degraded, same_strict, proven, polished, count = _lexicographic_stages(
+        Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, levels, body, defer, perf_weight, relaxed_tol,
+        lex_tol, ratio, passes, cap_table, beta_table, polished, rounds, guess, dual, prev_rows, prev_state, prev_lam,
+        ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol,
+        check_tol, no_groups, tally, out, attempts)
+    worst = -np.inf
+    if outcome == LEX_ANSWER:
+        worst = violations(Crows, lower_rows, level_of_row, body, out, per_level)
+    return outcome, stage, degraded, same_strict, proven, polished, count, worst
+
+
+@_jit
+def _lexicographic_stages(Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, levels, body, defer,
+                          perf_weight, relaxed_tol, lex_tol, ratio, passes, cap_table, beta_table, polished, rounds,
+                          guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol,
+                          guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol,
+                          no_groups, tally, out, attempts):  # pragma: no cover - compiled
+    """:func:`lexicographic` without its answer's violations: the staged solves themselves."""
     rows_total = Crows.shape[0]
     working0 = working.copy()
     prev_rows0 = prev_rows.copy()
@@ -1706,6 +1728,8 @@ def min_per_owner(h, owner):  # pragma: no cover - compiled
 @_jit
 def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, eps, fraction, j_max, gamma_q,
               plane_normals, plane_offsets, box_centers, box_halves, box_axes, golden_iterations, inv_phi, env_gamma,
+              lo_out, hi_out, C_out, lower_out, h_out, dist_out, normal_out, actuated_out, q_clip_out, working_out,
+              env_h_out, env_owner_out,
               parents, placements, joint_axes, idx_v, out_ids, body, offsets, mask, sphere_only, axes_body, eye,
               kind, radius, half, zero_jw, q_min, q_max, v_max, a_max, rate_limits, rl_lower, rl_upper, rl_offset,
               rl_gain):  # pragma: no cover - compiled
@@ -1715,12 +1739,14 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
     (with ``dq``, zero when not ``window`` and not given: the caller passes zeros) when
     ``any_aware``, the static obstacles' rows (:func:`environment_planes`, :func:`environment_boxes`:
     after the body rows, as ``filter._solve`` appends ``Environment.rows``), ``fast_check`` over
-    all. Returns ``(ok, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated,
-    violated, env_h, env_owner)`` (``C``, ``lower``, ``actuated``, ``working``: body rows, then the
-    planes', then the boxes'); ``ok`` is False when
-    ``q``, ``qdot_perf`` or ``dq`` is not finite, or the geometry or the box is not (the caller then
-    takes the separate calls, whose checks name what is wrong). The arguments after
-    ``env_gamma`` are ``RobotModel.kernel_constants()``."""
+    all. Writes ``lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, env_h, env_owner``
+    into the ``*_out`` arrays (``C``, ``lower``, ``actuated``, ``working``: body rows, then the
+    planes', then the boxes'; the caller's buffers, as returning a dozen new arrays would cost
+    ~5 us of boxing a call) and returns ``(ok, unactuated, violated)``. ``ok`` is False when ``q``,
+    ``qdot_perf`` or ``dq`` is not finite, or the geometry or the box is not, or an output's shape is
+    not the cycle's (the caller then takes the separate calls, whose checks name what is wrong;
+    the outputs are then unspecified). The arguments after ``env_owner_out`` are
+    ``RobotModel.kernel_constants()``."""
     n = q.shape[0]
     m = axes_body.shape[0]
     ok = _finite(q) and _finite(qdot_perf) and _finite(dq)
@@ -1761,32 +1787,37 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
     Cb, lb, hb, ob, ab = environment_boxes(kind, A, B, radius, Jc, Jw, axes, half, box_centers, box_halves, box_axes,
                                            env_gamma, eps, plane_normals.shape[0], golden_iterations, inv_phi)
     body, npl, nbx = C.shape[0], Cp.shape[0], Cb.shape[0]
-    he = np.empty(npl + nbx)
-    oe = np.empty(npl + nbx, dtype=np.int64)
-    he[:npl] = hp
-    he[npl:] = hb
-    oe[:npl] = op
-    oe[npl:] = ob
-    if npl + nbx:  # planes, then boxes, after the body rows (Environment.rows, filter._solve)
-        total = body + npl + nbx
-        C_all = np.empty((total, n))
-        lower_all = np.empty(total)
-        actuated_all = np.empty(total, dtype=np.bool_)
-        C_all[:body] = C
-        C_all[body:body + npl] = Cp
-        C_all[body + npl:] = Cb
-        lower_all[:body] = lower
-        lower_all[body:body + npl] = lp
-        lower_all[body + npl:] = lb
-        actuated_all[:body] = actuated
-        actuated_all[body:body + npl] = ap
-        actuated_all[body + npl:] = ab
-    else:
-        C_all, lower_all, actuated_all = C, lower, actuated
-    q_clip = np.empty(n)
-    working = np.empty(C_all.shape[0], dtype=np.bool_)
-    unactuated, violated = fast_check(C_all, lower_all, actuated_all, qdot_perf, lo, hi, q_clip, working)
-    return ok, lo, hi, C_all, lower_all, h, dist, normal, actuated_all, q_clip, working, unactuated, violated, he, oe
+    total = body + npl + nbx
+    k = h.shape[0]
+    if not (lo_out.shape[0] == n and hi_out.shape[0] == n and q_clip_out.shape[0] == n
+            and C_out.shape[0] == total and C_out.shape[1] == n and lower_out.shape[0] == total
+            and actuated_out.shape[0] == total and working_out.shape[0] == total
+            and h_out.shape[0] == k and h_out.shape[1] == m and dist_out.shape[0] == k and dist_out.shape[1] == m
+            and normal_out.shape[0] == k and normal_out.shape[1] == m
+            and env_h_out.shape[0] == npl + nbx and env_owner_out.shape[0] == npl + nbx):
+        return False, 0, False
+    lo_out[:] = lo
+    hi_out[:] = hi
+    h_out[:] = h
+    dist_out[:] = dist
+    normal_out[:] = normal
+    # Planes, then boxes, after the body rows (Environment.rows, filter._solve).
+    C_out[:body] = C
+    C_out[body:body + npl] = Cp
+    C_out[body + npl:] = Cb
+    lower_out[:body] = lower
+    lower_out[body:body + npl] = lp
+    lower_out[body + npl:] = lb
+    actuated_out[:body] = actuated
+    actuated_out[body:body + npl] = ap
+    actuated_out[body + npl:] = ab
+    env_h_out[:npl] = hp
+    env_h_out[npl:] = hb
+    env_owner_out[:npl] = op
+    env_owner_out[npl:] = ob
+    unactuated, violated = fast_check(C_out, lower_out, actuated_out, qdot_perf, lo_out, hi_out, q_clip_out,
+                                      working_out)
+    return ok, unactuated, violated
 
 
 @_jit
