@@ -34,6 +34,15 @@ It serves the calls it can answer exactly and leaves the rest to the separate ca
 One difference: ``FilterResult.solve_us`` then spans the whole step (kinematics included), as
 the two cannot be timed apart inside one call.
 
+**Buffers.** ``step_rows`` writes its outputs into arrays the caller passes: numba boxing a dozen
+returned arrays cost ~5 us a call (0.4-0.5 us each), a tenth of a paper-size cycle. The rows and
+the box (``lo``, ``hi``, ``C``, ``lower``, ``dist``, ``normal``, ``actuated``, ``working`` and the
+static rows' ``h`` and owners) live in buffers kept per layout (obstacle count, static planes and
+boxes) and are overwritten by the next cycle: they serve the cycle only (no cache of the filter
+keeps one; its ``_Problem`` copies what it keeps). ``h`` and ``q_clip`` are new each call, as the
+result keeps them (``FilterResult.h``; ``qdot`` on the fast path). So a ``FusedRows``, like the
+filter, serves one caller at a time.
+
 **Start-up check.** numba's cache is invalidated by a change of a kernel's own source file only,
 and ``step_rows`` calls the robot model's kernels from ``shared/robot/kernels.py``: after an edit
 there, a cached ``step_rows`` could run the old code. :meth:`FusedRows.agrees` runs probe states
@@ -82,6 +91,30 @@ class FusedRows:
         # apart: a second specialisation); the kernel never writes it.
         self._zeros = np.zeros(self.n)
         self._j_max = _per_joint(_J_MAX, self.n)
+        #: Rows a static plane gives (one per core vertex of each primitive, ``kernels.environment_planes``);
+        #: a static box gives one per primitive.
+        kinds = np.asarray(model.primitive_kinds)
+        self._plane_rows = int(np.where(kinds == 1, 2, np.where(kinds == 2, 8, 1)).sum())
+        #: (obstacles, planes, boxes) -> the reused outputs of ``step_rows`` (module doc, "Buffers").
+        self._buffers: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
+
+    def _outputs(self, k: int, planes: int, boxes: int) -> tuple[np.ndarray, ...]:
+        """``step_rows``'s outputs for ``k`` obstacles and the static planes and boxes: the
+        layout's reused buffers, with a new ``h`` and ``q_clip`` (the result keeps them)."""
+        key = (k, planes, boxes)
+        reused = self._buffers.get(key)
+        n, m = self.n, self.parts
+        if reused is None:
+            if len(self._buffers) > 64:
+                self._buffers.clear()
+            static = planes * self._plane_rows + boxes * m
+            total = k * m + static
+            reused = self._buffers[key] = (
+                np.empty(n), np.empty(n), np.empty((total, n)), np.empty(total), np.empty((k, m)),
+                np.empty((k, m, 3)), np.empty(total, dtype=bool), np.empty(total, dtype=bool), np.empty(static),
+                np.empty(static, dtype=np.int64))
+        lo, hi, C, lower, dist, normal, actuated, working, env_h, owner = reused
+        return lo, hi, C, lower, np.empty((k, m)), dist, normal, actuated, np.empty(n), working, env_h, owner
 
     @property
     def available(self) -> bool:
@@ -89,8 +122,10 @@ class FusedRows:
 
     def rows(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float,
              environment: Environment | None = None):
-        """``kernels.step_rows``'s answer for these inputs (the filter's row layout looked up),
-        or None when its preconditions do not hold (module doc)."""
+        """``kernels.step_rows``'s answer for these inputs as ``(ok, lo, hi, C, lower, h, dist,
+        normal, actuated, q_clip, working, unactuated, violated, env_h, env_owner)`` and the rows'
+        levels, or None when its preconditions do not hold (module doc). All arrays but ``h`` and
+        ``q_clip`` are reused by the next call of the same layout ("Buffers")."""
         n = self.n
         filt = self.filter
         if not (filt.use_kernels and self.model.use_kernels):  # the NumPy reference selected since
@@ -116,11 +151,17 @@ class FusedRows:
                 centers, halves, box_axes = environment._box_arrays()
         cfg = filt.config
         gamma, aware, any_aware, level_of_row = filt._row_layout(obstacles.priorities, self.parts)
-        out = kernels.step_rows(
+        outputs = self._outputs(k, normals.shape[0], centers.shape[0])
+        ok, unactuated, violated = kernels.step_rows(
             q, qdot_perf, self._zeros if dq is None else dq, window, dt if window else 0.0, P, V, Ro, gamma, aware,
             any_aware, float(cfg.epsilon), float(cfg.braking_fraction), self._j_max, float(gamma_q), normals, offsets,
-            centers, halves, box_axes, GOLDEN_ITERATIONS, INV_PHI, float(cfg.environment_gamma), *self.constants)
-        return (out, level_of_row) if out[0] else None
+            centers, halves, box_axes, GOLDEN_ITERATIONS, INV_PHI, float(cfg.environment_gamma), *outputs,
+            *self.constants)
+        if not ok:
+            return None
+        lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, env_h, owner = outputs
+        return (ok, lo, hi, C, lower, h, dist, normal, actuated, q_clip, working, unactuated, violated, env_h,
+                owner), level_of_row
 
     def __call__(self, q, qdot_perf, obstacles: SphereObstacles, dq, dt, gamma_q: float,
                  environment: Environment | None = None) -> FilterResult | None:

@@ -165,9 +165,9 @@ def test_a_fused_call_that_disagrees_is_not_used(monkeypatch, caplog) -> None:
     real = kernels.step_rows
 
     def stale(*args):
-        out = list(real(*args))
-        out[5] = out[5] + 1e-12  # h
-        return tuple(out)
+        out = real(*args)
+        args[27][...] += 1e-12  # h_out (the outputs follow the 23 per-cycle arguments: lo, hi, C, lower, h, ...)
+        return out
 
     monkeypatch.setattr(kernels, "step_rows", stale)
     with caplog.at_level(logging.WARNING, logger="services.safety.fused"):
