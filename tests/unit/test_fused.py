@@ -317,3 +317,43 @@ def test_fused_equals_the_separate_calls_with_static_boxes() -> None:
         assert set(a.environment_h) == {"table", "wall", "fixture"}
         inside += a.environment_h["fixture"] < 0
     assert inside
+
+
+@needs_kernels
+def test_a_result_keeps_its_numbers_when_the_next_cycle_reuses_the_buffers() -> None:
+    """``step_rows`` writes the rows into buffers the next cycle of the same layout overwrites
+    (module doc, "Buffers"): what a result keeps (``h``, ``qdot``: the fast path's clipped command
+    included) is its own, and every kept result still equals the separate calls' of its state."""
+    (case,) = select(["fr3_hand_table"])
+    step, states = build(case, 80, 6)
+    kept = []
+    for state in states:
+        res = step(*state)
+        kept.append((res, res.h.copy(), res.qdot.copy()))
+    assert {res.stage for res, _, _ in kept} >= {"fast", "primary"}
+    assert len({res.h.shape for res, _, _ in kept}) < len(kept)  # layouts repeat: buffers are reused
+    for (res, h, qdot), state in zip(kept, states):
+        assert np.array_equal(res.h, h) and np.array_equal(res.qdot, qdot)
+        step.fused, fused = None, step.fused
+        try:
+            assert _same(res, step(*state))
+        finally:
+            step.fused = fused
+
+
+@needs_kernels
+def test_buffers_of_the_wrong_shape_leave_the_cycle_to_the_separate_calls() -> None:
+    """An output buffer whose shape is not the cycle's: ``step_rows`` writes nothing and says so,
+    the separate calls answer (the same numbers), nothing raises."""
+    model = RobotModel(geometry="fr3_hand")
+    step = SafetyStep(model)
+    fused = step.fused
+    assert fused is not None
+    kin = model.compute(model.q_mid)
+    obstacles = SphereObstacles(kin.geometry.a[:2] + 0.05, np.zeros((2, 3)), np.full(2, 0.05), np.array([0, 1]))
+    good = step(model.q_mid, np.full(7, 0.3), obstacles)
+    (key,) = [key for key in fused._buffers if key[0] == 2]
+    lo, hi, C, *rest = fused._buffers[key]
+    fused._buffers[key] = (lo, hi, C[:-1], *rest)  # one row short
+    assert fused.rows(model.q_mid, np.full(7, 0.3), obstacles, None, None, step.gamma_q, step.environment) is None
+    assert _same(step(model.q_mid, np.full(7, 0.3), obstacles), good)
