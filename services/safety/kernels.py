@@ -94,6 +94,18 @@ def rows(kind, A, B, R, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only): 
     dist = np.empty((k, m))
     normal = np.empty((k, m, 3))
     actuated = np.empty(k * m, dtype=np.bool_)
+    rows_into(kind, A, B, R, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only, C, lower, h, dist, normal,
+              actuated)
+    return C, lower, h, dist, normal, actuated
+
+
+@_jit
+def rows_into(kind, A, B, R, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only, C, lower, h, dist, normal,
+              actuated):  # pragma: no cover - compiled
+    """:func:`rows` into given arrays of its outputs' shapes (``step_rows``: the caller's buffers)."""
+    k = P.shape[0]
+    m = A.shape[0]
+    n = Jc.shape[2]
     for i in range(k):
         px, py, pz = P[i, 0], P[i, 1], P[i, 2]
         for j in range(m):
@@ -151,7 +163,6 @@ def rows(kind, A, B, R, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only): 
                 norm1 += abs(v)
             actuated[row] = norm1 > _UNACTUATED
             lower[row] = -gamma[i] * hij + nx * V[i, 0] + ny * V[i, 1] + nz * V[i, 2]
-    return C, lower, h, dist, normal, actuated
 
 
 @_jit
@@ -1778,37 +1789,40 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
             lo[i] = new_lo
             hi[i] = new_hi
     ok = ok and vectors_ok(qdot_perf, lo, hi)
-    C, lower, h, dist, normal, actuated = rows(kind, A, B, radius, Jc, Jw, axes, half, P, V, Ro, gamma, eps,
-                                               sphere_only)
-    if any_aware:
-        braking(C, lower, normal, V, dq, a_max, j_max, v_max, fraction, actuated, aware, gamma)
-    Cp, lp, hp, op, ap = environment_planes(kind, A, B, radius, Jc, Jw, axes, half, plane_normals, plane_offsets,
-                                            env_gamma, eps)
-    Cb, lb, hb, ob, ab = environment_boxes(kind, A, B, radius, Jc, Jw, axes, half, box_centers, box_halves, box_axes,
-                                           env_gamma, eps, plane_normals.shape[0], golden_iterations, inv_phi)
-    body, npl, nbx = C.shape[0], Cp.shape[0], Cb.shape[0]
+    # The outputs' shapes, checked before any write (numba checks no bounds): the body rows, then
+    # the planes' (one per core vertex, as environment_planes counts them), then the boxes' (one
+    # per primitive).
+    k = P.shape[0]
+    per = 0
+    for j in range(m):
+        per += 2 if kind[j] == 1 else (8 if kind[j] == 2 else 1)
+    body = k * m
+    npl = plane_normals.shape[0] * per
+    nbx = box_centers.shape[0] * m
     total = body + npl + nbx
-    k = h.shape[0]
     if not (lo_out.shape[0] == n and hi_out.shape[0] == n and q_clip_out.shape[0] == n
             and C_out.shape[0] == total and C_out.shape[1] == n and lower_out.shape[0] == total
             and actuated_out.shape[0] == total and working_out.shape[0] == total
             and h_out.shape[0] == k and h_out.shape[1] == m and dist_out.shape[0] == k and dist_out.shape[1] == m
-            and normal_out.shape[0] == k and normal_out.shape[1] == m
+            and normal_out.shape[0] == k and normal_out.shape[1] == m and normal_out.shape[2] == 3
             and env_h_out.shape[0] == npl + nbx and env_owner_out.shape[0] == npl + nbx):
         return False, 0, False
     lo_out[:] = lo
     hi_out[:] = hi
-    h_out[:] = h
-    dist_out[:] = dist
-    normal_out[:] = normal
+    C, lower, actuated = C_out[:body], lower_out[:body], actuated_out[:body]
+    rows_into(kind, A, B, radius, Jc, Jw, axes, half, P, V, Ro, gamma, eps, sphere_only, C, lower, h_out, dist_out,
+              normal_out, actuated)
+    if any_aware:
+        braking(C, lower, normal_out, V, dq, a_max, j_max, v_max, fraction, actuated, aware, gamma)
+    Cp, lp, hp, op, ap = environment_planes(kind, A, B, radius, Jc, Jw, axes, half, plane_normals, plane_offsets,
+                                            env_gamma, eps)
+    Cb, lb, hb, ob, ab = environment_boxes(kind, A, B, radius, Jc, Jw, axes, half, box_centers, box_halves, box_axes,
+                                           env_gamma, eps, plane_normals.shape[0], golden_iterations, inv_phi)
     # Planes, then boxes, after the body rows (Environment.rows, filter._solve).
-    C_out[:body] = C
     C_out[body:body + npl] = Cp
     C_out[body + npl:] = Cb
-    lower_out[:body] = lower
     lower_out[body:body + npl] = lp
     lower_out[body + npl:] = lb
-    actuated_out[:body] = actuated
     actuated_out[body:body + npl] = ap
     actuated_out[body + npl:] = ab
     env_h_out[:npl] = hp
