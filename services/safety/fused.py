@@ -91,10 +91,9 @@ class FusedRows:
         # apart: a second specialisation); the kernel never writes it.
         self._zeros = np.zeros(self.n)
         self._j_max = _per_joint(_J_MAX, self.n)
-        #: Rows a static plane gives (one per core vertex of each primitive, ``kernels.environment_planes``);
-        #: a static box gives one per primitive.
-        kinds = np.asarray(model.primitive_kinds)
-        self._plane_rows = int(np.where(kinds == 1, 2, np.where(kinds == 2, 8, 1)).sum())
+        #: Rows a static plane gives (one per core vertex of each primitive); a static box gives one
+        #: per primitive.
+        self._plane_rows = int(kernels.core_vertex_count(model.primitive_kinds))
         #: (obstacles, planes, boxes) -> the reused outputs of ``step_rows`` (module doc, "Buffers").
         self._buffers: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
 

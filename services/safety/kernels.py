@@ -69,7 +69,7 @@ from shared.robot.kernels import finite as _finite
 from shared.robot.kernels import points as _points
 from shared.robot.kernels import velocity_bounds as _velocity_bounds
 
-__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "dual_active_set", "dual_solved",
+__all__ = ["ENABLED", "answer_qp", "braking", "check_answer", "core_vertex_count", "dual_active_set", "dual_solved",
            "environment_boxes", "environment_planes", "farkas", "fast_check", "fill_qp", "geometry_finite",
            "guess_multipliers", "guessed", "keep_active", "level_violation", "lexicographic", "min_per_owner",
            "most_imminent", "out_of_reach", "pair_out_of_reach", "polish", "polished_iterate",
@@ -1518,6 +1518,17 @@ def _material_row(C, r, j, x, y, z, nx, ny, nz, A, Jc, Jw):  # pragma: no cover 
 
 
 @_jit
+def core_vertex_count(kind):  # pragma: no cover - compiled
+    """The primitives' core vertices (a sphere's centre, a capsule's two ends, a box's 8 corners),
+    the rows one static plane gives (:func:`environment_planes`; ``step_rows`` and
+    ``services.safety.fused`` size their buffers by it)."""
+    per = 0
+    for j in range(kind.shape[0]):
+        per += 2 if kind[j] == 1 else (8 if kind[j] == 2 else 1)
+    return per
+
+
+@_jit
 def environment_planes(kind, A, B, R, Jc, Jw, axes, half, normals, offsets, gamma, eps):  # pragma: no cover
     """The static planes' rows (``services.safety.environment.Environment.rows``, whose NumPy code
     is the reference): per plane ``i`` (unit normal ``n``, offset ``d``), one row per core vertex
@@ -1527,9 +1538,7 @@ def environment_planes(kind, A, B, R, Jc, Jw, axes, half, normals, offsets, gamm
     ``lower = -gamma h``. Returns ``(C, lower, h, plane of each row, actuated)``."""
     m = A.shape[0]
     n = Jc.shape[2]
-    per = 0
-    for j in range(m):
-        per += 2 if kind[j] == 1 else (8 if kind[j] == 2 else 1)
+    per = core_vertex_count(kind)
     planes = normals.shape[0]
     rows = planes * per
     C, lower, h, owner, actuated = _static_rows(rows, n)
@@ -1793,11 +1802,8 @@ def step_rows(q, qdot_perf, dq, window, dt, P, V, Ro, gamma, aware, any_aware, e
     # the planes' (one per core vertex, as environment_planes counts them), then the boxes' (one
     # per primitive).
     k = P.shape[0]
-    per = 0
-    for j in range(m):
-        per += 2 if kind[j] == 1 else (8 if kind[j] == 2 else 1)
     body = k * m
-    npl = plane_normals.shape[0] * per
+    npl = plane_normals.shape[0] * core_vertex_count(kind)
     nbx = box_centers.shape[0] * m
     total = body + npl + nbx
     if not (lo_out.shape[0] == n and hi_out.shape[0] == n and q_clip_out.shape[0] == n
