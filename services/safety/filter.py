@@ -44,8 +44,9 @@ Modes:
   other (at most ``lexicographic_passes``, 3; on the bench's states 6-10 % of the stages need a
   second pass and ~0.5 % all three). A stage still uncertified after them (slow passes near
   degenerate optima, where the regularised multipliers give no bound) is re-centred once more at
-  its exact LP optimum (``_stage_lp_point``: HiGHS by ``services.safety.stage_lp``, ~0.4-0.9 ms; attempt
-  ``lex<k>:lp``; 2 of 6000 bench cycles).
+  its exact LP optimum (``_stage_lp_point``: ``kernels.stage_lp``, an active-set LP from the
+  stage's last pass, ~15-80 us; HiGHS by ``services.safety.stage_lp`` where it finds none and on
+  the NumPy path, ~0.4-0.9 ms; attempt ``lex<k>:lp``; 1-4 of 1200 cycles a bench case).
   The tolerance ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage
   whose previous answer already keeps level ``k`` (violation 0) is skipped. Each pass is one
   iteration-capped working-set QP, so a cycle costs at most ``2 + 4 levels`` bounded solves.
@@ -182,11 +183,11 @@ The staged solves of ``lexicographic`` mode run in one compiled call too
 (``kernels.lexicographic``: stage 0, the relaxed stages with their re-centred passes and lower
 bounds, the deferred strict stage, tracking), with the Python driver
 (``_lexicographic_python``) as its reference: the same stages, attempts, counts and points bit
-for bit (``tests/unit/test_lexicographic_kernel.py``). A stage that needs ProxSuite or the exact
-LP point hands the cycle back to the Python driver, which starts it again from the state the
-call was given (the call undoes what it wrote: working set, previous active set, QP tally); on
-the bench's states 2-3 of ~1500 calls in the ``fr3_hand`` cases (their ``lex<k>:lp`` cycles),
-none in the others.
+for bit (``tests/unit/test_lexicographic_kernel.py``); both take a stage's exact LP point from
+the same kernel (``kernels.stage_lp``). A stage that needs ProxSuite, or whose LP the kernel
+does not solve, hands the cycle back to the Python driver, which starts it again from the state
+the call was given (the call undoes what it wrote: working set, previous active set, QP tally)
+and asks HiGHS for the LP point; on the bench's states none of ~1500 calls a case.
 ``compiled_lexicographic = False`` selects the Python driver.
 """
 
@@ -494,6 +495,8 @@ class HierarchicalCBFFilter:
         self._viol_of: tuple = _NO_VIOLATIONS  # (qdot, its ``_violations``) of the last call
         self._per_level = np.zeros(MAX_LEVEL + 1)  # ``kernels.violations``'s output
         self._stage_lp_solver = None  # ``_stage_lp`` (created on first use: HiGHS's import takes ~0.2 s)
+        #: ``kernels.stage_lp``'s step cap (a test sets 0 to take the hand-back to HiGHS).
+        self._lp_steps = kernels.LP_STEPS
         #: What an unsolved stage returns as its velocity: never used (every caller tests
         #: ``solved``), NaN and read-only so that it could not pass for an answer.
         self._no_answer = np.full(self.n, np.nan)
@@ -626,7 +629,12 @@ class HierarchicalCBFFilter:
         ``max_groups`` relaxation groups and ``max_rows`` rows (larger ones are created when
         first needed)."""
         _exercise_kernels(self.config)
-        # ``_stage_lp_point``'s solver: its first solve.
+        # ``_stage_lp_point``'s solvers, their first solves: the LP kernel as the Python driver
+        # calls it (the compiled driver's copy came with ``_exercise_kernels``), and HiGHS.
+        if self.use_kernels:
+            kernels.stage_lp(np.ones((1, 1)), np.array([0.5]), np.zeros(1, dtype=np.int64), np.ones(1, dtype=bool),
+                             np.array([np.inf]), 0, np.zeros(1), np.ones(1), np.zeros(1), self._lp_steps,
+                             self.config.check_tolerance, np.empty(2))
         self._stage_lp.solve(np.array([1.0]), np.ones((1, 1)), np.array([0.5]), np.zeros(1), np.ones(1))
         for groups in range(max_groups + 1):
             nv = self.n + groups
@@ -834,7 +842,7 @@ class HierarchicalCBFFilter:
                        levels: np.ndarray):
         """The staged solves of ``lexicographic`` mode (module doc), as ``_lexicographic_python``
         returns them: by ``kernels.lexicographic`` in one compiled call while no stage needs
-        ProxSuite or the exact LP point (the bench's states: all but 2-3 of ~1500 a case), else by
+        ProxSuite or HiGHS's LP point (the bench's states: every one), else by
         the Python driver (the reference, also the NumPy path's), from the same state."""
         tail = self._working_set_tail
         # Without the guesses and the dual method every stage needs ProxSuite: straight to Python.
@@ -846,7 +854,7 @@ class HierarchicalCBFFilter:
                 rows.C, rows.lower, level_of_row, working, qdot_perf, lo, hi, levels, body,
                 self._defers_strict_stage(), cfg.performance_weight,
                 cfg.relaxed_tolerance, cfg.lexicographic_tolerance, cfg.lexicographic_ratio,
-                cfg.lexicographic_passes, self._cap_table, self._beta_table, self._last_polished,
+                cfg.lexicographic_passes, self._lp_steps, self._cap_table, self._beta_table, self._last_polished,
                 *tail, out, self._per_level, self._lex_attempts)
             if outcome != kernels.LEX_PYTHON:
                 self._proven_infeasible = proven
@@ -957,7 +965,7 @@ class HierarchicalCBFFilter:
                     v - self._stage_lower_bound(problem, rows, lo, hi) > tol(v):
                 # Still not certified (the passes converge slowly near degenerate optima): one
                 # more pass, centred at the stage's exact LP optimum (``_stage_lp_point``).
-                q_lp = self._stage_lp_point(problem, rows, lo, hi)
+                q_lp = self._stage_lp_point(problem, rows, lo, hi, qdot)
                 if q_lp is not None:
                     again, ok, iters, ns = self._solve_working_set(problem, rows, working, q_lp, lo, hi)
                     iterations += iters
@@ -1581,17 +1589,28 @@ class HierarchicalCBFFilter:
             self._stage_lp_solver = StageLP()
         return self._stage_lp_solver
 
-    def _stage_lp_point(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray,
-                        hi: np.ndarray) -> np.ndarray | None:
+    def _stage_lp_point(self, problem: _Problem, rows: BarrierRows, lo: np.ndarray, hi: np.ndarray,
+                        start: np.ndarray) -> np.ndarray | None:
         """The joint velocity of the stage's exact LP optimum, or None if the LP fails.
 
         ``min delta_k`` over ``[qdot; delta]`` s.t. the stage's rows (``C_i qdot + delta_g(i) >=
         l_i``, strict rows without ``delta``), the fixed levels' ``0 <= delta_g <= cap_g``, the
-        box. HiGHS (``services.safety.stage_lp``, ~0.4-0.9 ms here): only for a stage its
-        re-centred passes did not certify (~0.5 % of the bench's stages); a pass centred at this
-        point then leaves an excess of order ``mu`` over the optimum."""
+        box. Only for a stage its re-centred passes did not certify (~0.5 % of the bench's
+        stages); a pass centred at this point then leaves an excess of order ``mu`` over the
+        optimum. With the kernels: ``kernels.stage_lp``, an active-set method from ``start`` (the
+        stage's last pass; ~15-80 us), which the compiled driver calls too; where it finds no
+        answer, and on the NumPy path, HiGHS (``services.safety.stage_lp``, ~0.4-0.9 ms here),
+        its reference."""
         n = self.n
-        use = np.isfinite(rows.lower) if problem.active is None else problem.active & np.isfinite(rows.lower)
+        active = problem.active
+        if active is None:
+            active = np.ones(rows.lower.shape[0], dtype=bool)
+        if self.use_kernels:
+            x = np.empty(n + problem.group_cap.shape[0])
+            if kernels.stage_lp(rows.C, rows.lower, problem.group_of_row, active, problem.group_cap,
+                                problem.stage_group, lo, hi, start, self._lp_steps, self.config.check_tolerance, x):
+                return x[:n]
+        use = active & np.isfinite(rows.lower)
         groups = problem.group_of_row[use]
         ng = problem.group_weight.size
         A = np.zeros((groups.size, n + ng))

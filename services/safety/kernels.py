@@ -35,8 +35,10 @@ polish's KKT test of its optimum or the Farkas test of its certificate, in one c
 :func:`answer_qp` - a QP's fill, guesses and dual method in one call (``filter._solve_qp``);
 :func:`working_set` - a stage's working-set rounds in one call while they need no ProxSuite
 solve (``filter._solve_working_set``); :func:`lexicographic` - the staged solves of
-``lexicographic`` mode in one call while no stage needs ProxSuite or the exact LP point
-(``filter.HierarchicalCBFFilter._lexicographic_python`` is the reference).
+``lexicographic`` mode in one call while no stage needs ProxSuite
+(``filter.HierarchicalCBFFilter._lexicographic_python`` is the reference); :func:`stage_lp` - a
+stage's exact LP optimum by a primal active-set method, the point its last pass is centred at
+(``services.safety.stage_lp``, HiGHS, is the reference).
 
 :func:`environment_planes` / :func:`environment_boxes` - the static planes' and boxes' rows
 (``environment.Environment.rows`` is the reference).
@@ -739,6 +741,220 @@ def stage_lower_bound(Crows, lower_rows, act_rows, act_lam, group_of_row, weight
     return bound if bound > 0.0 else 0.0
 
 
+#: :func:`stage_lp`'s cap on its active-set steps: a stage's LP (its joints, a few relaxations,
+#: tens of rows) needs tens; past the cap it gives no answer (the caller then asks HiGHS).
+LP_STEPS = 500
+
+
+@_jit
+def _lp_factor(G, W, w, Q, Rt):  # pragma: no cover - compiled
+    """``[G[W[0]] .. G[W[w-1]]] = Q Rt`` (``Q``'s first ``w`` columns orthonormal, ``Rt`` upper
+    triangular): modified Gram-Schmidt, each column orthogonalised twice. False if a column is
+    (numerically) in the span of the ones before it."""
+    nx = G.shape[1]
+    v = np.empty(nx)
+    for k in range(w):
+        row = W[k]
+        norm0 = 0.0
+        for t in range(nx):
+            v[t] = G[row, t]
+            norm0 += v[t] * v[t]
+        for i in range(k):
+            Rt[i, k] = 0.0
+        for _ in range(2):
+            for i in range(k):
+                r = 0.0
+                for t in range(nx):
+                    r += Q[t, i] * v[t]
+                Rt[i, k] += r
+                for t in range(nx):
+                    v[t] -= r * Q[t, i]
+        norm = 0.0
+        for t in range(nx):
+            norm += v[t] * v[t]
+        norm = np.sqrt(norm)
+        if not norm > 1e-10 * np.sqrt(norm0):
+            return False
+        Rt[k, k] = norm
+        for t in range(nx):
+            Q[t, k] = v[t] / norm
+    return True
+
+
+@_jit
+def stage_lp(Crows, lower_rows, groups, active, caps, stage_group, lo, hi, start, steps, shift_limit,
+             out):  # pragma: no cover - compiled
+    """The exact LP optimum of a lexicographic stage (``filter._stage_lp_point``; HiGHS,
+    ``services.safety.stage_lp``, is the reference): ``out[:n]`` its joint velocity (in the box),
+    ``out[n:]`` its relaxations. True if found, False if not (a start off the stage's rows by more
+    than ``shift_limit``, an unbounded or degenerate step, more than ``steps`` steps).
+
+    Over ``x = [qdot; delta]`` (``delta_g`` for each of the stage's groups, ``caps``)::
+
+        min  delta_s                              (s = stage_group)
+        s.t. C_i qdot + delta_g(i) >= lower_i     (the rows taking part, ``active``; no delta
+                                                    where ``groups`` is -1: strict)
+             lo <= qdot <= hi,  0 <= delta_g <= caps_g
+
+    A primal active-set method for few variables and many rows, every constraint written ``a_j^T
+    x >= b_j``. It starts at ``start`` (the stage's last pass: feasible to the stage's check
+    tolerance), each ``delta_g`` at its rows' largest need; a row the start breaks by at most
+    ``shift_limit`` is moved onto it (so the optimum found is that of rows at most
+    ``shift_limit`` looser: the point is a pass's centre, not an answer). With the working set
+    ``W`` (independent normals, ``N^T = [a_j]_{j in W} = Q R``) each step:
+
+    * ``d = -(I - Q Q^T) c``, the steepest descent of the cost that keeps ``W`` tight. If ``d !=
+      0``: the ratio test ``alpha = min_{a_j^T d < 0} slack_j / -a_j^T d`` (an unbounded ray: no
+      answer), ``x += alpha d``, the blocking constraint joins ``W`` (independent of it, since
+      ``a_j^T d < 0`` while ``N d = 0``).
+    * Else ``c = N^T lambda`` (``R lambda = Q^T c``): every ``lambda_j >= 0`` is the KKT
+      condition, ``x`` is optimal; otherwise the constraint with a negative multiplier leaves
+      ``W`` (after which ``a_j^T d = -lambda_j a_j^T P a_j > 0``: ``x`` moves off it).
+
+    Bland's rule on both choices (the lowest index among the negative multipliers, and among the
+    ratio test's ties) against cycling at degenerate vertices; ``steps`` bounds it anyway."""
+    n = lo.shape[0]
+    ng = caps.shape[0]
+    if stage_group < 0 or stage_group >= ng:
+        return False
+    nx = n + ng
+    m = 0
+    for i in range(Crows.shape[0]):
+        if active[i] and np.isfinite(lower_rows[i]):
+            if groups[i] >= ng:
+                return False
+            m += 1
+    M = m + 2 * nx
+    G = np.zeros((M, nx))
+    b = np.zeros(M)
+    valid = np.zeros(M, dtype=np.bool_)
+    x = np.zeros(nx)
+    for j in range(n):
+        if not (np.isfinite(start[j]) and lo[j] <= hi[j]):
+            return False
+        x[j] = min(max(start[j], lo[j]), hi[j])
+    r = 0
+    for i in range(Crows.shape[0]):
+        if not (active[i] and np.isfinite(lower_rows[i])):
+            continue
+        need = lower_rows[i]
+        for j in range(n):
+            G[r, j] = Crows[i, j]
+            need -= Crows[i, j] * x[j]
+        g = groups[i]
+        if g >= 0:
+            G[r, n + g] = 1.0
+            if need > x[n + g]:
+                x[n + g] = need
+        b[r] = lower_rows[i]
+        valid[r] = True
+        r += 1
+    for g in range(ng):
+        if x[n + g] > caps[g]:
+            x[n + g] = caps[g]
+    for c in range(nx):
+        G[m + c, c] = 1.0
+        b[m + c] = lo[c] if c < n else 0.0
+        valid[m + c] = True
+        up = hi[c] if c < n else caps[c - n]
+        if np.isfinite(up):
+            G[m + nx + c, c] = -1.0
+            b[m + nx + c] = -up
+            valid[m + nx + c] = True
+    slack = np.zeros(M)
+    norms = np.zeros(M)
+    for j in range(M):
+        if not valid[j]:
+            continue
+        s = -b[j]
+        sq = 0.0
+        for t in range(nx):
+            s += G[j, t] * x[t]
+            sq += G[j, t] * G[j, t]
+        norms[j] = np.sqrt(sq)
+        if s < 0.0:
+            if not s >= -shift_limit:
+                return False
+            b[j] += s  # the start holds it (module doc: looser by at most shift_limit)
+            s = 0.0
+        slack[j] = s
+    ci = n + stage_group
+    W = np.empty(nx, dtype=np.int64)
+    w = 0
+    in_w = np.zeros(M, dtype=np.bool_)
+    Q = np.empty((nx, nx))
+    Rt = np.zeros((nx, nx))
+    lam = np.empty(nx)
+    d = np.empty(nx)
+    Gd = np.zeros(M)
+    for _ in range(steps):
+        if not _lp_factor(G, W, w, Q, Rt):
+            return False
+        dn = 0.0
+        for t in range(nx):
+            p = 0.0
+            for k in range(w):
+                p += Q[t, k] * Q[ci, k]  # (Q Q^T c)_t, c = e_ci
+            d[t] = p - (1.0 if t == ci else 0.0)
+            dn += d[t] * d[t]
+        dn = np.sqrt(dn)
+        if dn <= 1e-12:
+            for k in range(w - 1, -1, -1):
+                s = Q[ci, k]
+                for i in range(k + 1, w):
+                    s -= Rt[k, i] * lam[i]
+                lam[k] = s / Rt[k, k]
+            drop = -1
+            for k in range(w):
+                if lam[k] < -1e-10 and (drop < 0 or W[k] < W[drop]):
+                    drop = k
+            if drop < 0:  # KKT: optimal
+                for j in range(n):
+                    out[j] = min(max(x[j], lo[j]), hi[j])
+                for j in range(n, nx):
+                    out[j] = x[j]
+                for j in range(nx):
+                    if not np.isfinite(out[j]):
+                        return False
+                return True
+            in_w[W[drop]] = False
+            for k in range(drop, w - 1):
+                W[k] = W[k + 1]
+            w -= 1
+            continue
+        alpha = np.inf
+        for j in range(M):
+            Gd[j] = 0.0
+            if not valid[j] or in_w[j]:
+                continue
+            s = 0.0
+            for t in range(nx):
+                s += G[j, t] * d[t]
+            Gd[j] = s
+            if s < -1e-12 * norms[j] * dn:
+                step = max(slack[j], 0.0) / -s
+                if step < alpha:
+                    alpha = step
+        if not alpha < np.inf:
+            return False
+        enter = -1
+        limit = alpha + 1e-12 * (1.0 + alpha)
+        for j in range(M):  # Bland: the lowest index among the ties
+            if valid[j] and not in_w[j] and Gd[j] < -1e-12 * norms[j] * dn and \
+                    max(slack[j], 0.0) / -Gd[j] <= limit:
+                enter = j
+                break
+        for t in range(nx):
+            x[t] += alpha * d[t]
+        for j in range(M):
+            slack[j] += alpha * Gd[j]  # 0 for the working set's and the unused constraints
+        slack[enter] = 0.0
+        W[w] = enter
+        w += 1
+        in_w[enter] = True
+    return False
+
+
 @_jit
 def keep_active(idx, act_rows, act_lam, act_state, n, prev_rows, prev_lam, prev_state):  # pragma: no cover
     """Copy a polished QP's active set into the cycle's (``filter._polished``): its rows as
@@ -1074,9 +1290,9 @@ LEX_PYTHON, LEX_ANSWER, LEX_NONE = 0, 1, 2
 LEX_STAGES = ("primary", "lexicographic", "lexicographic_partial")
 #: ``lexicographic``'s attempts (``attempts[a] = (kind, level)``), named as the Python driver names them.
 LEX_ATTEMPTS = ("primary:solved", "primary:not-solved", "primary:deferred", "lex{}:kept", "lex{}:cap-infeasible",
-                "lex{}:not-solved", "lex{}:solved", "tracking:solved", "tracking:not-solved")
+                "lex{}:not-solved", "lex{}:solved", "tracking:solved", "tracking:not-solved", "lex{}:lp")
 _PRIMARY_SOLVED, _PRIMARY_NOT_SOLVED, _PRIMARY_DEFERRED, _KEPT, _CAP_INFEASIBLE, _NOT_SOLVED, _SOLVED, \
-    _TRACKING_SOLVED, _TRACKING_NOT_SOLVED = range(9)
+    _TRACKING_SOLVED, _TRACKING_NOT_SOLVED, _LP = range(10)
 
 
 @_jit
@@ -1126,19 +1342,20 @@ def _bound(Crows, lower_rows, groups, weights, caps, perf, stage_group, lo, hi, 
 
 @_jit
 def _stage_run(Crows, lower_rows, level_of_row, groups, active, working, weights, caps, perf, qdot_perf, lo, hi,
-               refine, stage_group, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state,
-               prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol,
-               rate_tol, grow_tol, check_tol, no_groups, tally):  # pragma: no cover - compiled
+               refine, stage_group, passes, lp_steps, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows,
+               prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol,
+               dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally):  # pragma: no cover - compiled
     """``filter._lexicographic_python``'s ``run``: a stage's solve, then (``refine``: its level, else -1)
-    the re-centred passes until a lower bound certifies its delta. ``(python, solved, qdot, proven,
-    polished)``; ``python`` also when the passes do not certify it (the exact LP point is the
-    Python driver's)."""
+    the re-centred passes until a lower bound certifies its delta, then (not certified) one pass
+    centred at the exact LP point. ``(python, solved, qdot, proven, polished, lp)``; ``lp`` when
+    that pass's answer was kept (attempt ``lex<k>:lp``), ``python`` also when :func:`stage_lp`
+    finds no LP point (the Python driver then asks HiGHS)."""
     python, solved, qdot, proven, polished = _stage_solve(
         Crows, lower_rows, groups, active, working, weights, caps, perf, qdot_perf, lo, hi, polished, rounds, guess,
         dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps,
         vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
     if python or not solved or refine < 0:
-        return python, solved, qdot, proven, polished
+        return python, solved, qdot, proven, polished, False
     v = level_violation(Crows, lower_rows, level_of_row, refine, qdot)
     certified = False
     for _ in range(passes - 1):
@@ -1151,7 +1368,7 @@ def _stage_run(Crows, lower_rows, level_of_row, groups, active, working, weights
             dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds,
             steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
         if python:
-            return True, False, qdot, proven, polished
+            return True, False, qdot, proven, polished, False
         if not ok:
             break
         qdot = again
@@ -1159,18 +1376,32 @@ def _stage_run(Crows, lower_rows, level_of_row, groups, active, working, weights
     if not certified and v > relaxed_tol and \
             v - _bound(Crows, lower_rows, groups, weights, caps, perf, stage_group, lo, hi, polished, prev_rows,
                        prev_lam) > lex_tol + 1e-3 * v:
-        return True, False, qdot, proven, polished
-    return False, True, qdot, proven, polished
+        # One more pass, centred at the stage's exact LP optimum (:func:`stage_lp`; where it
+        # finds none, the Python driver asks HiGHS).
+        x_lp = np.empty(lo.shape[0] + caps.shape[0])
+        if not stage_lp(Crows, lower_rows, groups, active, caps, stage_group, lo, hi, qdot, lp_steps, check_tol,
+                        x_lp):
+            return True, False, qdot, proven, polished, False
+        python, ok, again, proven, polished = _stage_solve(
+            Crows, lower_rows, groups, active, working, weights, caps, perf, x_lp[:lo.shape[0]].copy(), lo, hi,
+            polished, rounds, guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol,
+            guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
+        if python:
+            return True, False, qdot, proven, polished, False
+        if ok and level_violation(Crows, lower_rows, level_of_row, refine, again) < v:
+            return False, True, again, proven, polished, True
+    return False, True, qdot, proven, polished, False
 
 
 @_jit
 def lexicographic(Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, levels, body, defer, perf_weight,
-                  relaxed_tol, lex_tol, ratio, passes, cap_table, beta_table, polished, rounds, guess, dual, prev_rows,
-                  prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol,
-                  dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, out, per_level,
+                  relaxed_tol, lex_tol, ratio, passes, lp_steps, cap_table, beta_table, polished, rounds, guess, dual,
+                  prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds,
+                  steps, vtol, dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally, out, per_level,
                   attempts):  # pragma: no cover - compiled
     """``filter._lexicographic`` on the kernel path, in one call (the Python driver is the
-    reference, and takes over for a stage that needs ProxSuite or the exact LP point).
+    reference, and takes over for a stage that needs ProxSuite, or an LP point :func:`stage_lp`
+    does not find).
 
     Returns ``(outcome, stage, degraded, same_strict, proven, polished, count, worst)``: ``outcome``
     ``LEX_ANSWER`` (``out`` the answer, ``stage`` its index in ``LEX_STAGES``, ``degraded`` its
@@ -1183,9 +1414,9 @@ def lexicographic(Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, l
     unwritten."""
     outcome, stage, degraded, same_strict, proven, polished, count = _lexicographic_stages(
         Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, levels, body, defer, perf_weight, relaxed_tol,
-        lex_tol, ratio, passes, cap_table, beta_table, polished, rounds, guess, dual, prev_rows, prev_state, prev_lam,
-        ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol,
-        check_tol, no_groups, tally, out, attempts)
+        lex_tol, ratio, passes, lp_steps, cap_table, beta_table, polished, rounds, guess, dual, prev_rows, prev_state,
+        prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol,
+        grow_tol, check_tol, no_groups, tally, out, attempts)
     worst = -np.inf
     if outcome == LEX_ANSWER:
         worst = violations(Crows, lower_rows, level_of_row, body, out, per_level)
@@ -1194,8 +1425,8 @@ def lexicographic(Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, l
 
 @_jit
 def _lexicographic_stages(Crows, lower_rows, level_of_row, working, qdot_perf, lo, hi, levels, body, defer,
-                          perf_weight, relaxed_tol, lex_tol, ratio, passes, cap_table, beta_table, polished, rounds,
-                          guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol,
+                          perf_weight, relaxed_tol, lex_tol, ratio, passes, lp_steps, cap_table, beta_table, polished,
+                          rounds, guess, dual, prev_rows, prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol,
                           guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol, grow_tol, check_tol,
                           no_groups, tally, out, attempts):  # pragma: no cover - compiled
     """:func:`lexicographic` without its answer's violations: the staged solves themselves."""
@@ -1277,24 +1508,30 @@ def _lexicographic_stages(Crows, lower_rows, level_of_row, working, qdot_perf, l
             weights = weights[:nr].copy()
             caps = caps[:nr].copy()
             stage_layout(level_of_row, relaxed[:nr], levels_in, groups, active)
-            python, solved, qdot, proven, polished = _stage_run(
+            python, solved, qdot, proven, polished, lp = _stage_run(
                 Crows, lower_rows, level_of_row, groups, active, working, weights, caps, reg, qdot_perf, lo, hi, k,
-                nr - 1, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state, prev_lam,
-                ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol, rate_tol,
-                grow_tol, check_tol, no_groups, tally)
+                nr - 1, passes, lp_steps, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state,
+                prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol,
+                rate_tol, grow_tol, check_tol, no_groups, tally)
             if python:
                 break
+            if lp:
+                attempts[na, 0], attempts[na, 1] = _LP, k
+                na += 1
             if not solved and np.isfinite(cap_k):
                 attempts[na, 0], attempts[na, 1] = _CAP_INFEASIBLE, k
                 na += 1
                 caps[nr - 1] = np.inf
-                python, solved, qdot, proven, polished = _stage_run(
+                python, solved, qdot, proven, polished, lp = _stage_run(
                     Crows, lower_rows, level_of_row, groups, active, working, weights, caps, reg, qdot_perf, lo, hi,
-                    k, nr - 1, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state,
-                    prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol,
-                    rate_tol, grow_tol, check_tol, no_groups, tally)
+                    k, nr - 1, passes, lp_steps, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows,
+                    prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol,
+                    dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
                 if python:
                     break
+                if lp:
+                    attempts[na, 0], attempts[na, 1] = _LP, k
+                    na += 1
                 degraded = degraded or solved
             if not solved:
                 attempts[na, 0], attempts[na, 1] = _NOT_SOLVED, k
@@ -1363,11 +1600,11 @@ def _lexicographic_stages(Crows, lower_rows, level_of_row, working, qdot_perf, l
             weights = weights[:nr].copy()
             caps = caps[:nr].copy()
             stage_layout(level_of_row, relaxed[:nr], fixed_level[:nf], groups, active)
-            python, solved, qdot, proven, polished = _stage_run(
+            python, solved, qdot, proven, polished, _ = _stage_run(
                 Crows, lower_rows, level_of_row, groups, active, working, weights, caps, perf_weight, qdot_perf, lo,
-                hi, -1, -1, passes, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows, prev_state,
-                prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol, dep_tol,
-                rate_tol, grow_tol, check_tol, no_groups, tally)
+                hi, -1, -1, passes, lp_steps, relaxed_tol, lex_tol, polished, rounds, guess, dual, prev_rows,
+                prev_state, prev_lam, ptol, dtol, pivot_tol, active_tol, guess_rounds, polish_rounds, steps, vtol,
+                dep_tol, rate_tol, grow_tol, check_tol, no_groups, tally)
             if python:
                 break
             if solved:

@@ -1,14 +1,17 @@
 """A small dense LP, ``min c x`` s.t. ``row_lower <= A x``, ``col_lower <= x <= col_upper``, by HiGHS.
 
 The lexicographic stage whose re-centred passes do not certify its relaxation gets one more pass
-centred at the stage's exact LP optimum (``filter.HierarchicalCBFFilter._stage_lp_point``). These
-LPs are tiny (the joints and a few relaxations, tens of rows), so what a solve costs is the
-solver's set-up, not its simplex iterations: scipy's ``linprog(method="highs")`` spent ~3-5 ms on
-one here (its input checks and sparse conversion around a ~1 ms HiGHS run), the longest step of
-the whole filter. :class:`StageLP` keeps one ``highspy.Highs`` (HiGHS's own Python interface,
-which scipy bundles a copy of) with its options set once, and passes the dense rows as they are:
-~0.4-0.5 ms for the same LPs on the same machine, with the same optimum (to ~1e-14: another
-pivoting path without presolve, which such an LP does not need).
+centred at the stage's exact LP optimum (``filter.HierarchicalCBFFilter._stage_lp_point``). With
+the kernels that point comes from ``kernels.stage_lp`` (an active-set method, ~15-80 us); HiGHS is
+its reference (``tests/unit/test_stage_lp.py``), the NumPy path's solver, and the fallback where
+the kernel finds no answer. These LPs are tiny (the joints and a few relaxations, tens of rows), so
+what a solve costs is the solver's set-up, not its simplex iterations: scipy's
+``linprog(method="highs")`` spent ~3-5 ms on one here (its input checks and sparse conversion
+around a ~1 ms HiGHS run), the longest step of the whole filter. :class:`StageLP` keeps one
+``highspy.Highs`` (HiGHS's own Python interface, which scipy bundles a copy of) with its options
+set once, and passes the dense rows as they are: ~0.4-0.5 ms for the same LPs on the same machine,
+with the same optimum (to ~1e-14: another pivoting path without presolve, which such an LP does not
+need).
 
 Bounded: the dual simplex stops after ``iteration_limit`` iterations (an LP of this size needs
 tens), and anything but an optimal status, or a non-finite point, is "no answer" (None): the

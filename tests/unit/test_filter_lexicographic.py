@@ -120,6 +120,13 @@ def test_stage_lower_bound_never_exceeds_the_stage_lp_optimum(scenario):
     filt.compiled_lexicographic = False  # the Python driver, whose bound calls are recorded
     seen = []
     bound_of = filt._stage_lower_bound
+    solve = filt._solve_working_set
+    last = []  # the last working-set answer: the pass a bound is taken after
+
+    def answer(*args):
+        out = solve(*args)
+        last[:] = [out[0]]
+        return out
 
     def record(problem, rows, lo, hi):
         bound = bound_of(problem, rows, lo, hi)
@@ -128,13 +135,14 @@ def test_stage_lower_bound_never_exceeds_the_stage_lp_optimum(scenario):
             assert bound_of(problem, rows, lo, hi) == pytest.approx(bound, rel=1e-9, abs=1e-12)
         finally:
             filt.use_kernels = True
-        seen.append((problem, rows, lo, hi, bound))
+        seen.append((problem, rows, lo, hi, bound, last[0].copy()))
         return bound
 
+    filt._solve_working_set = answer
     filt._stage_lower_bound = record
     step(q, qdot_perf, obs, kin=kin)
     _, level = step.cycle_rows(kin.geometry, obs)
-    for problem, rows, lo, hi, bound in seen:
+    for problem, rows, lo, hi, bound, start in seen:
         use = problem.active & (rows.lower > -np.inf)
         groups = problem.group_of_row
         caps = {int(level[r]): float(problem.group_cap[groups[r]]) for r in np.flatnonzero(use & (groups >= 0))
@@ -148,14 +156,22 @@ def test_stage_lower_bound_never_exceeds_the_stage_lp_optimum(scenario):
         event("bound > 0" if bound > 0 else "bound 0")
         assert bound <= d + 1e-7, (bound, d)
         # The exact LP point a stage the passes do not certify is re-centred at: in the box, the
-        # strict rows hold, the fixed levels within their caps, its own level at the optimum.
-        q_lp = filt._stage_lp_point(problem, rows, lo, hi)
-        assert q_lp is not None and np.all(q_lp >= lo) and np.all(q_lp <= hi)
-        short = rows.lower[use] - rows.C[use] @ q_lp
-        assert (short[lv[use] == 0] <= 1e-7).all()
-        for level_j, cap in caps.items():
-            assert (short[lv[use] == level_j] <= cap + 1e-7).all()
-        assert max(0.0, short[lv[use] == k].max()) == pytest.approx(d, abs=1e-7)
+        # strict rows hold, the fixed levels within their caps, its own level at the optimum. By
+        # the LP kernel from the stage's pass, and by HiGHS (the NumPy path's, the reference).
+        for kernel in (True, False):
+            filt.use_kernels = kernel
+            try:
+                q_lp = filt._stage_lp_point(problem, rows, lo, hi, start)
+            finally:
+                filt.use_kernels = True
+            assert q_lp is not None and np.all(q_lp >= lo) and np.all(q_lp <= hi)
+            # (The kernel's rows may be looser by the start's own shortfall: the check tolerance.)
+            slack = filt.config.check_tolerance if kernel else 1e-7
+            short = rows.lower[use] - rows.C[use] @ q_lp
+            assert (short[lv[use] == 0] <= slack).all()
+            for level_j, cap in caps.items():
+                assert (short[lv[use] == level_j] <= cap + slack).all()
+            assert max(0.0, short[lv[use] == k].max()) == pytest.approx(d, abs=slack)
 
 
 @settings(max_examples=120, **SETTINGS)

@@ -2,8 +2,9 @@
 against the Python driver (``HierarchicalCBFFilter._lexicographic_python``), its reference.
 
 The compiled driver must give every cycle the same stage, status, attempts, counts and point, bit
-for bit; where a stage needs ProxSuite or the exact LP point, it hands the cycle back to the Python
-driver with nothing it did kept (the working set, the previous active set, the QP tally)."""
+for bit; where a stage needs ProxSuite, or the LP kernel finds no exact LP point, it hands the
+cycle back to the Python driver with nothing it did kept (the working set, the previous active
+set, the QP tally)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import pytest
 from hcbf.bench.filter import _random_state, all_cases, build
 from services.safety import kernels
 from services.safety.filter import FilterConfig
+from services.safety.stage_lp import StageLP
 from services.safety.step import SafetyStep
 from shared.robot.model import RobotModel
 
@@ -101,18 +103,46 @@ def test_the_rare_branches_are_the_python_drivers_too(settings: dict, branch: st
 
 
 @needs_kernels
-def test_a_stage_the_passes_do_not_certify_goes_to_the_python_driver(monkeypatch) -> None:
+def test_a_stage_the_passes_do_not_certify_is_recentred_at_the_lp_point_in_the_compiled_call(monkeypatch) -> None:
     # fr3_hand state 77 of seed 3: its relaxed stage (level 2) is not certified by its passes and
-    # is re-centred at the exact LP point (``lex2:lp``), which only the Python driver computes.
+    # is re-centred at the exact LP point (``lex2:lp``, ``kernels.stage_lp``): in the compiled
+    # call itself, the same cycle as the Python driver's, which calls the same LP kernel.
     (case,) = [c for c in all_cases() if c.label == "fr3_hand"]
     step, states = build(case, 80, 3)
     reference = _twins(step)
     outcomes = _Outcomes(monkeypatch)
     for state in states:
         assert _fields(step(*state)) == _fields(reference(*state))
+    before = dict(outcomes.counts)
     lp = step(*states[77])
     assert "lex2:lp" in lp.attempts, lp.attempts
-    assert outcomes.counts[kernels.LEX_PYTHON] >= 1
+    assert outcomes.counts[kernels.LEX_PYTHON] == 0
+    assert outcomes.counts[kernels.LEX_ANSWER] == before[kernels.LEX_ANSWER] + 1
+
+
+@needs_kernels
+def test_without_the_lp_kernels_answer_the_cycle_goes_to_the_python_driver_and_highs(monkeypatch) -> None:
+    # The LP kernel out of steps (a step cap of 0): the compiled call hands the cycle back, and
+    # the Python driver takes HiGHS's LP point (``services.safety.stage_lp``), as the twin that
+    # runs the Python driver throughout. The LP point, centre of one more pass, moves that pass's
+    # answer by no more than the LPs' tolerances: the same stage and attempts as with the kernel.
+    (case,) = [c for c in all_cases() if c.label == "fr3_hand"]
+    step, states = build(case, 78, 3)
+    with_kernel = step(*states[77])
+    step, states = build(case, 78, 3)
+    reference = _twins(step)
+    step.filter._lp_steps = reference.filter._lp_steps = 0
+    highs = []
+    real = StageLP.solve
+    monkeypatch.setattr(StageLP, "solve", lambda self, *a: highs.append(1) or real(self, *a))
+    outcomes = _Outcomes(monkeypatch)
+    for state in states:
+        a, b = step(*state), reference(*state)
+        assert _fields(a) == _fields(b)
+    assert "lex2:lp" in a.attempts and a.attempts == with_kernel.attempts, a.attempts
+    assert a.stage == with_kernel.stage and a.status == with_kernel.status
+    np.testing.assert_allclose(a.qdot, with_kernel.qdot, atol=1e-7)
+    assert outcomes.counts[kernels.LEX_PYTHON] >= 1 and len(highs) >= 2  # both filters asked HiGHS
 
 
 @needs_kernels
@@ -139,13 +169,17 @@ def test_the_compiled_driver_keeps_one_signature() -> None:
     # Every cycle passes the same argument types (the attempts buffer, the cached layouts, the
     # tables): the warm-up's compiled version is the only one the loop ever uses.
     (case,) = [c for c in all_cases() if c.label == "fr3_hand_table"]
-    step, states = build(case, 120, 2)
+    step, states = build(case, 120, 3)  # state 77: a stage re-centred at the LP point
     step.filter.warm_up()
     before = set(kernels.lexicographic.signatures)
-    assert len(before) == 1
+    lp = set(kernels.stage_lp.signatures)  # the Python driver's own call of the LP kernel
+    assert len(before) == 1 and len(lp) == 1
     for state in states:
         step(*state)
+    step.filter.compiled_lexicographic = False  # the Python driver, which calls the LP kernel itself
+    assert any("lex2:lp" in step(*state).attempts for state in states)
     assert set(kernels.lexicographic.signatures) == before
+    assert set(kernels.stage_lp.signatures) == lp
 
 
 @needs_kernels
