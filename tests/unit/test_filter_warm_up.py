@@ -21,7 +21,7 @@ from shared.robot.model import RobotModel
 #: ones they call, e.g. ``polish``, are compiled inside them).
 INTERNAL = ("answer_qp", "check_answer", "farkas", "working_set", "pair_out_of_reach",
             "polished_iterate", "stage_layout", "stage_lower_bound", "level_violation", "violations", "most_imminent",
-            "vectors_ok", "geometry_finite", "fast_check", "lexicographic")
+            "vectors_ok", "geometry_finite", "fast_check", "lexicographic", "stage_lp")
 
 
 def _signatures() -> dict[str, set[str]]:
