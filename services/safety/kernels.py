@@ -748,41 +748,6 @@ LP_STEPS = 100
 
 
 @_jit
-def _lp_factor(G, W, w, Q, Rt):  # pragma: no cover - compiled
-    """``[G[W[0]] .. G[W[w-1]]] = Q Rt`` (``Q``'s first ``w`` columns orthonormal, ``Rt`` upper
-    triangular): modified Gram-Schmidt, each column orthogonalised twice. False if a column is
-    (numerically) in the span of the ones before it."""
-    nx = G.shape[1]
-    v = np.empty(nx)
-    for k in range(w):
-        row = W[k]
-        norm0 = 0.0
-        for t in range(nx):
-            v[t] = G[row, t]
-            norm0 += v[t] * v[t]
-        for i in range(k):
-            Rt[i, k] = 0.0
-        for _ in range(2):
-            for i in range(k):
-                r = 0.0
-                for t in range(nx):
-                    r += Q[t, i] * v[t]
-                Rt[i, k] += r
-                for t in range(nx):
-                    v[t] -= r * Q[t, i]
-        norm = 0.0
-        for t in range(nx):
-            norm += v[t] * v[t]
-        norm = np.sqrt(norm)
-        if not norm > 1e-10 * np.sqrt(norm0):
-            return False
-        Rt[k, k] = norm
-        for t in range(nx):
-            Q[t, k] = v[t] / norm
-    return True
-
-
-@_jit
 def stage_lp(Crows, lower_rows, groups, active, caps, stage_group, lo, hi, start, steps, shift_limit,
              out):  # pragma: no cover - compiled
     """The exact LP optimum of a lexicographic stage (``filter._stage_lp_point``; HiGHS,
@@ -889,8 +854,12 @@ def stage_lp(Crows, lower_rows, groups, active, caps, stage_group, lo, hi, start
     d = np.empty(nx)
     Gd = np.zeros(M)
     for _ in range(steps):
-        if not _lp_factor(G, W, w, Q, Rt):
-            return False
+        # ``[G[W[0]] .. G[W[w-1]]] = Q R``, Gram-Schmidt twice (the dual method's); a normal
+        # (numerically) in the span of the others: no answer.
+        for k in range(w):
+            _orthogonalise(Q, Rt, k, G, W[k])
+            if not Rt[k, k] > 1e-10 * norms[W[k]]:
+                return False
         dn = 0.0
         for t in range(nx):
             p = 0.0

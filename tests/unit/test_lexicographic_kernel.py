@@ -172,8 +172,10 @@ def test_the_compiled_driver_keeps_one_signature() -> None:
     step, states = build(case, 120, 3)  # state 77: a stage re-centred at the LP point
     step.filter.warm_up()
     before = set(kernels.lexicographic.signatures)
-    lp = set(kernels.stage_lp.signatures)  # the Python driver's own call of the LP kernel
-    assert len(before) == 1 and len(lp) == 1
+    # The Python driver's own call of the LP kernel (other tests of this process may have
+    # called it with other types: what counts is that the loop adds none).
+    lp = set(kernels.stage_lp.signatures)
+    assert len(before) == 1 and lp
     for state in states:
         step(*state)
     step.filter.compiled_lexicographic = False  # the Python driver, which calls the LP kernel itself
