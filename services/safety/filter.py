@@ -46,7 +46,7 @@ Modes:
   degenerate optima, where the regularised multipliers give no bound) is re-centred once more at
   its exact LP optimum (``_stage_lp_point``: ``kernels.stage_lp``, an active-set LP from the
   stage's last pass, ~15-80 us; HiGHS by ``services.safety.stage_lp`` where it finds none and on
-  the NumPy path, ~0.4-0.9 ms; attempt ``lex<k>:lp``; 1-4 of 1200 cycles a bench case).
+  the NumPy path, ~0.2-0.8 ms; attempt ``lex<k>:lp``; 1-4 of 1200 cycles a bench case).
   The tolerance ``tol_k = lexicographic_tolerance + 1e-3 delta_k*`` covers what is left. A stage
   whose previous answer already keeps level ``k`` (violation 0) is skipped. Each pass is one
   iteration-capped working-set QP, so a cycle costs at most ``2 + 4 levels`` bounded solves.
@@ -1599,7 +1599,7 @@ class HierarchicalCBFFilter:
         stages); a pass centred at this point then leaves an excess of order ``mu`` over the
         optimum. With the kernels: ``kernels.stage_lp``, an active-set method from ``start`` (the
         stage's last pass; ~15-80 us), which the compiled driver calls too; where it finds no
-        answer, and on the NumPy path, HiGHS (``services.safety.stage_lp``, ~0.4-0.9 ms here),
+        answer, and on the NumPy path, HiGHS (``services.safety.stage_lp``, ~0.2-0.8 ms here),
         its reference."""
         n = self.n
         active = problem.active
