@@ -781,9 +781,13 @@ def stage_lp(Crows, lower_rows, groups, active, caps, stage_group, lo, hi, start
     ratio test's ties) against cycling at degenerate vertices; ``steps`` bounds it anyway."""
     n = lo.shape[0]
     ng = caps.shape[0]
-    if stage_group < 0 or stage_group >= ng:
-        return False
     nx = n + ng
+    rows_total = Crows.shape[0]
+    # numba checks no bounds: every shape first.
+    if stage_group < 0 or stage_group >= ng or Crows.shape[1] != n or hi.shape[0] != n or start.shape[0] != n \
+            or out.shape[0] != nx or lower_rows.shape[0] != rows_total or groups.shape[0] != rows_total \
+            or active.shape[0] != rows_total:
+        return False
     m = 0
     for i in range(Crows.shape[0]):
         if active[i] and np.isfinite(lower_rows[i]):

@@ -146,6 +146,12 @@ def test_the_lp_kernel_gives_no_answer_out_of_steps_or_posed_wrong() -> None:
     bad = q0.copy()
     bad[0] = np.nan
     assert not kernels.stage_lp(C, lower, groups, active, caps, sg, lo, hi, bad, kernels.LP_STEPS, 1e-5, out)
+    # Shapes that do not match (numba checks no bounds: the kernel does).
+    assert not kernels.stage_lp(C, lower, groups, active, caps, sg, lo, hi, q0, kernels.LP_STEPS, 1e-5, out[:-1])
+    assert not kernels.stage_lp(C, lower[:-1], groups, active, caps, sg, lo, hi, q0, kernels.LP_STEPS, 1e-5, out)
+    assert not kernels.stage_lp(C, lower, groups, active, caps, sg, lo, hi[:-1], q0, kernels.LP_STEPS, 1e-5, out)
+    assert not kernels.stage_lp(C[:, :-1].copy(), lower, groups, active, caps, sg, lo, hi, q0, kernels.LP_STEPS,
+                                1e-5, out)
     # A group index past the stage's groups.
     wrong = groups.copy()
     wrong[np.flatnonzero(active & np.isfinite(lower))[0]] = caps.size
