@@ -1843,9 +1843,9 @@ def _exercise_kernels(config: FilterConfig) -> None:
     modes = ("lexicographic", "lexicographic", "hcbf")
     filters = [HierarchicalCBFFilter(3, replace(plain, mode=mode)) for mode in modes]
     # The second runs the Python driver of the staged solves, which the compiled one hands the
-    # stages that need ProxSuite or the exact LP point: otherwise the first such cycle would
-    # make the driver's own kernel calls' first calls from Python inside the loop (measured: a
-    # 12-13 ms cycle).
+    # stages that need ProxSuite (or an LP point ``kernels.stage_lp`` does not find): otherwise
+    # the first such cycle would make the driver's own kernel calls' first calls from Python
+    # inside the loop (measured: a 12-13 ms cycle).
     filters[1].compiled_lexicographic = False
     geometry = GeometryState.spheres(np.zeros((1, 3)), np.eye(3)[None], np.array([0.05]))
     box = np.ones(3)
