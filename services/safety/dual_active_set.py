@@ -40,6 +40,22 @@ by ProxSuite as before. On the bench's QPs that no guessed active set answers (t
 ProxSuite's slowest: 15-25 outer iterations each), every one was answered or proven infeasible
 this way in 9-15 steps (median).
 
+**Warm start.** Any set ``A`` of independent constraints whose equality-constrained optimum has
+multipliers ``u >= 0`` is a valid start: ``x`` is then the optimum of the QP restricted to ``A``,
+which is all the method assumes. With ``N_A^T = Q R``, that optimum is
+
+    R^T R u = 2 b_A + N_A g,        x = (N_A^T u - g) / 2
+
+(``2 x + g = N_A^T u`` and ``N_A x = b_A``). ``solve(..., warm=True)`` starts from the set that
+``z`` marks on entry (``polish``'s layout: rows with ``z_i < 0``, box entries by the sign of theirs),
+in the order of the constraints, leaving out a constraint that depends on the ones before it. If
+a multiplier is negative (below ``-START_TOLERANCE`` times the largest) the start is not dual
+feasible and the method starts cold, from ``x = -g / 2``; a smaller negative one is 0. The filter
+starts warm in a working-set round after the first: the QP is the previous round's with rows
+added, whose optimum's active set (the cycle's polished set, ``polish.previous_multipliers``) is
+such a start, and only the added rows (and what they displace) are left to do. The answer is the
+same optimum, checked the same way.
+
 ``services.safety.kernels.dual_active_set`` is the compiled version the filter runs (the same
 steps; tests/unit/test_dual_active_set.py compares them).
 """
@@ -59,6 +75,9 @@ RATE_TOLERANCE = 1e-14
 #: Steps (primal or dual) before the method gives up (ProxSuite then solves the QP). The bench's
 #: QPs took at most 42.
 STEPS = 100
+#: A warm start's multiplier below ``-START_TOLERANCE * max(1, max |u|)`` makes it not dual
+#: feasible (cold start); one between that and 0 is taken as 0 (rounding of a zero multiplier).
+START_TOLERANCE = 1e-9
 
 UNDECIDED, OPTIMAL, INFEASIBLE = 0, 1, 2
 
@@ -94,10 +113,45 @@ def _orthogonalise(Q: np.ndarray, R: np.ndarray, a: int, v: np.ndarray) -> None:
     Q[:, a] = v / norm
 
 
+def _warm_start(normals: np.ndarray, bounds: np.ndarray, slot: np.ndarray, sign: np.ndarray, g: np.ndarray,
+                z: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, list[int], list[float]] | None:
+    """``(x, act, u)`` of the start ``z`` marks (module doc, "Warm start"), ``Q`` / ``R`` its
+    factor, or None when it is not dual feasible (``Q`` / ``R`` then to be reset)."""
+    nv = g.shape[0]
+    act: list[int] = []
+    for c in range(bounds.shape[0]):
+        if z[slot[c]] * sign[c] <= 0.0:
+            continue
+        q = len(act)
+        v = normals[c]
+        w = v - Q[:, :q] @ (Q[:, :q].T @ v)
+        w -= Q[:, :q] @ (Q[:, :q].T @ w)
+        if q >= nv or float(w @ w) <= DEPENDENT_TOLERANCE * float(v @ v):
+            continue  # depends on the constraints before it
+        _orthogonalise(Q, R, q, v)
+        act.append(c)
+    q = len(act)
+    if q == 0:
+        return None
+    NA = normals[act]
+    rhs = 2.0 * bounds[act] + NA @ g
+    y = np.zeros(q)
+    for a in range(q):  # R^T y = rhs
+        y[a] = (rhs[a] - R[:a, a] @ y[:a]) / R[a, a]
+    u = np.zeros(q)
+    for a in range(q - 1, -1, -1):  # R u = y
+        u[a] = (y[a] - R[a, a + 1:q] @ u[a + 1:]) / R[a, a]
+    if u.min() < -START_TOLERANCE * max(1.0, float(np.abs(u).max())):
+        return None
+    x = (NA.T @ u - g) / 2.0
+    return x, act, [max(float(m), 0.0) for m in u]
+
+
 def solve(C: np.ndarray, lower: np.ndarray, k: int, l_box: np.ndarray, u_box: np.ndarray, g: np.ndarray,
-          z: np.ndarray, steps: int = STEPS) -> int:
+          z: np.ndarray, steps: int = STEPS, warm: bool = False) -> int:
     """Run the dual active-set method on the QP of ``polish.polish``'s layout (rows ``0..k-1`` of
-    ``C`` / ``lower``, the box ``l_box`` / ``u_box``, the linear term ``g``).
+    ``C`` / ``lower``, the box ``l_box`` / ``u_box``, the linear term ``g``); with ``warm``, from
+    the set ``z`` marks on entry where it is dual feasible (module doc, "Warm start").
 
     Returns ``OPTIMAL`` (``z``, of size ``C.shape[0] + nv``, holds the optimum's multipliers in
     ProxSuite's layout and sign convention: the active set for ``polish.polish``),
@@ -111,6 +165,13 @@ def solve(C: np.ndarray, lower: np.ndarray, k: int, l_box: np.ndarray, u_box: np
     u: list[float] = []  # their multipliers
     Q = np.zeros((nv, nv))
     R = np.zeros((nv, nv))
+    if warm:
+        start = _warm_start(normals, bounds, slot, sign, g, z, Q, R)
+        if start is None:
+            Q[:] = 0.0
+            R[:] = 0.0
+        else:
+            x, act, u = start
     taken = 0
     while True:
         s = normals @ x - bounds

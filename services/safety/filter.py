@@ -164,6 +164,16 @@ runs only when it decides nothing (past ``dual_active_set.STEPS``, or an answer 
 refuses); ProxSuite remains the solver of those, with everything below (probe, polish points,
 caps).
 
+Where the cycle already has a polished set (``dual_warm_start``), the dual method is tried first,
+warm from that set (``dual_active_set``, "Warm start"): for the next working-set round the QP
+is the last one with rows added, so that set is dual feasible and only the added rows are left
+(the guesses from it failed ~85 % of the time there: the polish changes the set one entry a
+round); for a re-centred pass or the next stage it is a start whose multipliers are checked (not
+dual feasible: the cold start). Its answer goes through the same tests. On the ``fr3_hand``
+bench's 30 slowest cycles it cut a grown round's QP from 26 us to 15 on average (45 rounds: a
+guess that mostly failed, then ~14 cold steps, against ~6 warm ones); stages and points stayed
+the same to rounding (README, session 15).
+
 First uses are paid before the loop (``warm_up``: every stage once on a point robot, so every
 kernel is loaded in the argument types the filter passes, and the QP objects of up to 4 groups x
 64 rows created): otherwise the first cycle to reach a staged or fallback stage was 4-10 ms late.
@@ -245,6 +255,13 @@ _NO_GROUPS.setflags(write=False)
 _PROXSUITE_MU_IN = 0.1
 
 _NO_VIOLATIONS = (None, None)  # ``HierarchicalCBFFilter._viol_of`` before any answer of the cycle
+
+
+def _dual_mode(cfg: FilterConfig) -> int:
+    """The solvers' ``dual`` argument (``kernels.DUAL_OFF`` / ``DUAL_COLD`` / ``DUAL_WARM``)."""
+    if not (cfg.polish and cfg.dual_active_set):
+        return kernels.DUAL_OFF
+    return kernels.DUAL_WARM if cfg.dual_warm_start else kernels.DUAL_COLD
 
 
 def _exact(arr, shape: tuple[int, ...]) -> bool:
@@ -342,6 +359,11 @@ class FilterConfig:
     #: passes the polish's KKT test, its proof of infeasibility only if the exact Farkas test
     #: (``_certified_infeasible``) accepts it; otherwise ProxSuite solves the QP as before.
     dual_active_set: bool = True
+    #: With ``dual_active_set``: when the cycle has a polished active set (the last QP's, for a
+    #: working-set round with rows added, a re-centred pass or the next stage), the dual method
+    #: starts from it first, before the guesses (``dual_active_set``, "Warm start"); a start that
+    #: is not dual feasible is a cold start. Off: the guesses, then the cold start only.
+    dual_warm_start: bool = True
 
     def validate(self) -> None:
         check_bounds(self, "safety.")
@@ -541,9 +563,9 @@ class HierarchicalCBFFilter:
         self._lex_attempts = np.zeros((3 * (MAX_LEVEL + 1) + 4, 2), dtype=np.int64)
         self._attempt_names: dict[tuple[int, int], str] = {}
         self._working_set_tail = (
-            cfg.working_set_rounds, cfg.polish and cfg.polish_guess, cfg.polish and cfg.dual_active_set,
-            self._prev_rows, self._prev_state, self._prev_lam, *self._solver_constants, self._grow_tolerance,
-            cfg.check_tolerance, _NO_GROUPS, self._tally)
+            cfg.working_set_rounds, cfg.polish and cfg.polish_guess, _dual_mode(cfg), self._prev_rows,
+            self._prev_state, self._prev_lam, *self._solver_constants, self._grow_tolerance, cfg.check_tolerance,
+            _NO_GROUPS, self._tally)
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -1323,6 +1345,8 @@ class HierarchicalCBFFilter:
 
         With ``shortcuts`` (the default), the guessed active sets and the dual active-set method
         are tried first; ``False`` when ``kernels.working_set`` has just tried them on this QP.
+        With ``dual_warm_start``, the dual method's warm start from the cycle's last polished set
+        (if any) comes before them (``kernels.answer_qp``'s order).
 
         The QP is handed to ProxSuite already well scaled, so its (costly, ~50 us) Ruiz
         equilibration is skipped: dividing the cost by ``w_perf`` and substituting
@@ -1350,14 +1374,16 @@ class HierarchicalCBFFilter:
         self._last_polished = False
         guess = shortcuts and cfg.polish and cfg.polish_guess
         dual = shortcuts and cfg.polish and cfg.dual_active_set
+        warm = dual and cfg.dual_warm_start and self._prev_rows[0] >= 0
         # Fill the preallocated padded problem in place (rows past k are padding: 0, -inf), then
         # the guesses, then the dual active-set method; ProxSuite below only if none answers.
         if self.use_kernels:  # the fill, the guesses and the dual method in one compiled call
             c = ws.c
             x = np.empty(nv)
             code = kernels.answer_qp(rows.C, rows.lower, idx, problem.group_of_row, weights, problem.group_cap, perf,
-                                     qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k, guess, dual,
-                                     self._prev_rows, self._prev_state, self._prev_lam, *self._solver_constants,
+                                     qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k, guess,
+                                     self._working_set_tail[2] if dual else kernels.DUAL_OFF, self._prev_rows,
+                                     self._prev_state, self._prev_lam, *self._solver_constants,
                                      cfg.check_tolerance, _NO_GROUPS, ws.z, x,
                                      ws.act_rows, ws.act_state, ws.act_lam)
             ws.k = k
@@ -1387,12 +1413,15 @@ class HierarchicalCBFFilter:
             u_box[:n] = hi
             ws.k = k
             code, x = 0, None
-            if guess:
+            if warm:
+                code, x = self._dual(ws, k, idx, problem, rows, lo, hi, c, warm=True)
+                code = code + 1 if code else 0  # the kernel's codes
+            if not code and guess:
                 x = self._guessed(ws, k, idx)
                 code = 0 if x is None else _GUESSED
             if not code and dual:
                 code, x = self._dual(ws, k, idx, problem, rows, lo, hi, c)
-                code = code + 1 if code else 0  # the kernel's codes
+                code = code + 1 if code else 0
             if code in (_GUESSED, _DUAL_SOLVED) and n_groups:
                 x[n:] *= c[:n_groups]
         if code:  # answered without ProxSuite: the exact optimum, or a proof of infeasibility
@@ -1539,16 +1568,21 @@ class HierarchicalCBFFilter:
                               polish.GUESS_ROUNDS)
 
     def _dual(self, ws: _Workspace, k: int, idx: np.ndarray, problem: _Problem, rows: BarrierRows,
-              lo: np.ndarray, hi: np.ndarray, c: np.ndarray) -> tuple[int, np.ndarray | None]:
+              lo: np.ndarray, hi: np.ndarray, c: np.ndarray, warm: bool = False) -> tuple[int, np.ndarray | None]:
         """The QP in ``ws`` by the dual active-set method (``services.safety.dual_active_set``),
         nothing taken on trust: ``(1, x)`` when its optimum's active set passes the polish's KKT
         test (``x`` that point, the set kept as a guess's is), ``(2, None)`` when its certificate
         proves the strict rows infeasible in the box (``_certified_infeasible``), ``(3, None)``
         when it proves the QP's strict and capped relaxed rows infeasible, ``(0, None)`` when it
-        decides nothing (ProxSuite then solves the QP). The NumPy reference of
+        decides nothing (ProxSuite then solves the QP). With ``warm``, the method starts from the
+        cycle's previous polished set (``polish.previous_multipliers``). The NumPy reference of
         ``kernels.dual_solved`` (which ``kernels.answer_qp`` runs)."""
         z = ws.z
-        status = dual_active_set.solve(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, dual_active_set.STEPS)
+        if warm:
+            z[:] = polish.previous_multipliers(idx, self._prev_rows, self._prev_state, self.n, ws.C, ws.lower, k,
+                                               ws.l_box, ws.u_box, ws.g)
+        status = dual_active_set.solve(ws.C, ws.lower, k, ws.l_box, ws.u_box, ws.g, z, dual_active_set.STEPS,
+                                       warm)
         if status == dual_active_set.OPTIMAL:
             x = self._polished(ws, k, z, idx)
             return (0, None) if x is None else (1, x)

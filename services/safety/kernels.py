@@ -83,6 +83,11 @@ _MIN_DISTANCE = 1e-9
 #: does not notice a change in another module (tests/unit/test_polish.py checks they agree).
 _ROUNDING = 16 * 2.220446049250313e-16
 _UNACTUATED = 1e-9
+#: ``dual_active_set.START_TOLERANCE`` (a compile-time constant here; a test holds them equal).
+_START_TOLERANCE = 1e-9
+#: The solvers' ``dual`` argument: no dual active-set method, from the cold start only, warm from
+#: the cycle's last polished set first (``FilterConfig.dual_active_set`` / ``dual_warm_start``).
+DUAL_OFF, DUAL_COLD, DUAL_WARM = 0, 1, 2
 
 
 @_jit
@@ -1012,9 +1017,72 @@ def _orthogonalise(Q, R, a, N, c):  # pragma: no cover - compiled
 
 
 @_jit
-def dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol, z):  # pragma: no cover
+def _warm_start(N, b, m, g, z, slot, sign, dep_tol, Q, R, act, is_act, u, x):  # pragma: no cover
+    """``dual_active_set._warm_start``: the start ``z`` marks into ``act`` / ``is_act`` / ``u`` /
+    ``x`` and its factor ``Q R``; returns its size, or -1 when it is not dual feasible (then
+    ``Q``, ``R``, ``is_act`` to be reset)."""
+    nv = g.shape[0]
+    w = np.empty(nv)
+    q = 0
+    for cc in range(m):
+        if z[slot[cc]] * sign[cc] <= 0.0:
+            continue
+        for j in range(nv):
+            w[j] = N[cc, j]
+        for _ in range(2):
+            for a in range(q):
+                t = 0.0
+                for j in range(nv):
+                    t += Q[j, a] * w[j]
+                for j in range(nv):
+                    w[j] -= Q[j, a] * t
+        ww, vv = 0.0, 0.0
+        for j in range(nv):
+            ww += w[j] * w[j]
+            vv += N[cc, j] * N[cc, j]
+        if q >= nv or ww <= dep_tol * vv:
+            continue  # depends on the constraints before it
+        _orthogonalise(Q, R, q, N, cc)
+        act[q] = cc
+        is_act[cc] = True
+        q += 1
+    if q == 0:
+        return -1
+    y = np.empty(q)
+    for a in range(q):  # R^T y = 2 b_A + N_A g
+        t = 2.0 * b[act[a]]
+        for j in range(nv):
+            t += N[act[a], j] * g[j]
+        for e in range(a):
+            t -= R[e, a] * y[e]
+        y[a] = t / R[a, a]
+    top = 1.0
+    for a in range(q - 1, -1, -1):  # R u = y
+        t = y[a]
+        for e in range(a + 1, q):
+            t -= R[a, e] * u[e]
+        u[a] = t / R[a, a]
+        if abs(u[a]) > top:
+            top = abs(u[a])
+    for a in range(q):
+        if u[a] < -_START_TOLERANCE * top:
+            return -1
+    for j in range(nv):
+        t = -g[j]
+        for a in range(q):
+            t += N[act[a], j] * u[a]
+        x[j] = t / 2.0
+    for a in range(q):
+        if u[a] < 0.0:
+            u[a] = 0.0
+    return q
+
+
+@_jit
+def dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol, z, warm):  # pragma: no cover
     """``services.safety.dual_active_set.solve`` (its NumPy code is the reference): 1 optimal
-    (``z`` its multipliers), 2 infeasible (``z``'s rows: ``-y`` of the certificate), 0 undecided."""
+    (``z`` its multipliers), 2 infeasible (``z``'s rows: ``-y`` of the certificate), 0 undecided;
+    with ``warm``, from the set ``z`` marks on entry where it is dual feasible."""
     nv = g.shape[0]
     bucket = C.shape[0]
     m_max = k + 2 * nv
@@ -1051,6 +1119,15 @@ def dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol
     r = np.zeros(nv)
     direction = np.empty(nv)
     q = 0
+    if warm:
+        q = _warm_start(N, b, m, g, z, slot, sign, dep_tol, Q, R, act, is_act, u, x)
+        if q < 0:  # not dual feasible: the cold start
+            q = 0
+            Q[:] = 0.0
+            R[:] = 0.0
+            is_act[:] = False
+            for j in range(nv):
+                x[j] = -0.5 * g[j]
     taken = 0
     while True:
         p, s_p = -1, -vtol
@@ -1146,12 +1223,15 @@ def dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol
 @_jit
 def dual_solved(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol, pivot_tol,
                 active_tol, rounds, steps, vtol, dep_tol, rate_tol, Crows, lower_rows, group_of_row, c, caps, lo,
-                hi, check_tol, no_groups, z, out, act_rows, act_state, act_lam):  # pragma: no cover - compiled
+                hi, check_tol, no_groups, warm, z, out, act_rows, act_state, act_lam):  # pragma: no cover - compiled
     """``filter.HierarchicalCBFFilter._dual`` in one call (its NumPy path is the reference): 1 if
     the dual active-set method's optimum passes the polish's KKT test (``out`` the point, its set
     kept as by ``guessed``), 2 if its certificate proves the strict rows infeasible, 3 if it
-    proves the QP's rows (strict and capped relaxed) infeasible, 0 otherwise."""
-    status = dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol, z)
+    proves the QP's rows (strict and capped relaxed) infeasible, 0 otherwise. With ``warm``, the
+    method starts from the cycle's previous polished set (``previous_multipliers``)."""
+    if warm:
+        previous_multipliers(idx, prev_rows, prev_state, n, C, lower, k, l_box, u_box, g, z)
+    status = dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol, z, warm)
     if status == 1:
         if _polish_kept(C, lower, k, l_box, u_box, g, z, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
                         pivot_tol, active_tol, rounds, out, act_rows, act_state, act_lam):
@@ -1171,8 +1251,9 @@ def answer_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_pe
               guess_rounds, rounds, steps, vtol, dep_tol, rate_tol, check_tol, no_groups, z, out, act_rows,
               act_state, act_lam):  # pragma: no cover - compiled
     """``filter._solve_qp`` up to its ProxSuite call, in one call (its NumPy path is the
-    reference): ``fill_qp``, then (``guess``) ``guessed``, then (``dual``) ``dual_solved``.
-    Returns 1 (a guessed set's optimum) or 2 (the dual method's), ``out`` the point with the
+    reference): ``fill_qp``, then (``dual`` ``DUAL_WARM``, with a polished set in the cycle)
+    ``dual_solved`` from that set, then (``guess``) ``guessed``, then (``dual`` not ``DUAL_OFF``)
+    ``dual_solved`` from the cold start. Returns 1 (a guessed set's optimum) or 2 (the dual method's), ``out`` the point with the
     relaxation entries scaled back (``delta = c delta'``); 3 / 4 (the dual method's proof that the
     strict rows / the QP's rows are infeasible); 0 (none: the QP is filled for ProxSuite)."""
     fill_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_perf, lo, hi, C, lower, g, l_box, u_box,
@@ -1181,15 +1262,23 @@ def answer_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_pe
     n = Crows.shape[1]
     nv = C.shape[1]
     code = 0
-    if guess and guessed(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
-                         pivot_tol, active_tol, guess_rounds, z, out, act_rows, act_state, act_lam):
-        code = 1
-    elif dual:
+    if dual == DUAL_WARM and prev_rows[0] >= 0:
         d = dual_solved(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol, pivot_tol,
                         active_tol, rounds, steps, vtol, dep_tol, rate_tol, Crows, lower_rows, group_of_row, c, caps,
-                        lo, hi, check_tol, no_groups, z, out, act_rows, act_state, act_lam)
+                        lo, hi, check_tol, no_groups, True, z, out, act_rows, act_state, act_lam)
         if d:
             code = d + 1
+    if code == 0:
+        if guess and guessed(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                             pivot_tol, active_tol, guess_rounds, z, out, act_rows, act_state, act_lam):
+            code = 1
+        elif dual:
+            d = dual_solved(C, lower, k, l_box, u_box, g, idx, prev_rows, prev_state, prev_lam, n, ptol, dtol,
+                            pivot_tol, active_tol, rounds, steps, vtol, dep_tol, rate_tol, Crows, lower_rows,
+                            group_of_row, c, caps, lo, hi, check_tol, no_groups, False, z, out, act_rows, act_state,
+                            act_lam)
+            if d:
+                code = d + 1
     if code == 1 or code == 2:
         for q in range(nv - n):
             out[n + q] *= c[q]

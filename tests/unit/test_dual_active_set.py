@@ -48,12 +48,14 @@ def _qp(rng: np.random.Generator, nv: int = 9, k: int = 10, bucket: int = 16, fe
     return C, lower, k, lo, hi, g
 
 
-def _both(C, lower, k, lo, hi, g, steps=das.STEPS):
+def _both(C, lower, k, lo, hi, g, steps=das.STEPS, start=None):
     nv = g.shape[0]
     z_ref, z_fast = np.zeros(C.shape[0] + nv), np.full(C.shape[0] + nv, np.nan)
-    status = das.solve(C, lower, k, lo, hi, g, z_ref, steps)
+    if start is not None:  # the warm start: ``z`` marks it on entry
+        z_ref[:], z_fast[:] = start, start
+    status = das.solve(C, lower, k, lo, hi, g, z_ref, steps, start is not None)
     fast = kernels.dual_active_set(C, lower, k, lo, hi, g, steps, das.VIOLATION_TOLERANCE,
-                                   das.DEPENDENT_TOLERANCE, das.RATE_TOLERANCE, z_fast)
+                                   das.DEPENDENT_TOLERANCE, das.RATE_TOLERANCE, z_fast, start is not None)
     assert fast == status
     if status != das.UNDECIDED:
         np.testing.assert_allclose(z_fast, z_ref, rtol=1e-9, atol=1e-12)
@@ -158,6 +160,101 @@ def test_no_constraint_violated_at_the_start_is_the_unconstrained_optimum():
     np.testing.assert_array_equal(polish.polish(C, lower, 1, -np.ones(3), np.ones(3), g, z), -g / 2)
 
 
+# -- the warm start ------------------------------------------------------------------------
+
+def _sub_start(C, lower, k, lo, hi, g, rng):
+    """A dual-feasible start (module doc, "Warm start"): the optimum's set of the QP without some
+    of its rows (a working-set round's previous QP), or None if that QP is not solved."""
+    keep = rng.random(k) < 0.6
+    lower_sub = np.where(np.arange(C.shape[0]) < k, np.where(np.resize(keep, C.shape[0]), lower, -np.inf), lower)
+    z = np.zeros(C.shape[0] + g.shape[0])
+    return z if das.solve(C, lower_sub, k, lo, hi, g, z) == das.OPTIMAL else None
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_a_warm_start_reaches_the_cold_starts_answer(seed):
+    # From the optimum of the QP with fewer rows (dual feasible), and from random marks (often
+    # not: then the cold start): the same status, the same polished optimum, the kernel's steps
+    # the reference's.
+    rng = np.random.default_rng(3000 + seed)
+    feasible = seed % 4 != 3
+    C, lower, k, lo, hi, g = _qp(rng, nv=int(rng.integers(4, 12)), k=int(rng.integers(2, 17)), feasible=feasible)
+    status, z = _both(C, lower, k, lo, hi, g)
+    marks = rng.choice([-1.0, 0.0, 0.0, 1.0], C.shape[0] + g.shape[0])
+    starts = [s for s in (_sub_start(C, lower, k, lo, hi, g, rng), marks) if s is not None]
+    for start in starts:
+        got, z_warm = _both(C, lower, k, lo, hi, g, start=start)
+        assert got == status
+        if status == das.OPTIMAL:
+            np.testing.assert_allclose(polish.polish(C, lower, k, lo, hi, g, z_warm),
+                                       polish.polish(C, lower, k, lo, hi, g, z), atol=1e-9)
+        elif not feasible:  # (a relaxation entry's infinite bound leaves the row-only test out)
+            assert _certificate_holds(C, lower, k, lo, hi, z_warm)
+
+
+def test_a_warm_start_at_the_optimum_decides_the_qp_in_no_step():
+    decided = 0
+    for seed in range(30):
+        rng = np.random.default_rng(4000 + seed)
+        C, lower, k, lo, hi, g = _qp(rng, nv=8, k=12)
+        status, z = _both(C, lower, k, lo, hi, g)
+        if status != das.OPTIMAL or not z.any():
+            continue  # infeasible, or the unconstrained optimum: no set to start from
+        assert _both(C, lower, k, lo, hi, g, steps=0)[0] == das.UNDECIDED  # cold: a step per active constraint
+        got, z_warm = _both(C, lower, k, lo, hi, g, steps=0, start=z)
+        assert got == das.OPTIMAL
+        np.testing.assert_allclose(z_warm, z, rtol=1e-9, atol=1e-12)
+        decided += 1
+    assert decided >= 10
+
+
+def test_a_start_that_is_not_dual_feasible_is_the_cold_start():
+    # One row x_0 >= 1 and g pulling x_0 above it: held as an equality its multiplier is
+    # negative, so the start is refused and every step is the cold start's, bit for bit.
+    C, lower = np.zeros((4, 3)), np.full(4, -np.inf)
+    C[0] = [1.0, 0.0, 0.0]
+    lower[0] = 1.0
+    lo, hi, g = -np.full(3, 5.0), np.full(3, 5.0), np.array([-4.0, 0.3, -0.2])
+    start = np.zeros(7)
+    start[0] = -1.0
+    normals, bounds, slot, sign = das._constraints(C, lower, 1, lo, hi)
+    assert das._warm_start(normals, bounds, slot, sign, g, start, np.zeros((3, 3)), np.zeros((3, 3))) is None
+    cold = np.zeros(7)
+    assert das.solve(C, lower, 1, lo, hi, g, cold) == das.OPTIMAL
+    for solve in (lambda z: das.solve(C, lower, 1, lo, hi, g, z, das.STEPS, True),
+                  lambda z: kernels.dual_active_set(C, lower, 1, lo, hi, g, das.STEPS, das.VIOLATION_TOLERANCE,
+                                                    das.DEPENDENT_TOLERANCE, das.RATE_TOLERANCE, z, True)):
+        z = start.copy()
+        assert solve(z) == das.OPTIMAL
+        np.testing.assert_array_equal(z, cold)
+    np.testing.assert_allclose(polish.polish(C, lower, 1, lo, hi, g, cold), -g / 2)  # x_0 = 2 >= 1: inactive
+
+
+def test_a_dependent_constraint_of_the_start_is_left_out():
+    # Row 1 is row 0 again: the start holds it once, and the answer is the cold start's.
+    rng = np.random.default_rng(11)
+    C, lower, k, lo, hi, g = _qp(rng, nv=6, k=5, bucket=8)
+    C[5], lower[5] = C[0], lower[0]
+    status, z = _both(C, lower, 6, lo, hi, g)
+    start = z.copy()
+    start[0] = start[5] = -1.0
+    normals, bounds, slot, sign = das._constraints(C, lower, 6, lo, hi)
+    Q, R = np.zeros((6, 6)), np.zeros((6, 6))
+    held = das._warm_start(normals, bounds, slot, sign, g, start, Q, R)
+    if held is not None:
+        rows = [slot[c] for c in held[1] if slot[c] < 8]
+        assert not (0 in rows and 5 in rows)
+    got, z_warm = _both(C, lower, 6, lo, hi, g, start=start)
+    assert got == status
+    if status == das.OPTIMAL:
+        np.testing.assert_allclose(polish.polish(C, lower, 6, lo, hi, g, z_warm),
+                                   polish.polish(C, lower, 6, lo, hi, g, z), atol=1e-9)
+
+
+def test_the_kernels_start_tolerance_is_the_references():
+    assert kernels._START_TOLERANCE == das.START_TOLERANCE
+
+
 # -- through the filter ----------------------------------------------------------------------
 
 @pytest.mark.parametrize("mode", ["hcbf", "lexicographic"])
@@ -186,16 +283,18 @@ def test_the_filter_gives_proxsuites_answers_without_its_solves(mode):
 
 
 def test_an_undecided_qp_goes_to_proxsuite(monkeypatch):
-    # Past its step cap the method decides nothing: ProxSuite solves the QP, same answer.
+    # Past its step cap the method decides nothing: ProxSuite solves the QP, same answer. (From
+    # the cold start: a warm start that is already a QP's optimum decides it in no step.)
     from hcbf.bench.filter import _random_state
 
     model = RobotModel()
-    free = SafetyStep(model, FilterConfig(mode="lexicographic"))
+    cold = FilterConfig(mode="lexicographic", dual_warm_start=False)
+    free = SafetyStep(model, cold)
     rng = np.random.default_rng(5)
     states = [_random_state(rng, model, 3) for _ in range(120)]
     reference = [free(q, qdot_perf, obs, kin=kin) for q, kin, qdot_perf, obs in states]
     monkeypatch.setattr(das, "STEPS", 0)  # a filter takes the solvers' constants when it is built
-    capped = SafetyStep(model, FilterConfig(mode="lexicographic"))
+    capped = SafetyStep(model, cold)
     iterations = 0
     for (q, kin, qdot_perf, obs), ref in zip(states, reference):
         res = capped(q, qdot_perf, obs, kin=kin)
@@ -213,12 +312,14 @@ def test_a_qp_handed_to_proxsuite_is_not_tried_twice(monkeypatch):
     from hcbf.bench.filter import _random_state
 
     model = RobotModel()
-    step = SafetyStep(model, FilterConfig(mode="lexicographic", polish_guess=False))
+    # (The cold start: a warm start already at a QP's optimum would decide it in no step.)
+    config = FilterConfig(mode="lexicographic", polish_guess=False, dual_warm_start=False)
+    step = SafetyStep(model, config)
     rng = np.random.default_rng(5)
     states = [_random_state(rng, model, 3) for _ in range(60)]
     reference = [step(q, qdot_perf, obs, kin=kin) for q, kin, qdot_perf, obs in states]
     monkeypatch.setattr(das, "STEPS", 0)  # the dual method decides nothing: every QP is handed over
-    step = SafetyStep(model, FilterConfig(mode="lexicographic", polish_guess=False))  # (built with it)
+    step = SafetyStep(model, config)  # (built with it)
     answer_qp = kernels.answer_qp
     calls = []
 
@@ -232,8 +333,8 @@ def test_a_qp_handed_to_proxsuite_is_not_tried_twice(monkeypatch):
         assert res.dual == 0
         if res.attempts == ref.attempts:
             np.testing.assert_allclose(res.qdot, ref.qdot, atol=1e-6)
-    assert calls.count((False, False)) > 10  # each handed-over round: the fill only
-    assert set(calls) <= {(False, False), (False, True)}  # later rounds (after ProxSuite) try again
+    assert calls.count((False, kernels.DUAL_OFF)) > 10  # each handed-over round: the fill only
+    assert set(calls) <= {(False, kernels.DUAL_OFF), (False, kernels.DUAL_COLD)}  # later rounds try again
 
 
 def test_the_numpy_reference_takes_the_kernels_path():
@@ -253,6 +354,34 @@ def test_the_numpy_reference_takes_the_kernels_path():
         np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-8)
         answered += a.dual
     assert answered > 10
+
+
+@pytest.mark.parametrize("mode", ["hcbf", "lexicographic"])
+def test_the_warm_start_gives_the_cold_starts_answers_with_fewer_guesses(mode):
+    # With the warm start (the default) and without it: the same stages and points. Only the
+    # lexicographic passes may differ in how they reach them: a stage certified one pass later
+    # (an extra ``lex<k>:lp`` pass) from an answer that differs in rounding only. The warm start
+    # answers QPs the guesses answered before (fewer guesses, more dual answers).
+    from hcbf.bench.filter import _random_state
+
+    model = RobotModel()
+    warm = SafetyStep(model, FilterConfig(mode=mode))
+    cold = SafetyStep(model, FilterConfig(mode=mode, dual_warm_start=False))
+    rng = np.random.default_rng(21)
+    guessed = dual = guessed_cold = dual_cold = other_passes = 0
+    for _ in range(250):
+        q, kin, qdot_perf, obstacles = _random_state(rng, model, 3)
+        a, b = warm(q, qdot_perf, obstacles, kin=kin), cold(q, qdot_perf, obstacles, kin=kin)
+        assert np.isfinite(a.qdot).all()
+        assert (a.stage, a.status) == (b.stage, b.status)
+        if a.attempts != b.attempts:
+            other_passes += 1
+            assert [t for t in a.attempts if not t.endswith(":lp")] == [t for t in b.attempts if not t.endswith(":lp")]
+        np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-6)
+        guessed, dual = guessed + a.guessed, dual + a.dual
+        guessed_cold, dual_cold = guessed_cold + b.guessed, dual_cold + b.dual
+    assert other_passes <= 3
+    assert guessed < guessed_cold and dual > dual_cold, (guessed, guessed_cold, dual, dual_cold)
 
 
 def test_the_setting_is_validated_and_off_leaves_proxsuite():
