@@ -151,7 +151,7 @@ next working-set round or stage) and the set the box-only optimum ``clip(qdot_pe
 (``polish.GUESS_ROUNDS``). A point that passes *is* the QP's unique optimum, so a guess changes
 no answer ProxSuite would have found; it can also find the optimum of a QP ProxSuite does not
 solve within its cap (that stage then succeeds instead of falling back). On the bench's
-``paper`` states 78-86 % of the QPs are answered this way. Those left are the hard ones
+``paper`` states 78-86 % of the QPs were answered this way (before the warm start below). Those left are the hard ones
 (staged solves: ProxSuite took 10-25 outer iterations on them, ~5.4 us each), and they go to
 the dual active-set method next (``dual_active_set``: Goldfarb-Idnani's,
 ``services.safety.dual_active_set``), which adds the most violated constraint at each step and
