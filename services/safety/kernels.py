@@ -1017,6 +1017,17 @@ def _orthogonalise(Q, R, a, N, c):  # pragma: no cover - compiled
 
 
 @_jit
+def _project_out(Q, q, w):  # pragma: no cover - compiled
+    """``w -= Q_q Q_q^T w`` column by column (one Gram-Schmidt pass against ``Q``'s first ``q``)."""
+    for a in range(q):
+        t = 0.0
+        for j in range(w.shape[0]):
+            t += Q[j, a] * w[j]
+        for j in range(w.shape[0]):
+            w[j] -= Q[j, a] * t
+
+
+@_jit
 def _warm_start(N, b, m, g, z, slot, sign, dep_tol, Q, R, act, is_act, u, x):  # pragma: no cover
     """``dual_active_set._warm_start``: the start ``z`` marks into ``act`` / ``is_act`` / ``u`` /
     ``x`` and its factor ``Q R``; returns its size, or -1 when it is not dual feasible (then
@@ -1029,13 +1040,8 @@ def _warm_start(N, b, m, g, z, slot, sign, dep_tol, Q, R, act, is_act, u, x):  #
             continue
         for j in range(nv):
             w[j] = N[cc, j]
-        for _ in range(2):
-            for a in range(q):
-                t = 0.0
-                for j in range(nv):
-                    t += Q[j, a] * w[j]
-                for j in range(nv):
-                    w[j] -= Q[j, a] * t
+        _project_out(Q, q, w)
+        _project_out(Q, q, w)
         ww, vv = 0.0, 0.0
         for j in range(nv):
             ww += w[j] * w[j]
@@ -1160,12 +1166,7 @@ def dual_active_set(C, lower, k, l_box, u_box, g, steps, vtol, dep_tol, rate_tol
                 for a in range(q):
                     t -= Q[j, a] * d[a]
                 direction[j] = t
-            for a in range(q):
-                t = 0.0
-                for j in range(nv):
-                    t += Q[j, a] * direction[j]
-                for j in range(nv):
-                    direction[j] -= Q[j, a] * t
+            _project_out(Q, q, direction)
             for a in range(q - 1, -1, -1):  # R r = d
                 t = d[a]
                 for e in range(a + 1, q):
