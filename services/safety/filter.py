@@ -561,7 +561,10 @@ class HierarchicalCBFFilter:
         #: which ``kernels.lexicographic`` is compared against), its attempts and their names.
         self.compiled_lexicographic = True
         self._lex_attempts = np.zeros((3 * (MAX_LEVEL + 1) + 4, 2), dtype=np.int64)
-        self._attempt_names: dict[tuple[int, int], str] = {}
+        self._attempt_names: dict[bytes, tuple[str, ...]] = {}  # ``_lex_attempts[:count]``'s bytes -> names
+        # ``kernels.lexicographic``'s arguments from the config (taken when the filter is built).
+        self._lex_constants = (self._defers_strict_stage(), cfg.performance_weight, cfg.relaxed_tolerance,
+                               cfg.lexicographic_tolerance, cfg.lexicographic_ratio, cfg.lexicographic_passes)
         self._working_set_tail = (
             cfg.working_set_rounds, cfg.polish and cfg.polish_guess, _dual_mode(cfg), self._prev_rows,
             self._prev_state, self._prev_lam, *self._solver_constants, self._grow_tolerance, cfg.check_tolerance,
@@ -869,25 +872,25 @@ class HierarchicalCBFFilter:
         tail = self._working_set_tail
         # Without the guesses and the dual method every stage needs ProxSuite: straight to Python.
         if self.use_kernels and self.compiled_lexicographic and (tail[1] or tail[2]):
-            cfg = self.config
             out = np.empty(self.n)
             body = rows.h.size
             outcome, stage, degraded, same_strict, proven, polished, count, worst = kernels.lexicographic(
-                rows.C, rows.lower, level_of_row, working, qdot_perf, lo, hi, levels, body,
-                self._defers_strict_stage(), cfg.performance_weight,
-                cfg.relaxed_tolerance, cfg.lexicographic_tolerance, cfg.lexicographic_ratio,
-                cfg.lexicographic_passes, self._lp_steps, self._cap_table, self._beta_table, self._last_polished,
-                *tail, out, self._per_level, self._lex_attempts)
+                rows.C, rows.lower, level_of_row, working, qdot_perf, lo, hi, levels, body, *self._lex_constants,
+                self._lp_steps, self._cap_table, self._beta_table, self._last_polished, *tail, out, self._per_level,
+                self._lex_attempts)
             if outcome != kernels.LEX_PYTHON:
                 self._proven_infeasible = proven
                 self._last_polished = polished
                 self._pairs_tested = False
-                names = self._attempt_names
-                for kind, level in self._lex_attempts[:count].tolist():
-                    name = names.get((kind, level))
-                    if name is None:
-                        name = names[(kind, level)] = kernels.LEX_ATTEMPTS[kind].format(level)
-                    attempts.append(name)
+                tried = self._lex_attempts[:count]
+                key = tried.tobytes()
+                names = self._attempt_names.get(key)
+                if names is None:  # a sequence of attempts not seen yet (a few dozen in all)
+                    if len(self._attempt_names) > 1024:
+                        self._attempt_names.clear()
+                    names = self._attempt_names[key] = tuple(
+                        kernels.LEX_ATTEMPTS[kind].format(level) for kind, level in tried.tolist())
+                attempts.extend(names)
                 if outcome == kernels.LEX_NONE:
                     return None, "", "", 0, 0, same_strict
                 name = kernels.LEX_STAGES[stage]
