@@ -1254,9 +1254,10 @@ def answer_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_pe
     """``filter._solve_qp`` up to its ProxSuite call, in one call (its NumPy path is the
     reference): ``fill_qp``, then (``dual`` ``DUAL_WARM``, with a polished set in the cycle)
     ``dual_solved`` from that set, then (``guess``) ``guessed``, then (``dual`` not ``DUAL_OFF``)
-    ``dual_solved`` from the cold start. Returns 1 (a guessed set's optimum) or 2 (the dual method's), ``out`` the point with the
-    relaxation entries scaled back (``delta = c delta'``); 3 / 4 (the dual method's proof that the
-    strict rows / the QP's rows are infeasible); 0 (none: the QP is filled for ProxSuite)."""
+    ``dual_solved`` from the cold start. Returns 1 (a guessed set's optimum) or 2 (the dual
+    method's), ``out`` the point with the relaxation entries scaled back (``delta = c delta'``);
+    3 / 4 (the dual method's proof that the strict rows / the QP's rows are infeasible); 0 (none:
+    the QP is filled for ProxSuite)."""
     fill_qp(Crows, lower_rows, idx, group_of_row, weights, caps, perf, qdot_perf, lo, hi, C, lower, g, l_box, u_box,
             c, k_prev)
     k = idx.shape[0]
