@@ -151,9 +151,9 @@ next working-set round or stage) and the set the box-only optimum ``clip(qdot_pe
 (``polish.GUESS_ROUNDS``). A point that passes *is* the QP's unique optimum, so a guess changes
 no answer ProxSuite would have found; it can also find the optimum of a QP ProxSuite does not
 solve within its cap (that stage then succeeds instead of falling back). On the bench's
-``paper`` states 78-86 % of the QPs were answered this way (before the warm start below). Those left are the hard ones
-(staged solves: ProxSuite took 10-25 outer iterations on them, ~5.4 us each), and they go to
-the dual active-set method next (``dual_active_set``: Goldfarb-Idnani's,
+``paper`` states 78-86 % of the QPs were answered this way (before the warm start below).
+Those left are the hard ones (staged solves: ProxSuite took 10-25 outer iterations on them,
+~5.4 us each), and they go to the dual active-set method next (``dual_active_set``: Goldfarb-Idnani's,
 ``services.safety.dual_active_set``), which adds the most violated constraint at each step and
 ends in finitely many: at the optimum, whose active set then goes through the same KKT test, or
 at a Farkas certificate, which the exact test of
@@ -565,8 +565,10 @@ class HierarchicalCBFFilter:
         # ``kernels.lexicographic``'s arguments from the config (taken when the filter is built).
         self._lex_constants = (self._defers_strict_stage(), cfg.performance_weight, cfg.relaxed_tolerance,
                                cfg.lexicographic_tolerance, cfg.lexicographic_ratio, cfg.lexicographic_passes)
+        #: The solvers' ``dual`` argument (``kernels.DUAL_OFF`` / ``DUAL_COLD`` / ``DUAL_WARM``).
+        self._dual_mode = _dual_mode(cfg)
         self._working_set_tail = (
-            cfg.working_set_rounds, cfg.polish and cfg.polish_guess, _dual_mode(cfg), self._prev_rows,
+            cfg.working_set_rounds, cfg.polish and cfg.polish_guess, self._dual_mode, self._prev_rows,
             self._prev_state, self._prev_lam, *self._solver_constants, self._grow_tolerance, cfg.check_tolerance,
             _NO_GROUPS, self._tally)
 
@@ -1376,17 +1378,17 @@ class HierarchicalCBFFilter:
         counts[0] += 1
         self._last_polished = False
         guess = shortcuts and cfg.polish and cfg.polish_guess
-        dual = shortcuts and cfg.polish and cfg.dual_active_set
-        warm = dual and cfg.dual_warm_start and self._prev_rows[0] >= 0
+        mode = self._dual_mode if shortcuts else kernels.DUAL_OFF
+        dual = mode != kernels.DUAL_OFF
+        warm = mode == kernels.DUAL_WARM and self._prev_rows[0] >= 0
         # Fill the preallocated padded problem in place (rows past k are padding: 0, -inf), then
         # the guesses, then the dual active-set method; ProxSuite below only if none answers.
         if self.use_kernels:  # the fill, the guesses and the dual method in one compiled call
             c = ws.c
             x = np.empty(nv)
             code = kernels.answer_qp(rows.C, rows.lower, idx, problem.group_of_row, weights, problem.group_cap, perf,
-                                     qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k, guess,
-                                     self._working_set_tail[2] if dual else kernels.DUAL_OFF, self._prev_rows,
-                                     self._prev_state, self._prev_lam, *self._solver_constants,
+                                     qdot_perf, lo, hi, C, lower, g, l_box, u_box, c, ws.k, guess, mode,
+                                     self._prev_rows, self._prev_state, self._prev_lam, *self._solver_constants,
                                      cfg.check_tolerance, _NO_GROUPS, ws.z, x,
                                      ws.act_rows, ws.act_state, ws.act_lam)
             ws.k = k
@@ -1639,9 +1641,7 @@ class HierarchicalCBFFilter:
         answer, and on the NumPy path, HiGHS (``services.safety.stage_lp``, ~0.2-0.8 ms here),
         its reference."""
         n = self.n
-        active = problem.active
-        if active is None:
-            active = np.ones(rows.lower.shape[0], dtype=bool)
+        active = self._all_rows(rows.lower.shape[0]) if problem.active is None else problem.active
         if self.use_kernels:
             x = np.empty(n + problem.group_cap.shape[0])
             if kernels.stage_lp(rows.C, rows.lower, problem.group_of_row, active, problem.group_cap,
